@@ -1,0 +1,179 @@
+"""The oriented box and its faces: the value types of the shape approximation.
+
+A :class:`Box` is ``center (3,)``, ``rotation (3, 3)`` whose columns are the box axes
+(right-handed) and ``extents (3,)`` full side lengths, all in metres in the frame of the input
+points. Faces are named by axis and sign: ``+x``, ``-x``, ``+y``, ``-y``, ``+z``, ``-z``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from boxgrasp.errors import InputError
+
+#: The smallest side length (m) a fitted box gets. Coplanar or collinear points would give a zero
+#: extent; the box is padded symmetrically to this thickness instead, so volumes, normals and
+#: ratios stay finite. 1 mm is thinner than any finger can resolve.
+MIN_EXTENT = 1e-3
+
+FACE_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
+
+#: Relative tolerance of :meth:`Box.contains` (of each half extent).
+CONTAINS_TOLERANCE = 1e-9
+
+
+def _frozen(array) -> np.ndarray:
+    out = np.array(array, dtype=np.float64)
+    out.flags.writeable = False
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Face:
+    """One face of a box.
+
+    ``normal`` points out of the box; ``edges`` are the unit directions ``(2, 3)`` of the face's
+    two sides, ordered so that ``edges[0] x edges[1] == normal``; ``lengths (2,)`` are those
+    sides' lengths; ``depth`` is the box's extent along the normal.
+    """
+
+    name: str
+    axis: int
+    sign: int
+    center: np.ndarray
+    normal: np.ndarray
+    edges: np.ndarray
+    lengths: np.ndarray
+    depth: float
+
+    @property
+    def area(self) -> float:
+        return float(self.lengths[0] * self.lengths[1])
+
+
+@dataclass(frozen=True, eq=False)
+class Box:
+    """An oriented box. Immutable; arrays are read-only copies."""
+
+    center: np.ndarray
+    rotation: np.ndarray
+    extents: np.ndarray
+
+    def __post_init__(self) -> None:
+        center = _frozen(self.center)
+        rotation = _frozen(self.rotation)
+        extents = _frozen(self.extents)
+        if center.shape != (3,) or rotation.shape != (3, 3) or extents.shape != (3,):
+            raise InputError(
+                "box needs center (3,), rotation (3, 3), extents (3,); got "
+                f"{center.shape}, {rotation.shape}, {extents.shape}",
+                field="box",
+                code="bad_shape",
+            )
+        if not (np.isfinite(center).all() and np.isfinite(rotation).all()):
+            raise InputError("box center and rotation must be finite", field="box")
+        if not (np.isfinite(extents).all() and (extents > 0).all()):
+            raise InputError(f"box extents must be finite and > 0, got {extents}", field="box")
+        if np.abs(rotation.T @ rotation - np.eye(3)).max() > 1e-6:
+            raise InputError("box rotation must be orthonormal", field="box")
+        if np.linalg.det(rotation) < 0:
+            raise InputError("box rotation must be right-handed (det = +1)", field="box")
+        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "rotation", rotation)
+        object.__setattr__(self, "extents", extents)
+
+    @classmethod
+    def enclosing(cls, points: np.ndarray, rotation: np.ndarray) -> Box:
+        """The tightest box with the axes ``rotation (3, 3)`` that encloses ``points (N, 3)``.
+
+        Sides thinner than :data:`MIN_EXTENT` are padded symmetrically to it.
+        """
+        return cls.enclosing_columns(np.ascontiguousarray(np.asarray(points).T), rotation)
+
+    @classmethod
+    def enclosing_columns(cls, columns: np.ndarray, rotation: np.ndarray) -> Box:
+        """:meth:`enclosing` for points given as a ``(3, N)`` array (rows reduce fastest)."""
+        local = rotation.T @ columns
+        return cls.from_local_bounds(local.min(axis=1), local.max(axis=1), rotation)
+
+    @classmethod
+    def from_local_bounds(cls, lower: np.ndarray, upper: np.ndarray, rotation: np.ndarray) -> Box:
+        """The box spanning ``[lower, upper]`` (3,) in the frame ``rotation`` (origin at 0)."""
+        extents = np.maximum(upper - lower, MIN_EXTENT)
+        center = rotation @ ((lower + upper) / 2)
+        return cls(center, rotation, extents)
+
+    @property
+    def volume(self) -> float:
+        return float(np.prod(self.extents))
+
+    @property
+    def half_extents(self) -> np.ndarray:
+        return self.extents / 2
+
+    @cached_property
+    def corners(self) -> np.ndarray:
+        """The 8 corners ``(8, 3)``; corner ``i`` has sign ``-`` or ``+`` on axis ``k`` by bit k."""
+        bits = (np.arange(8)[:, None] >> np.arange(3)) & 1
+        return self.to_world((bits * 2 - 1) * self.half_extents)
+
+    @cached_property
+    def faces(self) -> tuple[Face, ...]:
+        """The six faces, in the order of :data:`FACE_NAMES`."""
+        faces = []
+        for name in FACE_NAMES:
+            sign = 1 if name[0] == "+" else -1
+            axis = "xyz".index(name[1])
+            first, second = (axis + 1) % 3, (axis + 2) % 3
+            if sign < 0:
+                first, second = second, first
+            normal = sign * self.rotation[:, axis]
+            faces.append(
+                Face(
+                    name=name,
+                    axis=axis,
+                    sign=sign,
+                    center=_frozen(self.center + normal * self.half_extents[axis]),
+                    normal=_frozen(normal),
+                    edges=_frozen(self.rotation[:, [first, second]].T),
+                    lengths=_frozen(self.extents[[first, second]]),
+                    depth=float(self.extents[axis]),
+                )
+            )
+        return tuple(faces)
+
+    def face(self, name: str) -> Face:
+        try:
+            return self.faces[FACE_NAMES.index(name)]
+        except ValueError:
+            raise InputError(
+                f"face must be one of {', '.join(FACE_NAMES)}; got {name!r}", field="face"
+            ) from None
+
+    def to_local(self, points: np.ndarray) -> np.ndarray:
+        """Points ``(N, 3)`` in the input frame → ``(N, 3)`` in the box frame (origin at centre)."""
+        return (np.asarray(points, dtype=np.float64) - self.center) @ self.rotation
+
+    def to_world(self, local: np.ndarray) -> np.ndarray:
+        """Points ``(N, 3)`` in the box frame → ``(N, 3)`` in the input frame."""
+        return np.asarray(local, dtype=np.float64) @ self.rotation.T + self.center
+
+    def contains(self, points: np.ndarray, tolerance: float = CONTAINS_TOLERANCE) -> np.ndarray:
+        """Boolean ``(N,)``: which points lie inside, within ``tolerance`` of each half extent."""
+        limit = self.half_extents * (1 + tolerance)
+        return (np.abs(self.to_local(points)) <= limit).all(axis=1)
+
+    def to_dict(self) -> dict[str, list]:
+        return {
+            "center": self.center.tolist(),
+            "rotation": self.rotation.tolist(),
+            "extents": self.extents.tolist(),
+        }
+
+    def __repr__(self) -> str:
+        c = np.array2string(self.center, precision=4)
+        e = np.array2string(self.extents, precision=4)
+        return f"Box(center={c}, extents={e}, volume={self.volume:.3g})"

@@ -1,0 +1,170 @@
+"""Point-cloud validation and cleaning (step 1 of the method, before the boxes).
+
+Points are ``(N, 3)`` float arrays in metres. Nothing here loops over points in Python.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from boxgrasp.errors import InputError
+
+#: The fewest points a box can be fitted to (a tetrahedron's worth).
+MIN_POINTS = 4
+
+#: Defaults of the statistical outlier filter (the values PCL and Open3D document): a point is an
+#: outlier when its mean distance to its ``k`` nearest neighbours is more than ``std_ratio``
+#: standard deviations above the mean of that distance over the cloud.
+OUTLIER_NEIGHBOURS = 16
+OUTLIER_STD_RATIO = 2.0
+
+
+def _as_array(points, field: str) -> np.ndarray:
+    """``points`` as a float64 ``(N, 3)`` array, or :class:`InputError` naming ``field``."""
+    try:
+        array = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(
+            f"{field} must be an (N, 3) array of numbers: {exc}", field=field, code="bad_type"
+        ) from None
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise InputError(
+            f"{field} must have shape (N, 3), got {array.shape}", field=field, code="bad_shape"
+        )
+    return array
+
+
+def as_points(points, *, field: str = "points", min_points: int = 1) -> np.ndarray:
+    """Validate ``points`` and return them as a float64 ``(N, 3)`` array (no copy if possible).
+
+    Raises :class:`InputError` for anything that is not a non-empty ``(N, 3)`` array of finite
+    numbers with at least ``min_points`` rows. Non-finite values are an error here; use
+    :func:`drop_nonfinite` (or :func:`preprocess`) first to drop them instead.
+    """
+    array = _as_array(points, field)
+    if len(array) < min_points:
+        raise InputError(
+            f"{field} has {len(array)} points; at least {min_points} are needed",
+            field=field,
+            code="too_few_points",
+        )
+    finite = np.isfinite(array).all(axis=1)
+    if not finite.all():
+        raise InputError(
+            f"{field} contains {int((~finite).sum())} points with NaN or infinite coordinates",
+            field=field,
+            code="non_finite",
+        )
+    return array
+
+
+def drop_nonfinite(points, *, field: str = "points") -> tuple[np.ndarray, int]:
+    """Return the finite rows of an ``(N, 3)`` array and how many rows were dropped."""
+    array = _as_array(points, field)
+    finite = np.isfinite(array).all(axis=1)
+    dropped = int(len(array) - finite.sum())
+    return (array if dropped == 0 else array[finite]), dropped
+
+
+def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """Replace the points in each cubic voxel of side ``voxel_size`` (m) by their centroid.
+
+    Takes and returns ``(N, 3)`` / ``(M, 3)`` arrays, ``M <= N``; the output order follows the
+    voxels' lexicographic order.
+    """
+    if not voxel_size > 0:
+        raise InputError(
+            f"voxel_size must be > 0 m, got {voxel_size}", field="voxel_size", code="out_of_range"
+        )
+    cells = np.floor((points - points.min(axis=0)) / voxel_size).astype(np.int64)
+    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    sums = np.zeros((len(counts), 3))
+    for axis in range(3):
+        sums[:, axis] = np.bincount(inverse, weights=points[:, axis], minlength=len(counts))
+    return sums / counts[:, None]
+
+
+def statistical_outliers(
+    points: np.ndarray, *, k: int = OUTLIER_NEIGHBOURS, std_ratio: float = OUTLIER_STD_RATIO
+) -> np.ndarray:
+    """Boolean mask ``(N,)`` of the points that the statistical outlier filter removes."""
+    if k < 1:
+        raise InputError(f"outlier k must be >= 1, got {k}", field="k", code="out_of_range")
+    if not std_ratio > 0:
+        raise InputError(
+            f"outlier std_ratio must be > 0, got {std_ratio}", field="std_ratio",
+            code="out_of_range",
+        )
+    k = min(k, len(points) - 1)
+    if k < 1:
+        return np.zeros(len(points), dtype=bool)
+    distances, _ = cKDTree(points).query(points, k=k + 1)
+    mean_distance = distances[:, 1:].mean(axis=1)
+    limit = mean_distance.mean() + std_ratio * mean_distance.std()
+    return mean_distance > limit
+
+
+@dataclass(frozen=True)
+class CleanReport:
+    """What :func:`preprocess` removed, in points."""
+
+    input: int
+    nonfinite: int
+    merged_by_voxels: int
+    outliers: int
+    output: int
+
+
+def preprocess(
+    points,
+    *,
+    voxel_size: float | None = None,
+    remove_outliers: bool = False,
+    outlier_neighbours: int = OUTLIER_NEIGHBOURS,
+    outlier_std_ratio: float = OUTLIER_STD_RATIO,
+    min_points: int = MIN_POINTS,
+    field: str = "points",
+) -> tuple[np.ndarray, CleanReport]:
+    """Clean a raw cloud: drop NaN/inf rows, optionally voxel-downsample, optionally drop outliers.
+
+    Defaults: no downsampling (``voxel_size=None``) and no outlier filter
+    (``remove_outliers=False``) — the decomposition itself drops sparse far clusters as noise,
+    and both filters cost more than the rest of a plan on large clouds. When enabled, the
+    outlier filter uses ``outlier_neighbours=16`` and ``outlier_std_ratio=2.0``.
+
+    Returns the cleaned ``(M, 3)`` float64 array and a :class:`CleanReport`. Raises
+    :class:`InputError` when the input is not ``(N, 3)`` numbers or fewer than ``min_points``
+    points remain (at any stage), with a message naming what removed them.
+    """
+    array, nonfinite = drop_nonfinite(points, field=field)
+    n_input = len(array) + nonfinite
+    if len(array) < min_points:
+        detail = f" after dropping {nonfinite} non-finite points" if nonfinite else ""
+        raise InputError(
+            f"{field} has {len(array)} usable points{detail}; at least {min_points} are needed",
+            field=field,
+            code="too_few_points",
+        )
+    merged = 0
+    if voxel_size is not None:
+        before = len(array)
+        array = voxel_downsample(array, voxel_size)
+        merged = before - len(array)
+    outliers = 0
+    if remove_outliers:
+        mask = statistical_outliers(array, k=outlier_neighbours, std_ratio=outlier_std_ratio)
+        outliers = int(mask.sum())
+        array = array[~mask]
+    if len(array) < min_points:
+        raise InputError(
+            f"{field} has {len(array)} points left after cleaning; "
+            f"at least {min_points} are needed",
+            field=field,
+            code="too_few_points",
+        )
+    report = CleanReport(n_input, nonfinite, merged, outliers, len(array))
+    return array, report

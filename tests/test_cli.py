@@ -1,0 +1,33 @@
+import json
+
+import numpy as np
+
+from boxgrasp.cli import main
+
+import shapes
+
+
+def test_decompose_json_on_a_file(tmp_path, capsys):
+    path = tmp_path / "table.xyz"
+    np.savetxt(path, shapes.cloud("table", seed=3))
+    assert main(["decompose", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["boxes"]) == 5
+    assert out["decomposition"][0]["code"] == "split_lookahead"
+    assert out["points"]["input"] == len(np.loadtxt(path))
+    assert sum(b["points"] for b in out["boxes"]) + out["points"]["dropped_as_noise"] == len(
+        np.loadtxt(path)
+    )
+
+
+def test_decompose_the_shipped_sample(capsys):
+    assert main(["decompose"]) == 0
+    out = capsys.readouterr().out
+    assert "duck_view.npy: 86000 points, 2 boxes" in out
+
+
+def test_bad_file_is_a_clear_error(tmp_path, capsys):
+    path = tmp_path / "bad.npy"
+    np.save(path, np.zeros((5, 2)))
+    assert main(["decompose", str(path)]) == 2
+    assert "shape (N, 3)" in capsys.readouterr().err

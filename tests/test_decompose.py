@@ -1,0 +1,205 @@
+"""Fit-and-split decomposition: known part structures, noise, outliers, realistic clouds."""
+
+import numpy as np
+import pytest
+
+from boxgrasp import InputError
+from boxgrasp.decompose import decompose, default_min_points
+from boxgrasp.teacher.clouds import load_mesh, surface_points, view_cloud
+
+import shapes
+
+#: name -> (allowed box counts, parts that must each sit mostly in a box of their own)
+STRUCTURE = {
+    "box": ({1}, [0]),
+    "L": ({2}, [0, 1]),
+    "T": ({2, 3}, [0, 1]),
+    "table": ({5}, [0, 1, 2, 3, 4]),
+    "mug": ({2, 3}, [0, 1]),
+    "duck": ({2, 3, 4}, [0, 1]),  # body and head; the neck may go either way
+}
+VARIANTS = {"clean": (0.0, 0), "noise": (0.002, 0), "outliers": (0.002, 20)}
+
+
+def owners(decomposition, count):
+    """The index of the box each point went to (-1: dropped)."""
+    owner = np.full(count, -1)
+    for i, part in enumerate(decomposition.boxes):
+        owner[part.indices] = i
+    return owner
+
+
+def assert_consistent(decomposition, points):
+    """Every point is in exactly one box or dropped, and inside its box."""
+    seen = np.concatenate([p.indices for p in decomposition.boxes] + [decomposition.dropped])
+    assert np.array_equal(np.sort(seen), np.arange(len(points)))
+    for part in decomposition.boxes:
+        assert part.count >= decomposition.min_points
+        assert part.box.contains(points[part.indices]).all()
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("name", STRUCTURE)
+def test_known_part_structure(name, variant):
+    noise, outliers = VARIANTS[variant]
+    rotation = shapes.random_rotation(np.random.default_rng(len(name)))
+    points, label = shapes.cloud(name, noise=noise, outliers=outliers, labels=True,
+                                 rotation=rotation, seed=3)
+    result = decompose(points, 0.93)
+    assert_consistent(result, points)
+    counts, parts = STRUCTURE[name]
+    assert len(result.boxes) in counts, [s.reason for s in result.steps]
+    owner = owners(result, len(points))
+    dominant = []
+    for part in parts:
+        mine = owner[label == part]
+        box = np.bincount(mine[mine >= 0]).argmax()
+        assert (mine == box).mean() >= 0.6, (part, (mine == box).mean())
+        dominant.append(box)
+    assert len(set(dominant)) == len(parts), "two parts ended up in the same box"
+    # The far cluster is dropped as noise, and only noise is dropped.
+    assert np.isin(np.flatnonzero(label == -1), result.dropped).all()
+    assert len(result.dropped) <= outliers + 0.01 * len(points)
+
+
+def test_single_box_is_not_split_and_records_why():
+    points = shapes.cloud("box", noise=0.002)
+    result = decompose(points)
+    assert len(result.boxes) == 1 and result.accepted == 0
+    (step,) = result.steps
+    assert step.code == "gain_too_small" and not step.accepted
+    assert step.gain >= 0.93
+    assert f"Θ = {step.gain:.3f}" in step.reason and "kept whole" in step.reason
+
+
+def test_outlier_cluster_split_records_the_noise():
+    points, label = shapes.cloud("L", noise=0.002, outliers=20, labels=True)
+    result = decompose(points)
+    noisy = [s for s in result.steps if s.dropped]
+    assert [s.dropped for s in noisy] == [20]
+    assert "20 points in a part below min_points" in noisy[0].reason
+    assert noisy[0].accepted and noisy[0].gain < 0.93
+
+
+@pytest.mark.parametrize("name", ["L", "table", "mug", "duck"])
+def test_higher_thresholds_never_give_fewer_boxes(name):
+    points = shapes.cloud(name, noise=0.002, seed=5)
+    counts = [len(decompose(points, gain).boxes) for gain in (0.8, 0.85, 0.9, 0.93, 0.95, 0.98)]
+    assert counts == sorted(counts), counts
+    if name in ("mug", "duck"):  # curved shapes: a higher threshold does cut more
+        assert counts[-1] > counts[0], counts
+
+
+def test_gain_is_over_the_whole_decomposition_by_default():
+    points = shapes.cloud("table", seed=2)
+    result = decompose(points)
+    volume = {0: result.steps[0].volume}
+    # Rebuild each accepted step's Θ from the volumes the steps and boxes record.
+    node_volume = {s.node: s.volume for s in result.steps}
+    total = result.steps[0].volume
+    for step in result.steps:
+        if not step.accepted:
+            continue
+        after = sum(node_volume[c] for c in step.children)
+        assert step.gain == pytest.approx((total - step.volume + after) / total, rel=1e-9)
+        total += after - step.volume
+    assert volume[0] > result.volume
+
+
+def test_local_scope_is_the_box_gain():
+    points = shapes.cloud("table", seed=2)
+    result = decompose(points, scope="box")
+    node_volume = {s.node: s.volume for s in result.steps}
+    for step in result.steps:
+        if step.accepted and step.code == "split" and not step.dropped:
+            after = sum(node_volume[c] for c in step.children)
+            assert step.gain == pytest.approx(after / step.volume, rel=1e-9)
+
+
+def test_local_scope_shreds_single_view_surfaces_the_global_scope_does_not():
+    points = view_cloud("duck", 20_000, seed=1)
+    whole = decompose(points)
+    local = decompose(points, scope="box")
+    assert 2 <= len(whole.boxes) <= 3
+    assert len(local.boxes) > len(whole.boxes)
+
+
+def test_lookahead_is_what_splits_a_table():
+    points = shapes.cloud("table", seed=1)
+    assert len(decompose(points, lookahead=False).boxes) == 1
+    result = decompose(points)
+    assert result.steps[0].code == "split_lookahead"
+    assert result.steps[0].gain >= 0.93 > 0.7 > result.steps[0].lookahead_gain
+
+
+def test_deterministic():
+    points = shapes.cloud("T", noise=0.002, outliers=20)
+    a, b = decompose(points), decompose(points)
+    assert [s.reason for s in a.steps] == [s.reason for s in b.steps]
+    for p, q in zip(a.boxes, b.boxes, strict=True):
+        assert np.array_equal(p.indices, q.indices)
+        assert np.allclose(p.box.center, q.box.center)
+
+
+def test_caps_are_honoured():
+    points = shapes.cloud("table")
+    result = decompose(points, max_boxes=3)
+    assert len(result.boxes) <= 3
+    assert any(s.code == "max_boxes" for s in result.steps)
+    result = decompose(points, max_tries=0)
+    assert len(result.boxes) == 1 and result.steps[0].code == "max_tries"
+
+
+def test_default_min_points():
+    assert default_min_points(1000) == 30
+    assert default_min_points(86_000) == 860
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"gain": 0.0}, "gain"),
+        ({"gain": 1.5}, "gain"),
+        ({"min_points": 0}, "min_points"),
+        ({"max_boxes": 0}, "max_boxes"),
+        ({"lookahead_gain": 2.0}, "lookahead_gain"),
+        ({"scope": "global"}, "scope"),
+        ({"grid_cells": 2}, "grid_cells"),
+    ],
+)
+def test_bad_parameters(kwargs, field):
+    with pytest.raises(InputError) as error:
+        decompose(shapes.cloud("box", n=200), **kwargs)
+    assert error.value.field == field
+
+
+def test_bad_points():
+    with pytest.raises(InputError, match="at least 4"):
+        decompose(np.zeros((3, 3)))
+
+
+MESHES = ["duck", "objects/mug.obj", "teddy", "bunny"]
+
+
+@pytest.mark.parametrize("name", ["duck", "mug", "teddy", "bunny"])
+@pytest.mark.parametrize("view", ["surface", "single_view"])
+def test_realistic_meshes(name, view):
+    if view == "surface":
+        points = surface_points(load_mesh(name), 30_000, seed=2)
+    else:
+        points = view_cloud(name, 30_000, noise=0.001, seed=2)
+    result = decompose(points)
+    assert_consistent(result, points)
+    assert 1 <= len(result.boxes) <= 6, [s.reason for s in result.steps]
+    assert result.volume < result.steps[0].volume or len(result.boxes) == 1
+    assert len(result.dropped) <= 0.05 * len(points)
+
+
+def test_single_view_duck_is_a_body_and_a_head():
+    points = view_cloud("duck", 86_000)
+    result = decompose(points, 0.93)
+    assert len(result.boxes) == 2
+    body, head = result.boxes
+    # The head box sits above the body box's centre and is the smaller one.
+    assert head.box.volume < body.box.volume
+    assert head.box.center[2] > body.box.center[2]

@@ -1,0 +1,163 @@
+"""Quality of the approximate minimum-volume bounding box."""
+
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from scipy.spatial import ConvexHull
+from scipy.spatial.transform import Rotation
+
+from boxgrasp import MIN_EXTENT, InputError, mvbb, pca_box
+from boxgrasp.teacher.clouds import load_mesh, surface_points
+
+import shapes
+
+
+def assert_encloses(box, points):
+    local = np.abs(box.to_local(points))
+    assert (local <= box.half_extents * (1 + 1e-9) + 1e-12).all()
+
+
+def reference_volume(points: np.ndarray, rotations: int = 4000, seed: int = 0) -> float:
+    """A slow brute-force MVBB volume: every hull facet as a box face (with the exact 2D
+    minimum-area rectangle around it), and a dense set of random orientations."""
+    hull = points[ConvexHull(points).vertices]
+    best = np.inf
+    for normal in ConvexHull(points).equations[:, :3]:
+        helper = np.eye(3)[np.argmin(np.abs(normal))]
+        e1 = np.cross(normal, helper)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(normal, e1)
+        flat = hull @ np.stack([e1, e2], axis=1)
+        outline = flat[ConvexHull(flat).vertices]
+        sides = np.roll(outline, -1, axis=0) - outline
+        u = sides / np.linalg.norm(sides, axis=1, keepdims=True)
+        v = np.stack([-u[:, 1], u[:, 0]], axis=1)
+        area = np.ptp(outline @ u.T, axis=0) * np.ptp(outline @ v.T, axis=0)
+        best = min(best, area.min() * np.ptp(hull @ normal))
+    frames = Rotation.random(rotations, random_state=seed).as_matrix()
+    local = np.einsum("kij,ni->knj", frames, hull)
+    best = min(best, np.prod(np.ptp(local, axis=1), axis=1).min())
+    return float(best)
+
+
+def interior_box(rng, count=4000):
+    extents = rng.uniform(0.02, 0.3, 3)
+    rotation = Rotation.random(random_state=rng).as_matrix()
+    points = rng.uniform(-0.5, 0.5, (count, 3)) * extents
+    return points @ rotation.T + rng.normal(size=3), extents
+
+
+def surface_box(rng, count=4000):
+    extents = rng.uniform(0.02, 0.3, 3)
+    rotation = Rotation.random(random_state=rng).as_matrix()
+    local = rng.uniform(-0.5, 0.5, (count, 3))
+    axis = rng.integers(0, 3, count)
+    local[np.arange(count), axis] = rng.choice([-0.5, 0.5], count)
+    return (local * extents) @ rotation.T + rng.normal(size=3), extents
+
+
+@pytest.mark.parametrize("kind", [interior_box, surface_box])
+def test_random_boxes_within_one_percent(kind):
+    rng = np.random.default_rng(7)
+    ratios = []
+    for _ in range(200):
+        points, extents = kind(rng)
+        box = mvbb(points)
+        assert_encloses(box, points)
+        assert box.volume <= pca_box(points).volume * (1 + 1e-12)
+        ratios.append(box.volume / np.prod(extents))
+    ratios = np.array(ratios)
+    # Interior samples may sit slightly inside the true box; never more than 1% off it.
+    assert np.abs(ratios - 1).max() <= 0.01, ratios.max()
+
+
+def ellipsoid(rng, surface):
+    u = rng.normal(size=(300, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    if not surface:
+        u *= rng.random((300, 1)) ** (1 / 3)
+    return u * rng.uniform(0.02, 0.1, 3) @ Rotation.random(random_state=rng).as_matrix().T
+
+
+def composite(name, rng):
+    points = shapes.cloud(name, n=400, seed=int(rng.integers(1000)), noise=0.001,
+                          rotation=shapes.random_rotation(rng))
+    return points[rng.choice(len(points), 300, replace=False)]
+
+
+def mesh_cloud(name, rng):
+    points = surface_points(load_mesh(name), 300, seed=int(rng.integers(1000)))
+    points = points + rng.normal(scale=0.002, size=points.shape)
+    return points @ Rotation.random(random_state=rng).as_matrix().T
+
+
+CASES = (
+    [("ellipsoid surface", lambda rng: ellipsoid(rng, True))] * 4
+    + [("ellipsoid solid", lambda rng: ellipsoid(rng, False))] * 4
+    + [(name, lambda rng, n=name: composite(n, rng)) for name in ("L", "T", "table", "mug")]
+    + [(name, lambda rng, n=name: mesh_cloud(n, rng)) for name in ("duck", "mug", "teddy",
+                                                                    "bunny")]
+)
+
+
+@pytest.mark.parametrize(("name", "make"), CASES, ids=[c[0] for c in CASES])
+def test_non_box_shapes_within_three_percent_of_brute_force(name, make):
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    points = make(rng)
+    box = mvbb(points)
+    assert_encloses(box, points)
+    reference = reference_volume(points)
+    assert box.volume <= 1.03 * reference, (box.volume / reference)
+
+
+def test_degenerate_inputs_get_minimum_thickness():
+    rng = np.random.default_rng(0)
+    planar = np.c_[rng.uniform(-0.1, 0.1, (500, 2)), np.zeros(500)]
+    planar = planar @ Rotation.random(random_state=1).as_matrix().T
+    box = mvbb(planar)
+    assert np.isclose(box.extents.min(), MIN_EXTENT)
+    assert_encloses(box, planar)
+    line = np.outer(rng.uniform(-0.2, 0.2, 100), [1.0, 2.0, 3.0])
+    box = mvbb(line)
+    assert np.isclose(np.sort(box.extents)[:2], MIN_EXTENT).all()
+    assert box.extents.max() == pytest.approx(np.ptp(line @ [1, 2, 3] / np.sqrt(14)), rel=1e-6)
+    single = mvbb([[0.1, 0.2, 0.3]])
+    assert np.allclose(single.extents, MIN_EXTENT)
+    assert np.allclose(single.center, [0.1, 0.2, 0.3])
+    repeated = mvbb(np.tile([[1.0, 2.0, 3.0]], (50, 1)))
+    assert np.allclose(repeated.extents, MIN_EXTENT)
+
+
+@pytest.mark.parametrize("bad", [np.zeros((0, 3)), np.zeros((5, 2)), [[0, 0, np.nan]], "x"])
+def test_bad_input(bad):
+    with pytest.raises(InputError):
+        mvbb(bad)
+
+
+coordinates = st.floats(-1.0, 1.0, allow_nan=False, width=64)
+
+
+@settings(max_examples=60, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(1, 400), st.just(3)), elements=coordinates))
+def test_property_encloses_every_point(points):
+    box = mvbb(points)
+    assert np.isfinite(box.extents).all() and (box.extents >= MIN_EXTENT).all()
+    assert_encloses(box, points)
+    assert box.volume <= pca_box(points).volume * (1 + 1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    arrays(np.float64, (200, 3), elements=coordinates),
+    st.integers(0, 2**32 - 1),
+)
+def test_property_rotation_invariance(points, seed):
+    rotation = Rotation.random(random_state=seed).as_matrix()
+    turned = points @ rotation.T + [0.3, -0.2, 0.1]
+    a, b = mvbb(points), mvbb(turned)
+    assert_encloses(b, turned)
+    assert b.volume == pytest.approx(a.volume, rel=0.03, abs=1e-9)

@@ -1,0 +1,68 @@
+import numpy as np
+import pytest
+
+from boxgrasp import InputError, preprocess
+from boxgrasp.points import as_points, statistical_outliers, voxel_downsample
+
+
+@pytest.mark.parametrize(
+    ("points", "code"),
+    [
+        (np.zeros((0, 3)), "too_few_points"),
+        (np.zeros((3, 3)), "too_few_points"),
+        (np.zeros((10, 2)), "bad_shape"),
+        (np.zeros(12), "bad_shape"),
+        ([[1, 2, 3], [4, 5]], "bad_type"),
+        ("not points", "bad_type"),
+        (np.full((10, 3), np.nan), "too_few_points"),
+    ],
+)
+def test_bad_input_raises_one_exception_type(points, code):
+    with pytest.raises(InputError) as error:
+        preprocess(points)
+    assert error.value.code == code
+    assert error.value.field == "points"
+    assert "points" in str(error.value)
+
+
+def test_as_points_rejects_non_finite_with_count():
+    points = np.zeros((10, 3))
+    points[[2, 5], 1] = np.inf
+    with pytest.raises(InputError, match="2 points with NaN or infinite"):
+        as_points(points)
+
+
+def test_preprocess_drops_and_counts_non_finite(rng):
+    points = rng.normal(size=(100, 3))
+    points[[1, 7, 9]] = np.nan
+    points[20, 2] = -np.inf
+    clean, report = preprocess(points)
+    assert clean.shape == (96, 3)
+    assert np.isfinite(clean).all()
+    assert (report.input, report.nonfinite, report.output) == (100, 4, 96)
+
+
+def test_voxel_downsample_merges_points_per_voxel():
+    points = np.array([[0.001, 0.001, 0.001], [0.002, 0.002, 0.002], [0.5, 0.5, 0.5]])
+    merged = voxel_downsample(points, 0.01)
+    assert len(merged) == 2
+    assert np.allclose(np.sort(merged[:, 0]), [0.0015, 0.5])
+    with pytest.raises(InputError, match="voxel_size"):
+        voxel_downsample(points, 0.0)
+
+
+def test_statistical_outliers_finds_far_points(rng):
+    cloud = rng.normal(scale=0.01, size=(2000, 3))
+    far = rng.normal(scale=0.01, size=(5, 3)) + 1.0
+    mask = statistical_outliers(np.concatenate([cloud, far[:1]]))
+    assert mask[-1]
+    assert mask[:-1].mean() < 0.1
+    clean, report = preprocess(np.concatenate([cloud, far[:1]]), remove_outliers=True)
+    assert report.outliers == int(mask.sum())
+    assert len(clean) == 2001 - report.outliers
+
+
+def test_cleaning_that_leaves_too_little_is_an_error():
+    points = np.array([[0, 0, 0], [0, 0, 0.001], [0, 0.001, 0], [0.001, 0, 0], [9, 9, 9.0]])
+    with pytest.raises(InputError, match="left after cleaning"):
+        preprocess(points, voxel_size=1.0)
