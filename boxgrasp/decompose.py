@@ -313,7 +313,11 @@ class _Splitter:
                         f"volume gain Θ = {trial.theta:.3f} < {self.gain:.3f}")
             return
         theta2 = None
-        if self.lookahead_gain is not None:
+        # Any cut's parts cover every occupied voxel, so the two-cut estimate is at least the
+        # box's fill ratio: when even that cannot pass, the lookahead is skipped.
+        if self.lookahead_gain is not None and (
+            self.scoped(box.volume, box.volume * grid.fill) < self.lookahead_gain
+        ):
             # Lookahead: the cut whose halves split best in turn (the two-cut estimate).
             for proposal in proposals:
                 proposal.estimate = grid.two_cut_estimate(proposal)
@@ -438,6 +442,7 @@ class _VoxelGrid:
         self.counts = np.bincount(flat, minlength=int(np.prod(dims))).reshape(tuple(dims))
         self.occupied = self.counts > 0
         self.cuts = _Cuts(self.occupied)
+        self.fill = int(self.occupied.sum()) / self.cuts.whole
 
     def proposals(self) -> list[_Proposal]:
         return _propose(self.counts, self.cuts)
