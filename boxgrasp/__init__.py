@@ -7,8 +7,12 @@ computation on numpy arrays: points in, boxes and (later) a plan out.
 from boxgrasp.box import MIN_EXTENT, Box, Face
 from boxgrasp.errors import InputError
 from boxgrasp.mvbb import mvbb, pca_box
+from boxgrasp.plan import plan
 from boxgrasp.points import preprocess
+from boxgrasp.schema import Plan, PlanRequest
+from boxgrasp.version import __version__
 
-__version__ = "0.1.0"
-
-__all__ = ["MIN_EXTENT", "Box", "Face", "InputError", "mvbb", "pca_box", "preprocess"]
+__all__ = [
+    "MIN_EXTENT", "Box", "Face", "InputError", "Plan", "PlanRequest", "__version__", "mvbb",
+    "pca_box", "plan", "preprocess",
+]

@@ -17,7 +17,7 @@ import numpy as np
 
 #: The named meshes: file in pybullet_data, scale to metres, rotation (x-axis degrees) to z-up.
 CATALOGUE = {
-    # A 14 cm toy duck: the mesh's up axis is +y.
+    # A 14 cm toy duck, like the paper's: the mesh's up axis is +y.
     "duck": ("duck.obj", 0.085, 90.0),
     "mug": ("objects/mug.obj", 1.0, 0.0),
     "teddy": ("teddy2_VHACD_CHs.obj", 0.25, 90.0),

@@ -1,0 +1,123 @@
+"""Grasp hypotheses from box faces (Huebner & Kragic, IROS 2008, Section III).
+
+Every face of every box gives four hypotheses: approach along the inward face normal, closing
+direction along one of the face's edges (0°, 90°, 180°, 270°). The fingers then touch the two
+faces perpendicular to the closing direction, and the hand must open as wide as the box is along
+it. All hypotheses of a set of boxes are built at once, as parallel arrays.
+
+Hand frame (``../shared/DESIGN.md``): z = approach (palm towards the object), y = closing,
+x = y × z; the position is the tool centre point (TCP) between the fingertips.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from boxgrasp.box import FACE_NAMES, Box
+
+ORIENTATIONS_DEG = (0, 90, 180, 270)
+#: The backup (power) pre-shape approaches until the palm touches the face, then retreats this
+#: far before closing (m).
+BACKUP_RETREAT = 0.01
+
+
+@dataclass(frozen=True, eq=False)
+class Hypotheses:
+    """``H = 24 · boxes`` hypotheses; hypothesis ``h`` is box ``h // 24``, face ``(h // 4) % 6``
+    (in :data:`~boxgrasp.box.FACE_NAMES` order), orientation ``h % 4``.
+
+    Arrays: ``box, face, orientation, closing_axis (H,)`` int; ``contact (H, 2)`` int, the faces
+    the fingers touch; ``approach, closing, target, position, standoff (H, 3)`` (target: the face
+    centre; position: the TCP at the grasp; standoff: the TCP of the pre-grasp pose);
+    ``rotation (H, 3, 3)`` the hand frame; ``width`` (opening needed) and ``depth`` (box extent
+    along the approach) ``(H,)``.
+    """
+
+    box: np.ndarray
+    face: np.ndarray
+    orientation: np.ndarray
+    closing_axis: np.ndarray
+    contact: np.ndarray
+    approach: np.ndarray
+    closing: np.ndarray
+    target: np.ndarray
+    position: np.ndarray
+    standoff: np.ndarray
+    rotation: np.ndarray
+    width: np.ndarray
+    depth: np.ndarray
+    preshape: str
+
+    def __len__(self) -> int:
+        return len(self.box)
+
+    @property
+    def orientation_deg(self) -> np.ndarray:
+        return self.orientation * 90
+
+    def face_name(self, h: int) -> str:
+        return FACE_NAMES[int(self.face[h])]
+
+    def quaternions(self) -> np.ndarray:
+        """Hand orientations ``(H, 4)`` as ``[x, y, z, w]``."""
+        return Rotation.from_matrix(self.rotation).as_quat()
+
+
+def generate(
+    boxes: Sequence[Box],
+    *,
+    finger_length: float,
+    preshape: str = "backup",
+    standoff: float = 0.1,
+) -> Hypotheses:
+    """All ``24 · len(boxes)`` hypotheses of ``boxes``, for a hand with fingers of
+    ``finger_length`` (m) and the pre-shape ``backup`` or ``pincher``.
+
+    TCP depth below the face: ``pincher`` reaches the face's central depth (half the box's depth
+    along the approach, at most the finger length); ``backup`` goes in until the palm would touch
+    the face and retreats :data:`BACKUP_RETREAT` (at most the box's depth).
+    """
+    if preshape not in ("backup", "pincher"):
+        raise ValueError(f"preshape must be backup or pincher, got {preshape!r}")
+    count = len(boxes)
+    centers = np.array([b.center for b in boxes]).reshape(count, 3)
+    rotations = np.array([b.rotation for b in boxes]).reshape(count, 3, 3)
+    extents = np.array([b.extents for b in boxes]).reshape(count, 3)
+
+    box, face, orientation = (a.ravel() for a in np.meshgrid(
+        np.arange(count), np.arange(6), np.arange(4), indexing="ij"))
+    axis = face // 2
+    sign = np.where(face % 2 == 0, 1.0, -1.0)
+    first, second = (axis + 1) % 3, (axis + 2) % 3
+    # On a negative face the edges swap so that edges[0] x edges[1] = outward normal.
+    first, second = np.where(sign > 0, first, second), np.where(sign > 0, second, first)
+    closing_axis = np.where(orientation % 2 == 0, first, second)
+    closing_sign = np.where(orientation < 2, 1.0, -1.0)
+
+    frame = rotations[box]  # (H, 3, 3), columns = box axes
+    rows = np.arange(len(box))
+    normal = frame[rows, :, axis] * sign[:, None]
+    approach = -normal
+    closing = frame[rows, :, closing_axis] * closing_sign[:, None]
+    half = extents[box] / 2
+    depth = extents[box, axis]
+    width = extents[box, closing_axis]
+    target = centers[box] + normal * half[rows, axis][:, None]
+    if preshape == "pincher":
+        reach = np.minimum(depth / 2, finger_length)
+    else:
+        reach = np.clip(finger_length - BACKUP_RETREAT, 0.0, depth)
+    position = target + approach * reach[:, None]
+    x = np.cross(closing, approach)
+    hand = np.stack([x, closing, approach], axis=2)
+    contact = np.stack([2 * closing_axis, 2 * closing_axis + 1], axis=1)
+    return Hypotheses(
+        box=box, face=face, orientation=orientation, closing_axis=closing_axis, contact=contact,
+        approach=approach, closing=closing, target=target, position=position,
+        standoff=position - approach * standoff, rotation=hand, width=width, depth=depth,
+        preshape=preshape,
+    )

@@ -1,0 +1,270 @@
+"""``plan()``: points in, ranked pre-grasps out, with the reason behind every rejection.
+
+clean → decompose → hypotheses → filters → projection grids → rank → answer (the steps of
+``../shared/DESIGN.md``). Until the learned model exists (issue "Learned grasp quality") the
+ranking uses a documented geometric score (:func:`geometric_scores`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+
+import numpy as np
+from pydantic import ValidationError
+
+from boxgrasp.box import FACE_NAMES, Box
+from boxgrasp.decompose import Decomposition, decompose
+from boxgrasp.errors import InputError
+from boxgrasp.filters import ORDER, Context, Verdict, order_boxes, run_all
+from boxgrasp.hypotheses import Hypotheses, generate
+from boxgrasp.points import preprocess
+from boxgrasp.projection import EMPTY, face_grids
+from boxgrasp.schema import (
+    BoxOut,
+    Plan,
+    PlanRequest,
+    Pregrasp,
+    Rejection,
+    Scores,
+    Stage,
+    StepOut,
+)
+from boxgrasp.version import __version__
+
+MODEL_VERSION = "geometric-1"
+
+
+def parse_request(request: PlanRequest | Mapping | None = None, **options) -> PlanRequest:
+    """A :class:`PlanRequest` from a model, a mapping and/or keyword options; pydantic's
+    validation errors become one :class:`InputError` naming the first bad field."""
+    if isinstance(request, PlanRequest) and not options:
+        return request
+    data = dict(request.model_dump(exclude_unset=True) if isinstance(request, PlanRequest)
+                else (request or {}))
+    data.update(options)
+    try:
+        return PlanRequest.model_validate(data)
+    except ValidationError as error:
+        first = error.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "request"
+        raise InputError(f"{where}: {first['msg']}", field=where, code="invalid") from None
+
+
+def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -> Plan:
+    """Plan pre-grasps for the object ``points (N, 3)`` (or the request's own points).
+
+    ``request`` is a :class:`~boxgrasp.schema.PlanRequest`, a dict of its fields, or keyword
+    options (``plan(points, task="show", up=[0, 0, 1])``). Raises
+    :class:`~boxgrasp.errors.InputError` for bad input.
+    """
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[name] = (now - clock) * 1e3
+        clock = now
+
+    request = parse_request(request, **options)
+    try:
+        cloud = points if points is not None else request.cloud()
+    except ValueError as error:
+        raise InputError(str(error), field="points_b64", code="bad_encoding") from None
+    if cloud is None:
+        raise InputError("the request carries no points (points or points_b64)", field="points",
+                         code="missing")
+    clean, report = preprocess(cloud)
+    lap("clean")
+    decomposition = decompose(clean, request.gain)
+    lap("decompose")
+    boxes = [part.box for part in decomposition.boxes]
+    preshape = request.chosen_preshape()
+    hypotheses = generate(boxes, finger_length=request.hand.finger_length, preshape=preshape,
+                          standoff=request.standoff)
+    lap("hypotheses")
+
+    viewpoint = np.asarray(request.viewpoint, float)
+    up = None if request.up is None else np.asarray(request.up, float) / np.linalg.norm(request.up)
+    support_height = request.filters.support.height
+    if up is not None and support_height is None:
+        support_height = float((clean @ up).min())
+    obstacles = [Box(b.center, np.asarray(b.rotation, float), b.extents)
+                 for b in request.scene_boxes]
+    context = Context(boxes, request.hand, request.filters, viewpoint, up, support_height,
+                      obstacles)
+    criterion = request.criterion()
+    order = order_boxes(criterion, boxes, clean.mean(axis=0), viewpoint, up)
+    verdicts, filter_ms = run_all(hypotheses, context)
+    lap("filters")
+
+    selection = _select(hypotheses, verdicts, order, criterion, request.task)
+    survivors = np.flatnonzero(selection.kept)
+    grids = {int(b): face_grids(boxes[b], clean[decomposition.boxes[b].indices],
+                                request.projection_cells)
+             for b in np.unique(hypotheses.box[survivors])}
+    lap("projection")
+    scores = geometric_scores(hypotheses, survivors, grids, context)
+    ranked = survivors[np.argsort(-scores["geometric"], kind="stable")][: request.max_results]
+    lap("rank")
+
+    stages = [Stage(name=name, kept=kept, removed=removed, ms=filter_ms.get(name, 0.0))
+              for name, kept, removed in selection.stages]
+    explanation = None
+    if not len(survivors):
+        explanation = _explain(hypotheses, verdicts, selection, context, criterion)
+    by_index = {int(h): i for i, h in enumerate(survivors)}
+    quaternions = hypotheses.quaternions()
+    pregrasps = [
+        _pregrasp(rank, int(h), hypotheses, quaternions,
+                  {k: float(v[by_index[int(h)]]) for k, v in scores.items()})
+        for rank, h in enumerate(ranked)
+    ]
+    timings["total"] = sum(timings.values())
+    return Plan(
+        pregrasps=pregrasps,
+        rejected=selection.rejected,
+        stages=stages,
+        explanation=explanation,
+        boxes=_boxes_out(decomposition),
+        decomposition=_steps_out(decomposition),
+        points={"input": report.input, "nonfinite": report.nonfinite, "used": len(clean),
+                "dropped_as_noise": len(decomposition.dropped)},
+        timings=timings,
+        versions={"boxgrasp": __version__, "model": MODEL_VERSION},
+    )
+
+
+class _Selection:
+    def __init__(self, kept, chosen, stages, rejected, remaining_before):
+        self.kept = kept
+        self.chosen = chosen
+        self.stages = stages
+        self.rejected = rejected
+        self.remaining_before = remaining_before  # filter -> indices it saw
+
+
+def _select(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], criterion, task):
+    """The task filter with fallback: the first box in the criterion's order whose hypotheses
+    survive the other filters is the task's box; counts and blame follow :data:`ORDER`."""
+    removed_any = np.zeros(len(h), dtype=bool)
+    for verdict in verdicts.values():
+        removed_any |= verdict.removed
+    chosen = next((b for b in order if (~removed_any & (h.box == b)).any()), order[0])
+    current = h.box == chosen
+    stages = [("task", int(current.sum()), int((~current).sum()))]
+    remaining_before = {}
+    blame = np.full(len(h), "", dtype=object)
+    blame[~current] = "task"
+    for name in ORDER[1:]:
+        remaining_before[name] = np.flatnonzero(current)
+        hit = current & verdicts[name].removed
+        blame[hit] = name
+        current = current & ~hit
+        stages.append((name, int(current.sum()), int(hit.sum())))
+    what = f"box {chosen}" if isinstance(criterion, int) else f"the {criterion} box"
+    fallback = "" if chosen == order[0] else (
+        f" (boxes {', '.join(map(str, order[:order.index(chosen)]))} come first but keep no "
+        "hypothesis)")
+    rejected = []
+    for i in np.flatnonzero(blame != ""):
+        name = blame[i]
+        also = [n for n in ORDER[1:] if verdicts[n].removed[i] and n != name]
+        if name == "task":
+            code = "not_task_box"
+            reason = (f"box {h.box[i]} is not the task's box: {task} uses {what}, "
+                      f"box {chosen}{fallback}")
+        else:
+            code, reason = verdicts[name].codes[i], verdicts[name].reasons[i]
+        rejected.append(Rejection(hypothesis=int(i), box=int(h.box[i]), face=h.face_name(i),
+                                  orientation_deg=int(h.orientation_deg[i]), filter=name,
+                                  code=code, reason=reason, also=also))
+    return _Selection(current, chosen, stages, rejected, remaining_before)
+
+
+def _explain(h: Hypotheses, verdicts, selection: _Selection, ctx: Context, criterion) -> str:
+    """Which filter removed the last candidates, and the smallest change that would keep one."""
+    last = next(name for name, kept, removed in reversed(selection.stages) if removed and
+                (name == "task" or kept == 0))
+    if last == "task":
+        return "the decomposition has no box to grasp"
+    seen = selection.remaining_before[last]
+    box = selection.chosen
+    head = (f"no pre-grasp left: the {last} filter removed the last {len(seen)} hypotheses of "
+            f"box {box}, and no other box keeps any")
+    s = ctx.settings
+    if last == "size":
+        need = h.width[seen] + 2 * s.size.clearance
+        hint = (f"the smallest required opening is {need.min():.3f} m (with "
+                f"{s.size.clearance:.3f} m clearance each side); the hand opens "
+                f"{ctx.hand.max_opening:.3f} m")
+    elif last in ("occlusion", "blocking"):
+        hint = (f"every remaining face or finger contact is covered by more than "
+                f"{s.occlusion.max_covered:.0%}; raise filters.occlusion.max_covered or disable "
+                f"filters.{last}")
+    elif last == "visibility":
+        normal = -h.approach[seen]
+        ray = ctx.viewpoint - h.target[seen]
+        cos = np.einsum("ij,ij->i", normal, ray) / np.linalg.norm(ray, axis=1)
+        hint = (f"the face most turned to the camera is at "
+                f"{np.degrees(np.arccos(np.clip(cos.max(), -1, 1))):.0f}°; it must be below "
+                f"{np.degrees(np.arccos(s.visibility.min_cos)):.0f}°")
+    elif last == "support":
+        hint = ("every remaining approach comes from below the support plane or puts a "
+                "fingertip under it; check `up` and filters.support.height")
+    elif last == "approach_cone":
+        axis = verdicts["approach_cone"].detail
+        hint = (f"the closest approach is {axis.get('closest_deg', 0):.0f}° from the cone axis; "
+                f"the cone allows {axis.get('max_deg', 0):.0f}°")
+    else:
+        hint = ("the hand collides with another box at every remaining pose; a smaller hand or "
+                "filters.collision.clearance would change that")
+    return f"{head}; {hint}"
+
+
+def geometric_scores(h: Hypotheses, which: np.ndarray, grids: dict[int, np.ndarray],
+                     ctx: Context) -> dict[str, np.ndarray]:
+    """The ranking until the learned model lands, each term in [0, 1]:
+
+    * ``view``: cosine between the face normal and the direction to the camera (seen faces are
+      measured, unseen ones inferred);
+    * ``fit``: opening left over, ``1 - (width + 2·clearance) / max_opening``;
+    * ``fill``: share of the face's projection-grid cells that hold points (data behind it);
+    * ``geometric = fill · (0.5 + 0.5·view) · (0.5 + 0.5·fit)``.
+    """
+    if not len(which):
+        return {k: np.zeros(0) for k in ("geometric", "view", "fit", "fill")}
+    normal = -h.approach[which]
+    ray = ctx.viewpoint - h.target[which]
+    view = np.clip(np.einsum("ij,ij->i", normal, ray) / np.linalg.norm(ray, axis=1), 0, 1)
+    need = h.width[which] + 2 * ctx.settings.size.clearance
+    fit = np.clip(1 - need / ctx.hand.max_opening, 0, 1)
+    fill = np.array([(grids[int(h.box[i])][int(h.face[i])] < EMPTY).mean() for i in which])
+    return {"geometric": fill * (0.5 + 0.5 * view) * (0.5 + 0.5 * fit), "view": view,
+            "fit": fit, "fill": fill}
+
+
+def _pregrasp(rank: int, i: int, h: Hypotheses, quaternions, scores) -> Pregrasp:
+    return Pregrasp(
+        rank=rank, hypothesis=i, box=int(h.box[i]), face=h.face_name(i),
+        orientation_deg=int(h.orientation_deg[i]), preshape=h.preshape,
+        position=h.position[i].tolist(), quaternion=quaternions[i].tolist(),
+        approach=h.approach[i].tolist(), closing=h.closing[i].tolist(),
+        width=float(h.width[i]), target=h.target[i].tolist(), standoff=h.standoff[i].tolist(),
+        contact_faces=[FACE_NAMES[int(f)] for f in h.contact[i]], scores=Scores(**scores),
+    )
+
+
+def _boxes_out(decomposition: Decomposition) -> list[BoxOut]:
+    return [BoxOut(id=i, center=p.box.center.tolist(), rotation=p.box.rotation.tolist(),
+                   extents=p.box.extents.tolist(), volume=p.box.volume, points=p.count)
+            for i, p in enumerate(decomposition.boxes)]
+
+
+def _steps_out(decomposition: Decomposition) -> list[StepOut]:
+    return [StepOut(step=s.index, node=s.node, points=s.points, code=s.code,
+                    accepted=s.accepted, gain=s.gain, lookahead_gain=s.lookahead_gain,
+                    children=list(s.children), dropped=s.dropped, reason=s.reason)
+            for s in decomposition.steps]
+

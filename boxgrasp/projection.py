@@ -1,0 +1,69 @@
+"""Projection grids of box faces (Huebner & Kragic, IROS 2008, Section III-D).
+
+A face is described by a fixed ``cells x cells`` grid (default 15 × 15): each cell holds the
+minimum distance of the box's points that fall in it to the face plane, divided by the box's
+depth along the face normal, so 0 is a point on the face and 1 a point on the opposite face.
+**Empty cells hold 1.0** (:data:`EMPTY`): nothing was seen between the face and the far side.
+Row ``i`` runs along the face's ``edges[0]``, column ``j`` along ``edges[1]``, both from the
+negative to the positive end.
+
+The learned ranking sees a face through the hand: the grid in the hand frame (rows along the
+closing direction y, columns along x) plus the box dimensions as seen from the face (width along
+y, length along x, depth) — 228 features for 15 × 15. The four orientations of a face are
+rotations of one grid (``np.rot90(grid, -k)`` for orientation ``k · 90°``), never recomputed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from boxgrasp.box import Box
+from boxgrasp.hypotheses import Hypotheses
+
+CELLS = 15
+EMPTY = 1.0
+#: Boxes with more points than this are gridded from an even stride of them.
+MAX_GRID_POINTS = 20_000
+
+
+def face_grids(box: Box, points: np.ndarray, cells: int = CELLS) -> np.ndarray:
+    """The six faces' grids ``(6, cells, cells)`` of ``box`` from its ``points (n, 3)``, faces in
+    :data:`~boxgrasp.box.FACE_NAMES` order. One ``minimum.at`` pass for all six faces."""
+    stride = max(1, len(points) // MAX_GRID_POINTS)
+    local = box.to_local(points[::stride])
+    half = box.half_extents
+    grids = np.full(6 * cells * cells, np.inf)
+    if len(local):
+        unit = np.clip((local + half) / box.extents, 0.0, 1.0 - 1e-12)  # (n, 3) in [0, 1)
+        index = (unit * cells).astype(np.intp)
+        keys, values = [], []
+        for f in range(6):
+            axis, sign = f // 2, 1 if f % 2 == 0 else -1
+            first, second = (axis + 1) % 3, (axis + 2) % 3
+            if sign < 0:
+                first, second = second, first
+            keys.append(f * cells * cells + index[:, first] * cells + index[:, second])
+            values.append((half[axis] - sign * local[:, axis]) / box.extents[axis])
+        np.minimum.at(grids, np.concatenate(keys), np.concatenate(values))
+    grids = np.where(np.isfinite(grids), np.clip(grids, 0.0, 1.0), EMPTY)
+    return grids.reshape(6, cells, cells)
+
+
+def oriented(grid: np.ndarray, orientation: int) -> np.ndarray:
+    """A face grid in the hand frame of orientation ``orientation · 90°``."""
+    return np.rot90(grid, -orientation)
+
+
+def features(
+    hypotheses: Hypotheses, which: np.ndarray, grids: dict[int, np.ndarray], boxes: list[Box]
+) -> np.ndarray:
+    """Feature rows ``(len(which), cells² + 3)`` for the hypotheses ``which``, from the per-box
+    grids ``{box: (6, cells, cells)}``: the oriented grid, then width, length and depth."""
+    rows = []
+    for h in which:
+        b, f, k = int(hypotheses.box[h]), int(hypotheses.face[h]), int(hypotheses.orientation[h])
+        face = boxes[b].faces[f]
+        length = face.lengths[1] if k % 2 == 0 else face.lengths[0]
+        dims = [hypotheses.width[h], length, face.depth]
+        rows.append(np.concatenate([oriented(grids[b][f], k).ravel(), dims]))
+    return np.array(rows).reshape(len(which), -1)

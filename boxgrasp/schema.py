@@ -1,0 +1,292 @@
+"""The wire contract: the plan request and the plan, as pydantic models.
+
+One module, imported by :func:`boxgrasp.plan.plan`, the service and the clients, so the contract
+is written once (field names as in ``../shared/DESIGN.md``; add fields freely, rename none).
+Vectors are ``[x, y, z]`` in metres in the frame of the input points; quaternions ``[x, y, z, w]``.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+from enum import StrEnum
+from typing import Annotated
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+Vector = Annotated[list[float], Field(min_length=3, max_length=3)]
+
+
+class Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", use_enum_values=True)
+
+
+class Task(StrEnum):
+    pick = "pick"
+    show = "show"
+    push = "push"
+    handover = "handover"
+    place = "place"
+
+
+class Criterion(StrEnum):
+    largest = "largest"
+    smallest = "smallest"
+    outermost = "outermost"
+    innermost = "innermost"
+    top = "top"
+    bottom = "bottom"
+    nearest = "nearest"
+
+
+class Preshape(StrEnum):
+    backup = "backup"  # power grasp: approach to contact, retreat a little, close all fingers
+    pincher = "pincher"  # precision grasp: fingertips close on the face centres
+
+
+class HandType(StrEnum):
+    parallel_jaw = "parallel_jaw"
+    three_finger = "three_finger"
+    five_finger = "five_finger"
+
+
+#: Task -> (box criterion, pre-shape): pick and show as the paper's T1 and T2.
+TASKS: dict[str, tuple[str, str]] = {
+    "pick": ("largest", "backup"),
+    "show": ("outermost", "pincher"),
+    "push": ("nearest", "backup"),
+    "handover": ("outermost", "pincher"),
+    "place": ("top", "backup"),
+}
+
+
+class Hand(Model):
+    """The gripper. Defaults: a parallel-jaw hand like the Franka Panda's."""
+
+    type: HandType = Field(HandType.parallel_jaw, description="kind of hand")
+    max_opening: float = Field(0.08, gt=0, le=0.5, description="widest finger opening, m")
+    min_opening: float = Field(0.0, ge=0, le=0.5, description="narrowest useful opening, m")
+    finger_length: float = Field(0.05, gt=0, le=0.3, description="palm to fingertip, m")
+    finger_width: float = Field(0.02, gt=0, le=0.1, description="finger size across, m")
+    palm_width: float = Field(0.2, gt=0, le=0.5, description="palm size across the fingers, m")
+    palm_depth: float = Field(0.06, gt=0, le=0.3, description="palm size along the approach, m")
+
+    @model_validator(mode="after")
+    def _openings(self) -> Hand:
+        if self.min_opening >= self.max_opening:
+            raise ValueError(
+                f"min_opening {self.min_opening} m must be below max_opening {self.max_opening} m"
+            )
+        return self
+
+
+class Switch(Model):
+    enabled: bool = True
+
+
+class SizeFilter(Switch):
+    clearance: float = Field(0.005, ge=0, le=0.1,
+                             description="opening kept free around the object, m")
+
+
+class VisibilityFilter(Switch):
+    min_cos: float = Field(0.0, ge=-1, le=1, description=(
+        "a face is visible when the cosine between its outward normal and the direction to the "
+        "viewpoint exceeds this"))
+    effector_viewpoint: Vector | None = Field(
+        None, description="second viewpoint (the end effector's); a face must face it too")
+
+
+class OcclusionFilter(Switch):
+    tolerance: float = Field(0.005, ge=0, le=0.1,
+                             description="how close a face must be to another box to count, m")
+    max_covered: float = Field(0.5, gt=0, le=1,
+                               description="a face covered by more than this fraction goes")
+
+
+class SupportFilter(Switch):
+    clearance: float = Field(0.005, ge=0, le=0.1, description="fingertips stay this high, m")
+    height: float | None = Field(None, description=(
+        "support plane height along `up` (default: the lowest object point)"))
+    max_upward_cos: float = Field(0.0, ge=-1, le=1, description=(
+        "an approach whose cosine with `up` exceeds this comes from below"))
+
+
+class ApproachCone(Switch):
+    enabled: bool = False
+    direction: Vector | None = Field(None, description="default: against `up` (top-down)")
+    max_angle_deg: float = Field(30.0, gt=0, le=180)
+
+
+class CollisionFilter(Switch):
+    clearance: float = Field(0.002, ge=0, le=0.05, description="margin around the hand, m")
+
+
+class Filters(Model):
+    """Per-filter switches and thresholds, applied in this order after the task filter."""
+
+    size: SizeFilter = SizeFilter()
+    visibility: VisibilityFilter = VisibilityFilter()
+    occlusion: OcclusionFilter = OcclusionFilter()
+    blocking: Switch = Switch()
+    support: SupportFilter = SupportFilter()
+    approach_cone: ApproachCone = ApproachCone()
+    collision: CollisionFilter = CollisionFilter()
+
+
+class SceneBox(Model):
+    """A box of another object in the scene (the collision filter avoids it)."""
+
+    center: Vector
+    rotation: Annotated[list[Vector], Field(min_length=3, max_length=3)]
+    extents: Vector
+
+
+class PlanRequest(Model):
+    """What a robot controller sends to ``POST /plan`` (JSON), or to :func:`boxgrasp.plan`."""
+
+    points: list[Vector] | None = Field(None, description="the object's points, [[x, y, z], ...]")
+    points_b64: str | None = Field(None, description="base64 of little-endian float32 xyz")
+    viewpoint: Vector = Field([0.0, 0.0, 0.0], description="camera position")
+    up: Vector | None = Field(None, description="against gravity; enables the support filter")
+    task: Task = Task.pick
+    box: Criterion | int | None = Field(None, description="box criterion or id (default: task's)")
+    hand: Hand = Hand()
+    preshape: Preshape | None = Field(None, description="default: the task's")
+    filters: Filters = Filters()
+    gain: float = Field(0.93, gt=0, le=1, description="decomposition volume-gain threshold")
+    max_results: int = Field(10, ge=1, le=1000)
+    standoff: float = Field(0.1, ge=0, le=1, description="pre-grasp distance before the target")
+    projection_cells: int = Field(15, ge=2, le=64, description="projection grid size per side")
+    scene_boxes: list[SceneBox] = Field([], description="other objects, for the collision filter")
+    deadline_ms: float | None = Field(None, gt=0, description="the service's time budget")
+
+    model_config = ConfigDict(
+        extra="forbid",
+        use_enum_values=True,
+        json_schema_extra={"examples": [{
+            "points": [[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.02],
+                       [0.05, 0.03, 0.02]],
+            "viewpoint": [0.5, 0.3, 0.5], "up": [0, 0, 1], "task": "pick",
+        }]},
+    )
+
+    @field_validator("up", "viewpoint")
+    @classmethod
+    def _finite(cls, value):
+        if value is not None and not np.isfinite(value).all():
+            raise ValueError("must be finite")
+        return value
+
+    @field_validator("up")
+    @classmethod
+    def _nonzero(cls, value):
+        if value is not None and np.linalg.norm(value) < 1e-9:
+            raise ValueError("must not be the zero vector")
+        return value
+
+    @model_validator(mode="after")
+    def _one_cloud(self) -> PlanRequest:
+        if self.points_b64 is not None and self.points is not None:
+            raise ValueError("give either points or points_b64, not both")
+        return self
+
+    def cloud(self) -> np.ndarray | None:
+        """The points as an ``(N, 3)`` float64 array (None when the request carries none)."""
+        if self.points is not None:
+            return np.asarray(self.points, dtype=np.float64).reshape(-1, 3)
+        if self.points_b64 is not None:
+            try:
+                raw = base64.b64decode(self.points_b64, validate=True)
+            except (binascii.Error, ValueError) as exc:
+                raise ValueError(f"points_b64 is not base64: {exc}") from None
+            if len(raw) % 12:
+                raise ValueError(
+                    f"points_b64 holds {len(raw)} bytes, not a whole number of float32 triples")
+            return np.frombuffer(raw, dtype="<f4").reshape(-1, 3).astype(np.float64)
+        return None
+
+    def criterion(self) -> str | int:
+        return self.box if self.box is not None else TASKS[self.task][0]
+
+    def chosen_preshape(self) -> str:
+        return self.preshape if self.preshape is not None else TASKS[self.task][1]
+
+
+class Scores(Model):
+    model_config = ConfigDict(extra="allow")
+    geometric: float = Field(description="the ranking score until the learned model exists")
+
+
+class Pregrasp(Model):
+    rank: int
+    hypothesis: int
+    box: int
+    face: str
+    orientation_deg: int
+    preshape: str
+    position: Vector = Field(description="tool centre point at the grasp")
+    quaternion: Annotated[list[float], Field(min_length=4, max_length=4)] = Field(
+        description="hand orientation [x, y, z, w]: z approach, y closing")
+    approach: Vector
+    closing: Vector
+    width: float = Field(description="opening the object needs along the closing direction, m")
+    target: Vector = Field(description="face centre")
+    standoff: Vector = Field(description="tool centre point of the pre-grasp pose")
+    contact_faces: list[str]
+    scores: Scores
+
+
+class Rejection(Model):
+    hypothesis: int
+    box: int
+    face: str
+    orientation_deg: int
+    filter: str = Field(description="the first filter, in pipeline order, that removed it")
+    code: str
+    reason: str
+    also: list[str] = Field([], description="later filters that would have removed it too")
+
+
+class Stage(Model):
+    name: str
+    kept: int
+    removed: int
+    ms: float
+
+
+class BoxOut(Model):
+    id: int
+    center: Vector
+    rotation: list[Vector]
+    extents: Vector
+    volume: float
+    points: int
+
+
+class StepOut(Model):
+    step: int
+    node: int
+    points: int
+    code: str
+    accepted: bool
+    gain: float | None
+    lookahead_gain: float | None
+    children: list[int]
+    dropped: int
+    reason: str
+
+
+class Plan(Model):
+    pregrasps: list[Pregrasp]
+    rejected: list[Rejection]
+    stages: list[Stage]
+    explanation: str | None = None
+    boxes: list[BoxOut]
+    decomposition: list[StepOut]
+    points: dict[str, int] = Field(description="input, nonfinite, used, dropped_as_noise")
+    timings: dict[str, float] = Field(description="ms per stage of plan()")
+    request_id: str | None = None
+    versions: dict[str, str] = {}
+
