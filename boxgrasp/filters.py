@@ -52,6 +52,13 @@ class Context:
     up: np.ndarray | None
     support_height: float | None
     obstacles: list[Box]  # other objects' boxes
+    _hand_parts: tuple | None = None
+
+    def hand_parts(self, h: Hypotheses) -> tuple[np.ndarray, ...]:
+        """The hand's palm and fingers at every hypothesis (see :func:`_finger_boxes`), once."""
+        if self._hand_parts is None:
+            self._hand_parts = _finger_boxes(h, self.hand, self.settings.size.clearance)
+        return self._hand_parts
 
 
 # --- task -> box -------------------------------------------------------------------------------
@@ -109,31 +116,43 @@ def size(h: Hypotheses, ctx: Context) -> Verdict:
     return verdict
 
 
+def _inside_boxes(points: np.ndarray, boxes: list[Box], grow: float) -> np.ndarray:
+    """Boolean ``(P, K)``: which points lie inside which box grown by ``grow`` (m). One matrix
+    product for all boxes."""
+    rotations = np.concatenate([b.rotation for b in boxes], axis=1)  # (3, 3K)
+    offsets = np.concatenate([b.center @ b.rotation for b in boxes])  # (3K,)
+    local = (points @ rotations - offsets).reshape(len(points), len(boxes), 3)
+    limits = np.array([b.half_extents for b in boxes]) + grow
+    return (np.abs(local) <= limits).all(axis=2)
+
+
 def _face_cover(ctx: Context) -> np.ndarray:
     """Fraction ``(B, 6)`` of each face covered by another box (or an obstacle): the share of a
     grid of sample points on the face that lie inside another box grown by the tolerance."""
-    boxes, tolerance = ctx.boxes, ctx.settings.occlusion.tolerance
+    boxes = ctx.boxes
     others = boxes + ctx.obstacles
+    if len(others) < 2:
+        return np.zeros((len(boxes), 6))
     n = FACE_SAMPLES
     s = (np.arange(n) + 0.5) / n - 0.5
     u, v = (a.ravel() for a in np.meshgrid(s, s, indexing="ij"))
-    cover = np.zeros((len(boxes), 6))
-    if len(others) < 2:
-        return cover
+    # Only pairs of boxes whose bounding spheres meet can cover each other.
+    tolerance = ctx.settings.occlusion.tolerance
     centers = np.array([b.center for b in others])
-    rotations = np.array([b.rotation for b in others])
-    limits = np.array([b.half_extents for b in others]) + tolerance
-    for b, box in enumerate(boxes):
-        samples = []
-        for face in box.faces:
-            points = (face.center + np.outer(u * face.lengths[0], face.edges[0])
-                      + np.outer(v * face.lengths[1], face.edges[1]))
-            samples.append(points)
-        points = np.concatenate(samples)  # (6 n², 3)
-        local = np.einsum("kji,pkj->pki", rotations, points[:, None, :] - centers[None])
-        inside = (np.abs(local) <= limits[None]).all(axis=2)  # (6 n², K)
-        inside[:, b] = False  # a box does not cover itself
-        cover[b] = inside.any(axis=1).reshape(6, n * n).mean(axis=1)
+    radius = np.array([np.linalg.norm(b.half_extents) for b in others]) + tolerance
+    near = np.linalg.norm(centers[:, None] - centers[None], axis=2) <= radius[:, None] + radius
+    np.fill_diagonal(near, False)
+    cover = np.zeros((len(boxes), 6))
+    for b in np.flatnonzero(near[: len(boxes)].any(axis=1)):
+        faces = boxes[b].faces
+        origin = np.array([f.center for f in faces])  # (6, 3)
+        first = np.array([f.edges[0] * f.lengths[0] for f in faces])
+        second = np.array([f.edges[1] * f.lengths[1] for f in faces])
+        samples = (origin[:, None] + u[None, :, None] * first[:, None]
+                   + v[None, :, None] * second[:, None]).reshape(-1, 3)  # (6 n², 3)
+        neighbours = [others[k] for k in np.flatnonzero(near[b])]
+        inside = _inside_boxes(samples, neighbours, tolerance).any(axis=1)
+        cover[b] = inside.reshape(6, n * n).mean(axis=1)
     return cover
 
 
@@ -181,12 +200,14 @@ def visibility(h: Hypotheses, ctx: Context) -> Verdict:
         cos = np.einsum("ij,ij->i", normal, ray) / np.maximum(np.linalg.norm(ray, axis=1), 1e-12)
         best = max(best, float(cos.max()) if len(h) else -1.0)
         away = (cos <= settings.min_cos) & ~removed
+        angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+        limit = np.degrees(np.arccos(settings.min_cos))
         for i in np.flatnonzero(away):
             verdict.codes[i] = "face_not_visible"
             verdict.reasons[i] = (
                 f"face {FACE_NAMES[h.face[i]]} of box {h.box[i]} is turned away from the {name}"
-                f" ({np.degrees(np.arccos(np.clip(cos[i], -1, 1))):.0f}° between its normal and"
-                f" the view ray; visible below {np.degrees(np.arccos(settings.min_cos)):.0f}°)")
+                f" ({angle[i]:.0f}° between its normal and the view ray; visible below "
+                f"{limit:.0f}°)")
         removed |= away
     verdict.removed = removed
     verdict.detail = {"best_cos": best, "min_cos": settings.min_cos}
@@ -220,16 +241,16 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
     settings = ctx.settings.support
     upward = h.approach @ ctx.up
     below = upward > settings.max_upward_cos
-    centers, half, rotations = _finger_boxes(h, ctx.hand, ctx.settings.size.clearance)
+    centers, half, rotations = ctx.hand_parts(h)
     # Lowest point of each finger box along up: centre minus its support radius.
     radius = np.einsum("hpj,hpj->hp", np.abs(np.einsum("hpij,i->hpj", rotations, ctx.up)), half)
     lowest = (np.einsum("hpi,i->hp", centers, ctx.up) - radius)[:, 1:].min(axis=1)
     floor = ctx.support_height + settings.clearance
     deep = lowest < floor
+    degrees = np.degrees(np.arcsin(np.clip(upward, -1, 1)))
     for i in np.flatnonzero(below):
         verdict.codes[i] = "approach_from_below"
-        degrees = np.degrees(np.arcsin(np.clip(upward[i], -1, 1)))
-        verdict.reasons[i] = (f"approach points {degrees:.0f}° upward, from below the support "
+        verdict.reasons[i] = (f"approach points {degrees[i]:.0f}° upward, from below the support "
                               "plane")
     for i in np.flatnonzero(deep & ~below):
         verdict.codes[i] = "fingers_below_support"
@@ -268,21 +289,22 @@ def approach_cone(h: Hypotheses, ctx: Context) -> Verdict:
 
 
 def _obb_overlap(ca, ha, ra, cb, hb, rb) -> np.ndarray:
-    """Separating-axis test of box pairs: centres ``(..., 3)``, half extents ``(..., 3)``,
-    rotations ``(..., 3, 3)`` (columns = axes), broadcast together. True where they intersect."""
-    rel = np.einsum("...ji,...jk->...ik", ra, rb)  # B's axes in A's frame
-    t = np.einsum("...ji,...j->...i", ra, cb - ca)  # B's centre in A's frame
+    """Separating-axis test of box pairs, flat: centres ``(P, 3)``, half extents ``(P, 3)``,
+    rotations ``(P, 3, 3)`` (columns = axes). True where the pair intersects."""
+    rel = np.matmul(ra.transpose(0, 2, 1), rb)  # B's axes in A's frame
+    t = np.matmul(ra.transpose(0, 2, 1), (cb - ca)[:, :, None])[:, :, 0]  # B's centre in A's
     absr = np.abs(rel) + 1e-9
-    sep = (np.abs(t) > ha + np.einsum("...ij,...j->...i", absr, hb)).any(axis=-1)
-    tb = np.einsum("...ji,...j->...i", rel, t)
-    sep |= (np.abs(tb) > np.einsum("...ji,...j->...i", absr, ha) + hb).any(axis=-1)
+    sep = (np.abs(t) > ha + np.matmul(absr, hb[:, :, None])[:, :, 0]).any(axis=1)
+    tb = np.matmul(rel.transpose(0, 2, 1), t[:, :, None])[:, :, 0]
+    sep |= (np.abs(tb) > np.matmul(absr.transpose(0, 2, 1), ha[:, :, None])[:, :, 0]
+            + hb).any(axis=1)
     for i in range(3):
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
         for j in range(3):
-            i1, i2 = (i + 1) % 3, (i + 2) % 3
             j1, j2 = (j + 1) % 3, (j + 2) % 3
-            lhs = np.abs(t[..., i2] * rel[..., i1, j] - t[..., i1] * rel[..., i2, j])
-            rhs = (ha[..., i1] * absr[..., i2, j] + ha[..., i2] * absr[..., i1, j]
-                   + hb[..., j1] * absr[..., i, j2] + hb[..., j2] * absr[..., i, j1])
+            lhs = np.abs(t[:, i2] * rel[:, i1, j] - t[:, i1] * rel[:, i2, j])
+            rhs = (ha[:, i1] * absr[:, i2, j] + ha[:, i2] * absr[:, i1, j]
+                   + hb[:, j1] * absr[:, i, j2] + hb[:, j2] * absr[:, i, j1])
             sep |= lhs > rhs
     return ~sep
 
@@ -296,23 +318,28 @@ def collision(h: Hypotheses, ctx: Context) -> Verdict:
     if not others or not len(h):
         return verdict
     clearance = ctx.settings.collision.clearance
-    centers, half, rotations = _finger_boxes(h, ctx.hand, ctx.settings.size.clearance)
+    centers, half, rotations = ctx.hand_parts(h)
     oc = np.array([b.center for b in others])
     oh = np.array([b.half_extents for b in others]) + clearance
     orot = np.array([b.rotation for b in others])
-    hit = _obb_overlap(centers[:, :, None], half[:, :, None], rotations[:, :, None],
-                       oc[None, None], oh[None, None], orot[None, None])  # (H, 3, K)
-    own = np.zeros((len(h), len(others)), dtype=bool)
-    own[np.arange(len(h)), h.box] = True  # the target box is what the hand is meant to touch
-    hit[:, 1:, :] &= ~own[:, None, :]
-    hit[:, 0, :] &= ~own  # the palm stays outside the target face by construction
+    # Bounding spheres first: only pairs that may touch get the separating-axis test.
+    reach = (np.linalg.norm(half, axis=2)[:, :, None] + np.linalg.norm(oh, axis=1)[None, None])
+    gap = np.linalg.norm(centers[:, :, None] - oc[None, None], axis=3)
+    near = gap <= reach  # (H, 3 parts, K)
+    near[np.arange(len(h)), :, h.box] = False  # the target box is what the hand is meant to touch
+    hyp, part, other = np.nonzero(near)
+    hit = np.zeros(near.shape, dtype=bool)
+    hit[hyp, part, other] = _obb_overlap(centers[hyp, part], half[hyp, part],
+                                         rotations[hyp, part], oc[other], oh[other],
+                                         orot[other])
     names = ("palm", "a finger", "a finger")
-    for i in np.flatnonzero(hit.any(axis=(1, 2))):
-        part, k = np.argwhere(hit[i])[0]
+    removed = hit.any(axis=(1, 2))
+    for i in np.flatnonzero(removed):
+        p, k = np.argwhere(hit[i])[0]
         what = f"box {k}" if k < len(ctx.boxes) else f"scene box {k - len(ctx.boxes)}"
         verdict.codes[i] = "hand_collision"
-        verdict.reasons[i] = f"{names[part]} would intersect {what} at the grasp pose"
-    verdict.removed = hit.any(axis=(1, 2))
+        verdict.reasons[i] = f"{names[p]} would intersect {what} at the grasp pose"
+    verdict.removed = removed
     return verdict
 
 

@@ -18,6 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from boxgrasp.box import FACE_NAMES, Box
+from boxgrasp.mvbb import cross
 
 ORIENTATIONS_DEG = (0, 90, 180, 270)
 #: The backup (power) pre-shape approaches until the palm touches the face, then retreats this
@@ -62,9 +63,9 @@ class Hypotheses:
     def face_name(self, h: int) -> str:
         return FACE_NAMES[int(self.face[h])]
 
-    def quaternions(self) -> np.ndarray:
-        """Hand orientations ``(H, 4)`` as ``[x, y, z, w]``."""
-        return Rotation.from_matrix(self.rotation).as_quat()
+    def quaternions(self, which: np.ndarray) -> np.ndarray:
+        """Hand orientations ``(len(which), 4)`` of hypotheses ``which``, as ``[x, y, z, w]``."""
+        return Rotation.from_matrix(self.rotation[which]).as_quat().reshape(-1, 4)
 
 
 def generate(
@@ -112,7 +113,7 @@ def generate(
     else:
         reach = np.clip(finger_length - BACKUP_RETREAT, 0.0, depth)
     position = target + approach * reach[:, None]
-    x = np.cross(closing, approach)
+    x = cross(closing, approach)
     hand = np.stack([x, closing, approach], axis=2)
     contact = np.stack([2 * closing_axis, 2 * closing_axis + 1], axis=1)
     return Hypotheses(

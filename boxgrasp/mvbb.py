@@ -188,7 +188,7 @@ def _extreme_sample(local: np.ndarray, cells: int) -> np.ndarray:
     return np.unique(np.concatenate(picked) & ((1 << _INDEX_BITS) - 1))
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product over the last axis of broadcastable ``(..., 3)`` arrays (np.cross costs
     tens of microseconds of bookkeeping per call; this is on the fitting path)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
@@ -259,7 +259,7 @@ class _Hull:
         if self.normals is None or count <= 0:
             return np.zeros((0, 3))
         a, b, c = (self.corners[:, i] for i in range(3))
-        area = np.linalg.norm(_cross(b - a, c - a), axis=1)
+        area = np.linalg.norm(cross(b - a, c - a), axis=1)
         return self.normals[np.argsort(area)[::-1][:count]]
 
     def edge_axes(self, max_vertices: int = SMALL_HULL) -> np.ndarray:
@@ -270,7 +270,7 @@ class _Hull:
             return np.zeros((0, 3))
         edges = self.edges[np.linalg.norm(self.edges, axis=1) > 1e-12]
         i, j = np.triu_indices(len(edges), 1)
-        axes = np.concatenate([edges, _cross(edges[i], edges[j])])
+        axes = np.concatenate([edges, cross(edges[i], edges[j])])
         return axes[np.linalg.norm(axes, axis=1) > 1e-12]
 
     def aligned_volume(self) -> float:
@@ -285,9 +285,9 @@ class _Hull:
         d = axes / np.linalg.norm(axes, axis=1, keepdims=True)  # (K, 3)
         count = len(d)
         helper = np.eye(3)[np.argmin(np.abs(d), axis=1)]
-        e1 = _cross(d, helper)
+        e1 = cross(d, helper)
         e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-        e2 = _cross(d, e1)
+        e2 = cross(d, e1)
         plane = np.stack([e1, e2], axis=1)  # (K, 2, 3): a basis of the plane normal to d
 
         if self.normals is not None:
@@ -326,5 +326,5 @@ class _Hull:
         best[lost] = (1.0, 0.0)
         volumes[lost] = MIN_EXTENT**2 * height[lost]
         side = np.einsum("kt,kte->ke", best, plane)
-        rotations = np.stack([side, _cross(d, side), d], axis=2)
+        rotations = np.stack([side, cross(d, side), d], axis=2)
         return volumes, rotations

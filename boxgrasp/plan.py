@@ -11,7 +11,7 @@ import time
 from collections.abc import Mapping
 
 import numpy as np
-from pydantic import ValidationError
+from pydantic import TypeAdapter, ValidationError
 
 from boxgrasp.box import FACE_NAMES, Box
 from boxgrasp.decompose import Decomposition, decompose
@@ -33,6 +33,7 @@ from boxgrasp.schema import (
 from boxgrasp.version import __version__
 
 MODEL_VERSION = "geometric-1"
+_REJECTIONS = TypeAdapter(list[Rejection])
 
 
 def parse_request(request: PlanRequest | Mapping | None = None, **options) -> PlanRequest:
@@ -79,6 +80,23 @@ def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -
     lap("clean")
     decomposition = decompose(clean, request.gain)
     lap("decompose")
+    return select(clean, decomposition, request, report=report, timings=timings)
+
+
+def select(points: np.ndarray, decomposition: Decomposition, request: PlanRequest, *,
+           report=None, timings: dict[str, float] | None = None) -> Plan:
+    """Steps 3–7 on a finished decomposition of the cleaned ``points (N, 3)``: hypotheses,
+    filters, projection grids, ranking, the answer. ``timings`` (ms per stage so far) is
+    extended and returned in the plan."""
+    timings = {} if timings is None else timings
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[name] = (now - clock) * 1e3
+        clock = now
+
     boxes = [part.box for part in decomposition.boxes]
     preshape = request.chosen_preshape()
     hypotheses = generate(boxes, finger_length=request.hand.finger_length, preshape=preshape,
@@ -89,19 +107,19 @@ def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -
     up = None if request.up is None else np.asarray(request.up, float) / np.linalg.norm(request.up)
     support_height = request.filters.support.height
     if up is not None and support_height is None:
-        support_height = float((clean @ up).min())
+        support_height = float((points @ up).min())
     obstacles = [Box(b.center, np.asarray(b.rotation, float), b.extents)
                  for b in request.scene_boxes]
     context = Context(boxes, request.hand, request.filters, viewpoint, up, support_height,
                       obstacles)
     criterion = request.criterion()
-    order = order_boxes(criterion, boxes, clean.mean(axis=0), viewpoint, up)
+    order = order_boxes(criterion, boxes, points.mean(axis=0), viewpoint, up)
     verdicts, filter_ms = run_all(hypotheses, context)
+    selection = _select(hypotheses, verdicts, order, criterion, request.task)
     lap("filters")
 
-    selection = _select(hypotheses, verdicts, order, criterion, request.task)
     survivors = np.flatnonzero(selection.kept)
-    grids = {int(b): face_grids(boxes[b], clean[decomposition.boxes[b].indices],
+    grids = {int(b): face_grids(boxes[b], points[decomposition.boxes[b].indices],
                                 request.projection_cells)
              for b in np.unique(hypotheses.box[survivors])}
     lap("projection")
@@ -115,25 +133,29 @@ def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -
     if not len(survivors):
         explanation = _explain(hypotheses, verdicts, selection, context, criterion)
     by_index = {int(h): i for i, h in enumerate(survivors)}
-    quaternions = hypotheses.quaternions()
+    quaternions = hypotheses.quaternions(ranked)
     pregrasps = [
-        _pregrasp(rank, int(h), hypotheses, quaternions,
+        _pregrasp(rank, int(h), hypotheses, quaternions[rank],
                   {k: float(v[by_index[int(h)]]) for k, v in scores.items()})
         for rank, h in enumerate(ranked)
     ]
-    timings["total"] = sum(timings.values())
-    return Plan(
+    counts = {"used": len(points), "dropped_as_noise": len(decomposition.dropped)}
+    if report is not None:
+        counts.update(input=report.input, nonfinite=report.nonfinite)
+    answer = Plan(
         pregrasps=pregrasps,
         rejected=selection.rejected,
         stages=stages,
         explanation=explanation,
         boxes=_boxes_out(decomposition),
         decomposition=_steps_out(decomposition),
-        points={"input": report.input, "nonfinite": report.nonfinite, "used": len(clean),
-                "dropped_as_noise": len(decomposition.dropped)},
+        points=counts,
         timings=timings,
         versions={"boxgrasp": __version__, "model": MODEL_VERSION},
     )
+    lap("answer")
+    timings["total"] = sum(v for k, v in timings.items() if k != "total")
+    return answer
 
 
 class _Selection:
@@ -168,6 +190,7 @@ def _select(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], crite
         f" (boxes {', '.join(map(str, order[:order.index(chosen)]))} come first but keep no "
         "hypothesis)")
     rejected = []
+    degrees = h.orientation_deg
     for i in np.flatnonzero(blame != ""):
         name = blame[i]
         also = [n for n in ORDER[1:] if verdicts[n].removed[i] and n != name]
@@ -177,10 +200,12 @@ def _select(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], crite
                       f"box {chosen}{fallback}")
         else:
             code, reason = verdicts[name].codes[i], verdicts[name].reasons[i]
-        rejected.append(Rejection(hypothesis=int(i), box=int(h.box[i]), face=h.face_name(i),
-                                  orientation_deg=int(h.orientation_deg[i]), filter=name,
-                                  code=code, reason=reason, also=also))
-    return _Selection(current, chosen, stages, rejected, remaining_before)
+        rejected.append({"hypothesis": int(i), "box": int(h.box[i]), "face": h.face_name(i),
+                         "orientation_deg": int(degrees[i]), "filter": name, "code": code,
+                         "reason": reason, "also": also})
+    # One validation call for the whole list: pydantic-core loops in Rust.
+    return _Selection(current, chosen, stages, _REJECTIONS.validate_python(rejected),
+                      remaining_before)
 
 
 def _explain(h: Hypotheses, verdicts, selection: _Selection, ctx: Context, criterion) -> str:
@@ -245,11 +270,11 @@ def geometric_scores(h: Hypotheses, which: np.ndarray, grids: dict[int, np.ndarr
             "fit": fit, "fill": fill}
 
 
-def _pregrasp(rank: int, i: int, h: Hypotheses, quaternions, scores) -> Pregrasp:
+def _pregrasp(rank: int, i: int, h: Hypotheses, quaternion, scores) -> Pregrasp:
     return Pregrasp(
         rank=rank, hypothesis=i, box=int(h.box[i]), face=h.face_name(i),
         orientation_deg=int(h.orientation_deg[i]), preshape=h.preshape,
-        position=h.position[i].tolist(), quaternion=quaternions[i].tolist(),
+        position=h.position[i].tolist(), quaternion=quaternion.tolist(),
         approach=h.approach[i].tolist(), closing=h.closing[i].tolist(),
         width=float(h.width[i]), target=h.target[i].tolist(), standoff=h.standoff[i].tolist(),
         contact_faces=[FACE_NAMES[int(f)] for f in h.contact[i]], scores=Scores(**scores),

@@ -1,0 +1,148 @@
+"""Each filter: a case where it removes and a case where it keeps, and the task ordering."""
+
+import numpy as np
+import pytest
+
+from boxgrasp import Box, InputError
+from boxgrasp.filters import Context, order_boxes, run_all
+from boxgrasp.hypotheses import generate
+from boxgrasp.schema import Filters, Hand
+
+EYE = np.eye(3)
+
+
+def context(boxes, *, viewpoint=(1.0, 0.0, 0.0), up=None, support=None, obstacles=(),
+            hand=None, **filters):
+    settings = Filters.model_validate(filters)
+    return Context(list(boxes), hand or Hand(), settings, np.asarray(viewpoint, float),
+                   None if up is None else np.asarray(up, float), support, list(obstacles))
+
+
+def verdicts(boxes, preshape="backup", **kwargs):
+    ctx = context(boxes, **kwargs)
+    h = generate(boxes, finger_length=ctx.hand.finger_length, preshape=preshape)
+    found, _ = run_all(h, ctx)
+    return h, found
+
+
+def pick(h, box, face, orientation):
+    return int(np.flatnonzero((h.box == box) & (h.face == face) &
+                              (h.orientation_deg == orientation))[0])
+
+
+def test_size_removes_too_wide_and_keeps_what_fits():
+    h, v = verdicts([Box([0, 0, 0], EYE, [0.1, 0.05, 0.03])])
+    wide = pick(h, 0, 4, 0)  # +z face, closing along x (0.1 m)
+    fits = pick(h, 0, 4, 90)  # closing along y (0.05 m)
+    assert v["size"].removed[wide] and not v["size"].removed[fits]
+    assert v["size"].codes[wide] == "too_wide"
+    assert "0.100 m along closing" in v["size"].reasons[wide]
+    assert "max opening 0.080 m" in v["size"].reasons[wide]
+
+
+def test_visibility_keeps_faces_towards_the_camera():
+    h, v = verdicts([Box([0, 0, 0], EYE, [0.05, 0.05, 0.05])], viewpoint=(1.0, 0.2, 0.3))
+    front, back = pick(h, 0, 0, 0), pick(h, 0, 1, 0)  # +x faces the camera, -x away
+    assert not v["visibility"].removed[front]
+    assert v["visibility"].removed[back]
+    assert "turned away from the camera" in v["visibility"].reasons[back]
+    # A second, end-effector viewpoint on the other side removes the front face too.
+    h, v = verdicts([Box([0, 0, 0], EYE, [0.05, 0.05, 0.05])], viewpoint=(1.0, 0.2, 0.3),
+                    visibility={"effector_viewpoint": [-1.0, 0.0, 0.0]})
+    assert v["visibility"].removed[front]
+    assert "end effector" in v["visibility"].reasons[front]
+
+
+def stacked():
+    """A 10 cm block with a 4 cm block resting on its top centre."""
+    return [Box([0, 0, 0.05], EYE, [0.1, 0.1, 0.1]), Box([0, 0, 0.12], EYE, [0.04, 0.04, 0.04])]
+
+
+def test_occlusion_removes_the_touching_face_only():
+    h, v = verdicts(stacked())
+    bottom_of_top = pick(h, 1, 5, 0)  # -z of the small block: on the big one
+    top_of_base = pick(h, 0, 4, 0)  # +z of the big block: 16% covered
+    side = pick(h, 1, 0, 0)
+    assert v["occlusion"].removed[bottom_of_top]
+    assert "100% covered" in v["occlusion"].reasons[bottom_of_top]
+    assert not v["occlusion"].removed[top_of_base]
+    assert not v["occlusion"].removed[side]
+    assert v["occlusion"].removed.sum() == 4
+
+
+def test_blocking_removes_orientations_with_a_finger_on_a_covered_face():
+    h, v = verdicts(stacked())
+    vertical = pick(h, 1, 0, 90)  # +x face, closing along z: a finger on the covered -z face
+    horizontal = pick(h, 1, 0, 0)  # closing along y
+    assert v["blocking"].removed[vertical] and not v["blocking"].removed[horizontal]
+    assert "face -z of box 1" in v["blocking"].reasons[vertical]
+
+
+def test_support_plane():
+    flat = [Box([0, 0, 0.01], EYE, [0.05, 0.05, 0.02])]
+    h, v = verdicts(flat, preshape="pincher", up=(0, 0, 1), support=0.0)
+    from_below = pick(h, 0, 5, 0)  # -z face: approach points up
+    top_down = pick(h, 0, 4, 0)
+    side_vertical_closing = pick(h, 0, 0, 90)  # +x face, fingers above and below the block
+    assert v["support"].codes[from_below] == "approach_from_below"
+    assert not v["support"].removed[top_down]
+    assert v["support"].codes[side_vertical_closing] == "fingers_below_support"
+    assert "below the support plane" in v["support"].reasons[side_vertical_closing]
+    # A power grasp goes in to the block's full depth: its fingertips would touch the table.
+    h, v = verdicts(flat, preshape="backup", up=(0, 0, 1), support=0.0)
+    assert v["support"].codes[top_down] == "fingers_below_support"
+    # Without `up` the filter has nothing to go on and keeps everything.
+    h, v = verdicts(flat)
+    assert not v["support"].removed.any()
+
+
+def test_approach_cone():
+    box = [Box([0, 0, 0], EYE, [0.05, 0.05, 0.05])]
+    h, v = verdicts(box, up=(0, 0, 1), approach_cone={"enabled": True, "max_angle_deg": 30})
+    kept = np.flatnonzero(~v["approach_cone"].removed)
+    assert set(h.face[kept]) == {4}  # only the top face: approach straight down
+    h, v = verdicts(box)
+    assert not v["approach_cone"].removed.any()  # disabled by default
+
+
+def test_collision_with_a_neighbour():
+    near = [Box([0, 0, 0.03], EYE, [0.04, 0.04, 0.06]),
+            Box([0.045, 0, 0.03], EYE, [0.02, 0.2, 0.06])]
+    h, v = verdicts(near)
+    squeezed = pick(h, 0, 4, 0)  # top-down, closing along x: a finger lands in the neighbour
+    free = pick(h, 0, 4, 90)  # closing along y
+    assert v["collision"].removed[squeezed]
+    assert "would intersect box 1" in v["collision"].reasons[squeezed]
+    assert not v["collision"].removed[free]
+    # A scene box of another object counts the same way.
+    h, v = verdicts(near[:1], obstacles=[near[1]])
+    assert v["collision"].removed[squeezed]
+    assert "scene box 0" in v["collision"].reasons[squeezed]
+
+
+def test_disabled_filters_remove_nothing():
+    h, v = verdicts(stacked(), size={"enabled": False}, occlusion={"enabled": False},
+                    blocking={"enabled": False}, visibility={"enabled": False},
+                    collision={"enabled": False})
+    assert not any(verdict.removed.any() for verdict in v.values())
+
+
+def test_order_boxes_by_criterion():
+    boxes = [
+        Box([0, 0, 0.05], EYE, [0.1, 0.1, 0.1]),  # big, at the centroid
+        Box([0.3, 0, 0.02], EYE, [0.02, 0.02, 0.02]),  # small, far out, low
+        Box([0, 0, 0.2], EYE, [0.05, 0.05, 0.05]),  # on top
+    ]
+    centroid, view, up = np.array([0.05, 0, 0.08]), np.array([0.0, 0, 1.0]), np.array([0, 0, 1.0])
+    assert order_boxes("largest", boxes, centroid, view, up) == [0, 2, 1]
+    assert order_boxes("smallest", boxes, centroid, view, up) == [1, 2, 0]
+    assert order_boxes("outermost", boxes, centroid, view, up)[0] == 1
+    assert order_boxes("innermost", boxes, centroid, view, up)[0] == 0
+    assert order_boxes("top", boxes, centroid, view, up) == [2, 0, 1]
+    assert order_boxes("bottom", boxes, centroid, view, up) == [1, 0, 2]
+    assert order_boxes("nearest", boxes, centroid, view, up)[0] == 2
+    assert order_boxes(1, boxes, centroid, view, up) == [1, 0, 2]
+    with pytest.raises(InputError, match="needs `up`"):
+        order_boxes("top", boxes, centroid, view, None)
+    with pytest.raises(InputError, match="box 5 does not exist"):
+        order_boxes(5, boxes, centroid, view, up)

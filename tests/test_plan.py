@@ -1,0 +1,126 @@
+"""plan(): the paper's duck example, fallback and explanations, the request contract."""
+
+import base64
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from boxgrasp import InputError, Plan, PlanRequest, plan
+from boxgrasp.teacher.clouds import view_cloud
+
+import shapes
+
+CAMERA = [0.35, -0.25, 0.35]
+#: A hand like the paper's (it opens wider than the Panda's 8 cm): the duck is 14 cm long.
+WIDE_HAND = {"max_opening": 0.15, "finger_length": 0.07}
+
+
+@pytest.fixture(scope="module")
+def duck():
+    return view_cloud("duck", 86_000, camera_position=CAMERA)
+
+
+def test_paper_duck_example(duck):
+    """IROS 2008, Section IV-C: 'show' picks the head (outermost box) for a pincher grasp;
+    the head's face on the body is occluded, some head hypotheses are blocked, and the
+    visible-face filter cuts further."""
+    result = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="show", hand=WIDE_HAND)
+    assert len(result.boxes) == 2
+    body, head = result.boxes
+    assert head.center[2] > body.center[2]
+    counts = {s.name: (s.kept, s.removed) for s in result.stages}
+    assert counts["task"] == (24, 24)
+    occluded = [r for r in result.rejected if r.filter == "occlusion"]
+    assert len(occluded) == 4 and {r.box for r in occluded} == {1}
+    # The occluded face is the one towards the body.
+    face = occluded[0].face
+    axis = "xyz".index(face[1])
+    normal = np.asarray(head.rotation)[:, axis] * (1 if face[0] == "+" else -1)
+    assert normal @ (np.asarray(body.center) - np.asarray(head.center)) > 0
+    assert counts["blocking"][1] > 0
+    assert counts["visibility"][1] > 0
+    kept = [s.kept for s in result.stages[:5]]  # task, size, occlusion, blocking, visibility
+    assert kept[2] < kept[1] and kept[3] < kept[2] and kept[4] < kept[3]
+    assert result.pregrasps and all(g.box == 1 for g in result.pregrasps)
+    assert all(g.preshape == "pincher" for g in result.pregrasps)
+    # Every hypothesis is either a pre-grasp candidate or rejected with a reason.
+    assert len(result.rejected) + counts["collision"][0] == 48
+    assert all(r.reason for r in result.rejected)
+
+
+def test_pick_takes_the_largest_box_with_a_power_grasp(duck):
+    result = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", hand=WIDE_HAND)
+    assert result.pregrasps
+    assert {g.box for g in result.pregrasps} == {0}
+    assert all(g.preshape == "backup" for g in result.pregrasps)
+    ranks = [g.scores.geometric for g in result.pregrasps]
+    assert ranks == sorted(ranks, reverse=True)
+
+
+def test_poses_are_consistent(duck):
+    result = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="show", hand=WIDE_HAND)
+    for g in result.pregrasps:
+        frame = Rotation.from_quat(g.quaternion).as_matrix()
+        assert np.allclose(frame[:, 2], g.approach, atol=1e-9)
+        assert np.allclose(frame[:, 1], g.closing, atol=1e-9)
+        assert np.allclose(np.asarray(g.standoff),
+                           np.asarray(g.position) - 0.1 * np.asarray(g.approach))
+
+
+def test_fallback_to_the_next_box_when_the_first_yields_nothing():
+    # A 10 cm cube with a 3 x 3 x 8 cm post on top: the hand opens 5 cm.
+    parts = [shapes.cuboid([0, 0, 0.05], [0.1, 0.1, 0.1]),
+             shapes.cuboid([0, 0, 0.14], [0.03, 0.03, 0.08])]
+    points, _ = shapes.union_surface(parts, 8000, np.random.default_rng(0))
+    result = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick",
+                  hand={"max_opening": 0.05})
+    assert len(result.boxes) == 2
+    assert result.pregrasps and {g.box for g in result.pregrasps} == {1}
+    cube = [r for r in result.rejected if r.box == 0]
+    assert all(r.filter == "task" and "come first but keep no hypothesis" in r.reason
+               for r in cube)
+    assert all("size" in r.also for r in cube)
+
+
+def test_nothing_left_explains_the_smallest_change():
+    points = shapes.cloud("box")  # 12 x 7 x 6 cm
+    result = plan(points, viewpoint=[0.5, 0.4, 0.6], hand={"max_opening": 0.04})
+    assert result.pregrasps == []
+    assert "size filter removed the last 24 hypotheses" in result.explanation
+    assert "smallest required opening is 0.070 m" in result.explanation
+    assert "the hand opens 0.040 m" in result.explanation
+
+
+def test_request_contract_and_errors(duck):
+    raw = np.asarray(duck[:5000], dtype="<f4")
+    request = PlanRequest(points_b64=base64.b64encode(raw.tobytes()).decode(),
+                          viewpoint=CAMERA, up=[0, 0, 1])
+    result = plan(request=request)
+    assert result.points["input"] == 5000
+    round_trip = Plan.model_validate_json(result.model_dump_json())
+    assert round_trip.stages == result.stages
+    json.loads(result.model_dump_json())
+    with pytest.raises(InputError) as error:
+        plan(duck, task="juggle")
+    assert error.value.field == "task"
+    assert "pick" in str(error.value) and "handover" in str(error.value)
+    with pytest.raises(InputError) as error:
+        plan(duck, hand={"max_opening": -1})
+    assert error.value.field == "hand.max_opening"
+    with pytest.raises(InputError, match="no points"):
+        plan(request={})
+    with pytest.raises(InputError) as error:
+        plan(request={"points_b64": "AAAA"})
+    assert error.value.field == "points_b64"
+    with pytest.raises(InputError, match="needs `up`"):
+        plan(duck, task="place")
+
+
+def test_non_finite_points_are_dropped_and_counted():
+    points = shapes.cloud("box")
+    points[:7] = np.nan
+    result = plan(points)
+    assert result.points["nonfinite"] == 7
+    assert result.points["used"] == len(points) - 7
