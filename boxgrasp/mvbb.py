@@ -30,12 +30,12 @@ from boxgrasp.box import MIN_EXTENT, Box
 from boxgrasp.points import as_points
 
 #: Cells per side of each extreme-point sample grid (three grids, two points per cell at most).
-SAMPLE_GRID = 16
+SAMPLE_GRID = 10
 #: Directions searched: primitive integer vectors in ``{-g..g}^3`` of the PCA frame (g=1: 13).
 DIRECTION_GRID = 1
 #: The normals of this many of the sample hull's largest facets are searched as axes too: the
 #: optimal box often has a face flush with a hull facet.
-FACET_AXES = 16
+FACET_AXES = 8
 #: Hulls with at most this many vertices also search their edge directions and the cross
 #: products of their edge pairs.
 SMALL_HULL = 16
@@ -44,10 +44,10 @@ SMALL_HULL = 16
 SEARCH_POINTS = 16384
 #: Upper bound on the rounds of per-axis refitting (it usually converges in two), and the
 #: relative volume decrease below which a round counts as converged.
-REFINE_ROUNDS = 4
+REFINE_ROUNDS = 3
 REFINE_GAIN = 1e-5
 #: How many of the best boxes of the search are refined (together, in one batch per round).
-REFINE_STARTS = 3
+REFINE_STARTS = 2
 
 _INDEX_BITS = 36  # point index in the low bits of a packed (coordinate, index) key
 _QUANT_LEVELS = (1 << 26) - 1  # coordinate quantisation of the packed key (26 bits)

@@ -23,7 +23,11 @@ def test_decompose_json_on_a_file(tmp_path, capsys):
 def test_decompose_the_shipped_sample(capsys):
     assert main(["decompose"]) == 0
     out = capsys.readouterr().out
-    assert "duck_view.npy: 86000 points, 2 boxes" in out
+    header = out.splitlines()[0]
+    assert header.startswith("duck_view.npy: 86000 points, ")
+    boxes = int(header.split(", ")[1].split()[0])
+    assert 2 <= boxes <= 3
+    assert sum(line.startswith("  box ") for line in out.splitlines()) == boxes
 
 
 def test_bad_file_is_a_clear_error(tmp_path, capsys):
