@@ -15,9 +15,9 @@ setup: $(BIN)/python
 setup-test: $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[dev]'
 
-# The main job. Until the service lands (issue 5) it decomposes the shipped sample cloud.
+# The main job. Until the service lands (issue 5) it plans pre-grasps for the shipped sample.
 run: setup
-	$(BIN)/boxgrasp decompose
+	$(BIN)/boxgrasp plan
 
 test: setup-test
 	$(BIN)/ruff check .

@@ -12,10 +12,13 @@ import numpy as np
 
 from boxgrasp.decompose import GAIN, Decomposition, decompose
 from boxgrasp.errors import InputError
+from boxgrasp.plan import plan
 from boxgrasp.points import preprocess
 
 #: A single-view cloud of pybullet_data's duck (86,000 points, metres, z up), shipped.
 SAMPLE = Path(__file__).resolve().parent / "data" / "duck_view.npy"
+#: Where the sample's camera was (the viewpoint of the visibility filter).
+SAMPLE_CAMERA = [0.35, -0.25, 0.35]
 
 
 def load_points(path: Path) -> np.ndarray:
@@ -77,6 +80,42 @@ def cmd_decompose(args: argparse.Namespace) -> int:
     return 0
 
 
+def _vector(text: str) -> list[float]:
+    values = [float(v) for v in text.split(",")]
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected x,y,z, got {text!r}")
+    return values
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    path = Path(args.cloud) if args.cloud else SAMPLE
+    options = {"task": args.task, "viewpoint": args.viewpoint, "gain": args.gain,
+               "max_results": args.max_results}
+    if args.up is not None:
+        options["up"] = args.up
+    if args.max_opening is not None:
+        options["hand"] = {"max_opening": args.max_opening}
+    try:
+        result = plan(load_points(path), **options)
+    except (OSError, ValueError) as error:
+        field = f" ({error.field})" if isinstance(error, InputError) else ""
+        print(f"boxgrasp: {path}{field}: {error}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(result.model_dump_json(indent=2))
+        return 0
+    print(f"{path.name}: {result.points['used']} points, {len(result.boxes)} boxes, "
+          f"{result.timings['total']:.1f} ms")
+    print("  " + " -> ".join(f"{s.kept} after {s.name}" for s in result.stages))
+    for g in result.pregrasps:
+        print(f"  #{g.rank}: box {g.box} face {g.face} {g.orientation_deg}° {g.preshape}, "
+              f"width {g.width * 100:.1f} cm, score {g.scores.geometric:.3f}, "
+              f"position {[round(v, 3) for v in g.position]}")
+    if result.explanation:
+        print(f"  {result.explanation}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="boxgrasp", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -87,6 +126,20 @@ def main(argv: list[str] | None = None) -> int:
     dec.add_argument("--scope", choices=("decomposition", "box"), default="decomposition")
     dec.add_argument("--json", action="store_true", help="print the result as JSON")
     dec.set_defaults(run=cmd_decompose)
+    pln = commands.add_parser("plan", help="plan pre-grasps for a point cloud")
+    pln.add_argument("cloud", nargs="?",
+                     help=f"a .npy/.xyz/.txt/.csv cloud (default: the shipped {SAMPLE.name})")
+    pln.add_argument("--task", default="pick", choices=("pick", "show", "push", "handover",
+                                                        "place"))
+    pln.add_argument("--viewpoint", type=_vector, default=SAMPLE_CAMERA,
+                     help="camera position x,y,z (default: the sample's camera)")
+    pln.add_argument("--up", type=_vector, default=[0.0, 0.0, 1.0],
+                     help="direction against gravity x,y,z (default 0,0,1)")
+    pln.add_argument("--max-opening", type=float, help="the hand's widest opening, m")
+    pln.add_argument("--gain", type=float, default=GAIN)
+    pln.add_argument("--max-results", type=int, default=5)
+    pln.add_argument("--json", action="store_true", help="print the plan as JSON")
+    pln.set_defaults(run=cmd_plan)
     args = parser.parse_args(argv)
     return args.run(args)
 

@@ -155,6 +155,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     )
     lap("answer")
     timings["total"] = sum(v for k, v in timings.items() if k != "total")
+    answer.timings = timings  # the model copied the dict; give it the finished one
     return answer
 
 

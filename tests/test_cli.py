@@ -35,3 +35,19 @@ def test_bad_file_is_a_clear_error(tmp_path, capsys):
     np.save(path, np.zeros((5, 2)))
     assert main(["decompose", str(path)]) == 2
     assert "shape (N, 3)" in capsys.readouterr().err
+
+
+def test_plan_on_the_shipped_sample(capsys):
+    assert main(["plan", "--task", "show", "--max-opening", "0.15"]) == 0
+    out = capsys.readouterr().out
+    assert "after task" in out and "#0: box" in out
+
+
+def test_plan_json_and_a_clear_error(tmp_path, capsys):
+    path = tmp_path / "box.npy"
+    np.save(path, shapes.cloud("box"))
+    assert main(["plan", str(path), "--json", "--max-opening", "0.04"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["pregrasps"] == [] and "size filter" in out["explanation"]
+    assert main(["plan", str(path), "--max-opening", "-1"]) == 2
+    assert "hand.max_opening" in capsys.readouterr().err

@@ -99,6 +99,10 @@ def test_request_contract_and_errors(duck):
                           viewpoint=CAMERA, up=[0, 0, 1])
     result = plan(request=request)
     assert result.points["input"] == 5000
+    assert set(result.timings) == {"clean", "decompose", "hypotheses", "filters", "projection",
+                                   "rank", "answer", "total"}
+    assert result.timings["total"] == pytest.approx(
+        sum(v for k, v in result.timings.items() if k != "total"))
     round_trip = Plan.model_validate_json(result.model_dump_json())
     assert round_trip.stages == result.stages
     json.loads(result.model_dump_json())
