@@ -59,15 +59,7 @@ def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -
     options (``plan(points, task="show", up=[0, 0, 1])``). Raises
     :class:`~boxgrasp.errors.InputError` for bad input.
     """
-    timings: dict[str, float] = {}
-    clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        timings[name] = (now - clock) * 1e3
-        clock = now
-
+    lap = _Stopwatch()
     request = parse_request(request, **options)
     try:
         cloud = points if points is not None else request.cloud()
@@ -80,7 +72,7 @@ def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -
     lap("clean")
     decomposition = decompose(clean, request.gain)
     lap("decompose")
-    return select(clean, decomposition, request, report=report, timings=timings)
+    return select(clean, decomposition, request, report=report, timings=lap.timings)
 
 
 def select(points: np.ndarray, decomposition: Decomposition, request: PlanRequest, *,
@@ -88,15 +80,8 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     """Steps 3–7 on a finished decomposition of the cleaned ``points (N, 3)``: hypotheses,
     filters, projection grids, ranking, the answer. ``timings`` (ms per stage so far) is
     extended and returned in the plan."""
-    timings = {} if timings is None else timings
-    clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        timings[name] = (now - clock) * 1e3
-        clock = now
-
+    lap = _Stopwatch(timings)
+    timings = lap.timings
     boxes = [part.box for part in decomposition.boxes]
     preshape = request.chosen_preshape()
     hypotheses = generate(boxes, finger_length=request.hand.finger_length, preshape=preshape,
@@ -157,6 +142,19 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     timings["total"] = sum(v for k, v in timings.items() if k != "total")
     answer.timings = timings  # the model copied the dict; give it the finished one
     return answer
+
+
+class _Stopwatch:
+    """Milliseconds per named stage, each from the end of the previous one."""
+
+    def __init__(self, timings: dict[str, float] | None = None) -> None:
+        self.timings = {} if timings is None else timings
+        self.clock = time.perf_counter()
+
+    def __call__(self, name: str) -> None:
+        now = time.perf_counter()
+        self.timings[name] = (now - self.clock) * 1e3
+        self.clock = now
 
 
 class _Selection:
