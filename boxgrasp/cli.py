@@ -117,8 +117,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["serve"]:  # the network service lives in its own room
+        from service.main import serve
+
+        return serve(argv[1:])
     parser = argparse.ArgumentParser(prog="boxgrasp", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
+    commands.add_parser("serve", help="run the HTTP + zenoh service (see boxgrasp serve -h)")
     dec = commands.add_parser("decompose", help="approximate a point cloud by boxes")
     dec.add_argument("cloud", nargs="?",
                      help=f"a .npy/.xyz/.txt/.csv cloud (default: the shipped {SAMPLE.name})")

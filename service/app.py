@@ -1,0 +1,193 @@
+"""The HTTP face: FastAPI routes over :class:`service.core.Service`.
+
+``POST /plan`` takes a JSON :class:`~boxgrasp.schema.PlanRequest`, or a binary cloud (float32
+xyz, ``.npy``, PCD, PLY) with the options as query parameters; it answers the
+:class:`~boxgrasp.schema.Plan` or ``{"error": {code, message, field}}`` with 413, 415, 422,
+501, 503 (``Retry-After``) or 504. ``/docs`` is the manual.
+"""
+
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from boxgrasp.errors import InputError
+from boxgrasp.plan import MODEL_VERSION
+from boxgrasp.schema import Plan, PlanRequest
+from boxgrasp.version import __version__
+from service import decoders
+from service.core import Service, ServiceError, new_request_id
+from service.settings import Settings
+
+ERROR_SCHEMA = {
+    "type": "object",
+    "properties": {"error": {"type": "object", "properties": {
+        "code": {"type": "string"}, "message": {"type": "string"},
+        "field": {"type": "string"}}, "required": ["code", "message"]}},
+    "required": ["error"],
+}
+ERRORS = {
+    status: {"description": text, "content": {"application/json": {"schema": ERROR_SCHEMA}}}
+    for status, text in [
+        (413, "body or point count over the limit"), (415, "unsupported media type"),
+        (422, "bad input: the field and the limit"), (500, "a worker died"),
+        (501, "images need the stereo input (not yet)"),
+        (503, "busy: all workers taken and the queue full (see Retry-After)"),
+        (504, "the deadline passed")]
+}
+BINARY = {"schema": {"type": "string", "format": "binary"}}
+DESCRIPTION = """Grasp planning by minimum-volume box decomposition (Huebner, Ruthotto & Kragic
+2008). Send the points of one object; get ranked pre-grasps, every rejected hypothesis with the
+filter and the reason, per-stage counts, the boxes and the decomposition steps.
+
+Binary bodies (`application/octet-stream`: little-endian float32 xyz triples,
+`application/x-npy`, PCD as `application/pcd`, PLY as `application/ply`) take the request's
+options as query parameters: vectors as `x,y,z`, nested fields with dots, e.g.
+`?viewpoint=0.5,0.3,0.5&up=0,0,1&task=pick&hand.max_opening=0.1`."""
+QUERY_OPTIONS = [
+    {"name": name, "in": "query", "required": False, "schema": {"type": "string"},
+     "description": text}
+    for name, text in [
+        ("viewpoint", "camera position x,y,z (binary bodies)"),
+        ("up", "direction against gravity x,y,z (binary bodies)"),
+        ("task", "pick | show | push | handover | place (binary bodies)"),
+        ("box", "box criterion or id (binary bodies)"),
+        ("gain", "decomposition threshold (binary bodies)"),
+        ("max_results", "how many pre-grasps (binary bodies)"),
+        ("deadline_ms", "time budget in ms, at most the server's (binary bodies)"),
+    ]
+]
+
+
+def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAPI:
+    """The application; the worker pool starts with it (lifespan) and stops with it."""
+    settings = settings or Settings()
+    service = Service(settings, warm=warm)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        await service.start()
+        bridge = None
+        if settings.zenoh:
+            from service.zenoh_bridge import ZenohBridge
+
+            bridge = ZenohBridge(service)
+            await bridge.start()
+        app.state.zenoh = bridge
+        try:
+            yield
+        finally:
+            if bridge is not None:
+                await bridge.close()
+            await service.close()
+
+    app = FastAPI(title="boxgrasp", version=__version__, description=DESCRIPTION,
+                  lifespan=lifespan)
+    app.state.service = service
+
+    @app.exception_handler(ServiceError)
+    async def service_error(_: Request, error: ServiceError) -> JSONResponse:
+        return JSONResponse(error.body(), status_code=error.status, headers=error.headers)
+
+    @app.exception_handler(InputError)
+    async def input_error(_: Request, error: InputError) -> JSONResponse:
+        return JSONResponse(ServiceError.from_input(error).body(), status_code=422)
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(_: Request, error: RequestValidationError) -> JSONResponse:
+        first = error.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        return JSONResponse({"error": {"code": "invalid", "message": f"{where}: {first['msg']}",
+                                       "field": where}}, status_code=422)
+
+    @app.post(
+        "/plan",
+        summary="Plan pre-grasps for the points of one object",
+        response_model=Plan,
+        responses=ERRORS,
+        openapi_extra={
+            "parameters": QUERY_OPTIONS,
+            "requestBody": {"required": True, "content": {
+                decoders.JSON: {"schema": {"$ref": "#/components/schemas/PlanRequest"}},
+                decoders.OCTET: BINARY, decoders.NPY: BINARY, decoders.PCD[0]: BINARY,
+                decoders.PLY[0]: BINARY}},  # multipart (images) joins when stereo lands
+        },
+    )
+    async def plan(request: Request) -> Response:
+        request_id = request.headers.get("x-request-id") or new_request_id()
+        kind = decoders.media_type(request.headers.get("content-type"))
+        if kind not in decoders.MEDIA_TYPES:
+            raise ServiceError(415, "unsupported_media_type",
+                               f"content type {kind or '(none)'!r} is not one of "
+                               f"{', '.join(decoders.MEDIA_TYPES)}", "content-type")
+        if kind == decoders.MULTIPART:
+            raise ServiceError(501, "not_implemented", "stereo pairs and depth images are not "
+                               "accepted yet; send a point cloud")
+        body = await _read_body(request, settings.max_body_bytes)
+        if kind == decoders.JSON:
+            points, options = decoders.from_json(body)
+        else:
+            points = decoders.decode_body(kind, body)
+            options = decoders.options_from_query(request.query_params.multi_items())
+        plan_json = await service.plan(points, options, request_id=request_id, route="http")
+        return Response(plan_json, media_type="application/json",
+                        headers={"X-Request-ID": request_id})
+
+    @app.get("/healthz", summary="The process is alive")
+    async def healthz() -> dict:
+        return {"status": "ok"}
+
+    @app.get("/readyz", summary="Workers are warm and the model is loaded",
+             responses={503: {"description": "not ready"}})
+    async def readyz() -> JSONResponse:
+        pool = service.pool
+        body = {"status": "ready" if pool.ready else "starting", "workers": pool.size,
+                "pids": sorted(w.pid for w in pool.workers), "idle": pool.idle.qsize(),
+                "busy": pool.busy, "waiting": pool.waiting, "restarts": pool.restarts,
+                "model": MODEL_VERSION}
+        return JSONResponse(body, status_code=200 if pool.ready else 503)
+
+    @app.get("/metrics", summary="Prometheus metrics", response_class=Response)
+    async def metrics() -> Response:
+        service.metrics.busy.set(service.pool.busy)
+        return Response(generate_latest(service.metrics.registry),
+                        media_type=CONTENT_TYPE_LATEST)
+
+    _add_request_schema(app)
+    return app
+
+
+async def _read_body(request: Request, limit: int) -> bytes:
+    length = request.headers.get("content-length")
+    if length and length.isdigit() and int(length) > limit:
+        raise ServiceError(413, "too_large", f"body of {length} bytes exceeds the limit of "
+                           f"{limit}", "body")
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise ServiceError(413, "too_large", f"body exceeds the limit of {limit} bytes",
+                               "body")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def _add_request_schema(app: FastAPI) -> None:
+    """Put PlanRequest (taken from the raw body, not a parameter) into the OpenAPI spec."""
+    base = app.openapi
+
+    def openapi() -> dict:
+        if app.openapi_schema:
+            return app.openapi_schema
+        spec = base()
+        schema = PlanRequest.model_json_schema(ref_template="#/components/schemas/{model}")
+        components = spec.setdefault("components", {}).setdefault("schemas", {})
+        components.update(schema.pop("$defs", {}))
+        components["PlanRequest"] = schema
+        return spec
+
+    app.openapi = openapi

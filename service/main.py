@@ -1,0 +1,72 @@
+"""``boxgrasp serve`` / ``python -m service``: uvicorn with the app and the zenoh bridge."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+
+from service.settings import Settings
+
+
+class JsonFormatter(logging.Formatter):
+    """One JSON object per line, with any ``extra`` fields (request_id, status, ms, …)."""
+
+    RESERVED = set(logging.LogRecord("", 0, "", 0, "", None, None).__dict__) | {"message"}
+
+    def format(self, record: logging.LogRecord) -> str:
+        entry = {"time": time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created)),
+                 "level": record.levelname.lower(), "logger": record.name,
+                 "message": record.getMessage()}
+        entry.update({k: v for k, v in record.__dict__.items() if k not in self.RESERVED})
+        if record.exc_info:
+            entry["exception"] = self.formatException(record.exc_info)
+        return json.dumps(entry, default=str)
+
+
+def configure_logging(level: str) -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(JsonFormatter())
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level.upper())
+
+
+def parse_args(argv: list[str] | None) -> Settings:
+    parser = argparse.ArgumentParser(prog="boxgrasp serve", description=__doc__)
+    parser.add_argument("--host")
+    parser.add_argument("--port", type=int)
+    parser.add_argument("--workers", type=int, help="planner processes (default: cores)")
+    parser.add_argument("--queue-depth", type=int, help="waiting requests before 503")
+    parser.add_argument("--deadline-ms", type=float, help="default per-request deadline")
+    parser.add_argument("--max-points", type=int)
+    parser.add_argument("--no-zenoh", dest="zenoh", action="store_false", default=None)
+    parser.add_argument("--zenoh-mode", choices=("peer", "client", "router"))
+    parser.add_argument("--zenoh-connect", action="append", help="endpoint, e.g. tcp/1.2.3.4:7447")
+    parser.add_argument("--zenoh-listen", action="append", help="endpoint, e.g. tcp/0.0.0.0:7447")
+    parser.add_argument("--no-zenoh-scouting", dest="zenoh_scouting", action="store_false",
+                        default=None)
+    parser.add_argument("--zenoh-prefix")
+    parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
+    args = parser.parse_args(argv)
+    overrides = {k: v for k, v in vars(args).items() if v is not None}
+    return Settings(**overrides)
+
+
+def serve(argv: list[str] | None = None) -> int:
+    import uvicorn
+
+    from service.app import create_app
+
+    settings = parse_args(argv)
+    configure_logging(settings.log_level)
+    app = create_app(settings)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_config=None,
+                timeout_graceful_shutdown=int(settings.shutdown_grace_s), access_log=False)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(serve())

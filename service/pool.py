@@ -1,0 +1,270 @@
+"""A pool of warm worker processes that run ``boxgrasp.plan``, behind a bounded queue.
+
+The event loop never plans: it hands a job (points + options) to an idle worker over a pipe
+and waits for the reply without blocking (``loop.add_reader`` on the pipe). Each worker loads
+the planner once at start and plans one request at a time; the pool is stateless between
+requests, so any worker can take any job.
+
+Failure handling, each answered at once with a clear error:
+
+* queue full → :class:`Busy` (503 with ``Retry-After``), never unbounded memory;
+* the job's deadline passes while queued or planning → :class:`DeadlineExceeded` (504); a worker
+  still planning is killed and replaced, so a runaway request costs nothing afterwards;
+* a worker dies (killed, segfault) → :class:`WorkerDied` (500) for that request; the pool starts
+  a replacement and later requests are served.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger("boxgrasp.service.pool")
+
+
+class PoolError(Exception):
+    """Base of the pool's errors; ``status`` is the HTTP status the service answers with."""
+
+    status = 500
+    code = "internal"
+
+
+class Busy(PoolError):
+    status = 503
+    code = "busy"
+
+
+class DeadlineExceeded(PoolError):
+    status = 504
+    code = "deadline_exceeded"
+
+
+class WorkerDied(PoolError):
+    status = 500
+    code = "worker_died"
+
+
+class NotRunning(PoolError):
+    status = 503
+    code = "not_ready"
+
+
+@dataclass
+class Job:
+    request_id: str
+    points: np.ndarray  # (N, 3) float32 or float64
+    options: dict  # PlanRequest fields, without the points
+
+
+@dataclass
+class Reply:
+    """What a worker sends back: ``kind`` is ``ok`` (``body``: the plan's JSON bytes, and its
+    stage timings), ``input_error`` (``error``: the error dict) or ``error``."""
+
+    kind: str
+    body: bytes = b""
+    error: dict | None = None
+    timings: dict | None = None
+
+
+def _worker_main(conn, warm: bool) -> None:
+    """A worker process: load the planner, say ready, then plan jobs until told to stop."""
+    # One BLAS thread per worker: the pool is the parallelism.
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(name, "1")
+    from boxgrasp.errors import InputError
+    from boxgrasp.plan import plan
+
+    if warm:  # the first plan pays for imports and caches; pay it before the first request
+        rng = np.random.default_rng(0)
+        plan(rng.uniform(-0.03, 0.03, (500, 3)))
+    conn.send(("ready", os.getpid()))
+    while True:
+        try:
+            job = conn.recv()
+        except (EOFError, OSError):
+            return
+        if job is None:
+            return
+        try:
+            result = plan(job.points, job.options)
+            result.request_id = job.request_id
+            reply = Reply("ok", result.model_dump_json().encode(), timings=result.timings)
+        except InputError as error:
+            reply = Reply("input_error", error=error.to_dict())
+        except Exception as error:  # noqa: BLE001 - the request fails, the worker lives on
+            log.exception("plan failed")
+            reply = Reply("error", error={"code": "internal", "message": repr(error)})
+        try:
+            conn.send(reply)
+        except (BrokenPipeError, OSError):
+            return
+
+
+class Worker:
+    """One worker process and the parent's end of its pipe."""
+
+    def __init__(self, context, warm: bool) -> None:
+        self.conn, child = context.Pipe()
+        self.process = context.Process(target=_worker_main, args=(child, warm), daemon=True)
+        self.process.start()
+        child.close()
+        self.pid = self.process.pid
+
+    async def _receive(self, timeout: float | None):
+        loop = asyncio.get_running_loop()
+        future = loop.create_future()
+        fd = self.conn.fileno()
+
+        def readable() -> None:
+            loop.remove_reader(fd)
+            if future.done():
+                return
+            try:
+                future.set_result(self.conn.recv())
+            except (EOFError, OSError) as error:
+                future.set_exception(WorkerDied(f"worker {self.pid} died: {error!r}"))
+
+        loop.add_reader(fd, readable)
+        try:
+            return await asyncio.wait_for(future, timeout)
+        finally:
+            loop.remove_reader(fd)
+
+    async def ready(self, timeout: float) -> None:
+        message = await self._receive(timeout)
+        if not (isinstance(message, tuple) and message[0] == "ready"):
+            raise WorkerDied(f"worker {self.pid} sent {message!r} instead of ready")
+
+    async def call(self, job: Job, timeout: float) -> Reply:
+        try:
+            self.conn.send(job)
+        except (BrokenPipeError, OSError) as error:
+            raise WorkerDied(f"worker {self.pid} is gone: {error!r}") from None
+        return await self._receive(timeout)
+
+    def alive(self) -> bool:
+        return self.process.is_alive()
+
+    def kill(self) -> None:
+        with contextlib.suppress(Exception):
+            self.process.kill()
+        self.process.join(timeout=5)
+        with contextlib.suppress(Exception):
+            self.conn.close()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        with contextlib.suppress(Exception):
+            self.conn.send(None)
+        self.process.join(timeout=timeout)
+        if self.process.is_alive():
+            self.kill()
+
+
+class Pool:
+    """``workers`` warm processes and a queue of at most ``queue_depth`` waiting jobs."""
+
+    def __init__(self, workers: int, queue_depth: int, *, warm: bool = True,
+                 start_timeout: float = 120.0) -> None:
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        if queue_depth < 0:
+            raise ValueError(f"queue_depth must be >= 0, got {queue_depth}")
+        self.size = workers
+        self.queue_depth = queue_depth
+        self.warm = warm
+        self.start_timeout = start_timeout
+        self.context = mp.get_context("spawn")
+        self.idle: asyncio.Queue[Worker] = asyncio.Queue()
+        self.workers: set[Worker] = set()
+        self.waiting = 0
+        self.busy = 0
+        self.restarts = 0
+        self.running = False
+        self._replacing: set[asyncio.Task] = set()
+
+    @property
+    def ready(self) -> bool:
+        return self.running and self.idle.qsize() + self.busy >= self.size
+
+    async def start(self) -> None:
+        workers = [Worker(self.context, self.warm) for _ in range(self.size)]
+        await asyncio.gather(*(w.ready(self.start_timeout) for w in workers))
+        for worker in workers:
+            self.workers.add(worker)
+            self.idle.put_nowait(worker)
+        self.running = True
+        log.info("pool started", extra={"workers": [w.pid for w in workers]})
+
+    async def _replace(self, dead: Worker) -> None:
+        self.workers.discard(dead)
+        dead.kill()
+        self.restarts += 1
+        worker = Worker(self.context, self.warm)
+        try:
+            await worker.ready(self.start_timeout)
+        except Exception:  # noqa: BLE001 - try again rather than shrink the pool
+            log.exception("replacement worker failed to start")
+            worker.kill()
+            if self.running:
+                self._spawn_replacement(worker)
+            return
+        self.workers.add(worker)
+        self.idle.put_nowait(worker)
+
+    def _spawn_replacement(self, dead: Worker) -> None:
+        task = asyncio.get_running_loop().create_task(self._replace(dead))
+        self._replacing.add(task)
+        task.add_done_callback(self._replacing.discard)
+
+    async def submit(self, job: Job, deadline: float) -> Reply:
+        """Plan ``job`` before ``deadline`` (a ``time.monotonic()`` value)."""
+        if not self.running:
+            raise NotRunning("the service is not accepting requests")
+        if self.idle.empty() and self.waiting >= self.queue_depth:
+            raise Busy(f"all {self.size} workers are busy and {self.waiting} requests wait "
+                       f"(queue depth {self.queue_depth})")
+        self.waiting += 1
+        try:
+            worker = await asyncio.wait_for(self.idle.get(), max(0.0, deadline - time.monotonic()))
+        except TimeoutError:
+            raise DeadlineExceeded("the deadline passed while the request waited for a "
+                                   "worker") from None
+        finally:
+            self.waiting -= 1
+        self.busy += 1
+        try:
+            reply = await worker.call(job, max(0.0, deadline - time.monotonic()))
+        except TimeoutError:
+            self._spawn_replacement(worker)
+            raise DeadlineExceeded(f"planning took longer than the deadline; worker "
+                                   f"{worker.pid} was stopped and replaced") from None
+        except WorkerDied:
+            self._spawn_replacement(worker)
+            raise
+        except BaseException:  # cancelled: the worker's state is unknown, replace it
+            self._spawn_replacement(worker)
+            raise
+        finally:
+            self.busy -= 1
+        self.idle.put_nowait(worker)
+        return reply
+
+    async def close(self, grace: float = 30.0) -> None:
+        """Stop taking requests, let the in-flight ones finish (up to ``grace`` s), stop."""
+        self.running = False
+        end = time.monotonic() + grace
+        while (self.busy or self.waiting) and time.monotonic() < end:
+            await asyncio.sleep(0.02)
+        for task in list(self._replacing):
+            task.cancel()
+        for worker in list(self.workers):
+            worker.stop()
+        self.workers.clear()

@@ -1,0 +1,33 @@
+"""Service settings: flags of ``boxgrasp serve`` and ``BOXGRASP_*`` environment variables."""
+
+from __future__ import annotations
+
+import os
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Every setting has an environment variable ``BOXGRASP_<NAME>`` (lists as JSON)."""
+
+    model_config = SettingsConfigDict(env_prefix="BOXGRASP_", extra="forbid")
+
+    host: str = Field("127.0.0.1", description="HTTP bind address (0.0.0.0 in containers)")
+    port: int = Field(8000, ge=0, le=65535, description="HTTP port (0: any free port)")
+    workers: int = Field(default_factory=lambda: max(1, os.cpu_count() or 1), ge=1, le=256,
+                         description="planner processes")
+    queue_depth: int = Field(8, ge=0, le=10_000,
+                             description="requests that may wait for a worker before 503")
+    deadline_ms: float = Field(10_000, gt=0, description="default and upper bound per request")
+    max_body_bytes: int = Field(64 * 1024 * 1024, gt=0, description="413 above this")
+    max_points: int = Field(2_000_000, gt=0, description="413 above this many points")
+    retry_after_s: int = Field(1, ge=0, description="Retry-After of a 503")
+    shutdown_grace_s: float = Field(30.0, ge=0, description="time in-flight requests get")
+    zenoh: bool = Field(True, description="open a zenoh session next to HTTP")
+    zenoh_mode: str = Field("peer", pattern="^(peer|client|router)$")
+    zenoh_connect: list[str] = Field([], description="zenoh endpoints to connect to")
+    zenoh_listen: list[str] = Field([], description="zenoh endpoints to listen on")
+    zenoh_scouting: bool = Field(True, description="multicast scouting for peers")
+    zenoh_prefix: str = Field("boxgrasp", min_length=1, description="key prefix")
+    log_level: str = Field("info", pattern="^(debug|info|warning|error)$")

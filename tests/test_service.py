@@ -1,0 +1,166 @@
+"""The HTTP service in-process (FastAPI's TestClient, real worker processes)."""
+
+import base64
+import io
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from service.app import create_app
+from service.decoders import pointcloud2_cdr
+from service.settings import Settings
+
+import shapes
+
+CAMERA = "0.5,0.4,0.6"
+
+
+@pytest.fixture(scope="module")
+def client():
+    settings = Settings(workers=1, zenoh=False, max_points=50_000, max_body_bytes=2_000_000)
+    with TestClient(create_app(settings)) as client:
+        yield client
+
+
+@pytest.fixture(scope="module")
+def cloud():
+    return shapes.cloud("T", n=4000, seed=2).astype(np.float32)
+
+
+def binary(client, body, kind, query=f"viewpoint={CAMERA}&up=0,0,1"):
+    return client.post(f"/plan?{query}", content=body, headers={"content-type": kind})
+
+
+def test_json_request(client, cloud):
+    response = client.post("/plan", json={"points": cloud.tolist(), "viewpoint": [0.5, 0.4, 0.6],
+                                          "up": [0, 0, 1], "task": "pick"},
+                           headers={"x-request-id": "abc123"})
+    assert response.status_code == 200, response.text
+    plan = response.json()
+    assert plan["request_id"] == "abc123" and response.headers["x-request-id"] == "abc123"
+    assert plan["stages"][0]["name"] == "task" and plan["boxes"]
+    assert plan["points"]["input"] == len(cloud)
+    assert plan["versions"]["model"]
+    for grasp in plan["pregrasps"]:
+        assert len(grasp["quaternion"]) == 4 and len(grasp["position"]) == 3
+    b64 = base64.b64encode(cloud.astype("<f4").tobytes()).decode()
+    again = client.post("/plan", json={"points_b64": b64, "viewpoint": [0.5, 0.4, 0.6],
+                                       "up": [0, 0, 1]})
+    assert again.status_code == 200
+    assert again.json()["stages"] == plan["stages"] or again.json()["boxes"] == plan["boxes"]
+
+
+def encodings(cloud):
+    from plyfile import PlyData, PlyElement
+    from pypcd4 import Encoding, PointCloud
+
+    out = {"application/octet-stream": cloud.astype("<f4").tobytes()}
+    buffer = io.BytesIO()
+    np.save(buffer, cloud)
+    out["application/x-npy"] = buffer.getvalue()
+    for encoding in (Encoding.ASCII, Encoding.BINARY, Encoding.BINARY_COMPRESSED):
+        buffer = io.BytesIO()
+        PointCloud.from_xyz_points(cloud).save(buffer, encoding=encoding)
+        out[f"application/pcd;{encoding.value}"] = buffer.getvalue()
+    vertex = np.zeros(len(cloud), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    for i, axis in enumerate("xyz"):
+        vertex[axis] = cloud[:, i]
+    for text in (True, False):
+        buffer = io.BytesIO()
+        PlyData([PlyElement.describe(vertex, "vertex")], text=text).write(buffer)
+        out[f"application/ply;{'ascii' if text else 'binary'}"] = buffer.getvalue()
+    return out
+
+
+def test_every_binary_format_gives_the_same_plan(client, cloud):
+    plans = {}
+    for kind, body in encodings(cloud).items():
+        response = binary(client, body, kind)
+        assert response.status_code == 200, (kind, response.text)
+        plans[kind] = response.json()
+    reference = plans["application/octet-stream"]
+    for kind, plan in plans.items():
+        assert plan["points"]["used"] == len(cloud), kind
+        assert np.allclose([b["extents"] for b in plan["boxes"]],
+                           [b["extents"] for b in reference["boxes"]], atol=1e-5), kind
+
+
+def test_query_options_reach_the_planner(client, cloud):
+    body = cloud.astype("<f4").tobytes()
+    narrow = binary(client, body, "application/octet-stream",
+                    f"viewpoint={CAMERA}&hand.max_opening=0.01&max_results=3").json()
+    assert narrow["pregrasps"] == [] and "size filter" in narrow["explanation"]
+    limited = binary(client, body, "application/octet-stream",
+                     f"viewpoint={CAMERA}&max_results=1&filters.visibility.enabled=false").json()
+    assert len(limited["pregrasps"]) <= 1
+
+
+def test_non_finite_points_are_dropped_and_counted(client, cloud):
+    points = cloud.copy()
+    points[:11] = np.nan
+    plan = binary(client, points.astype("<f4").tobytes(), "application/octet-stream").json()
+    assert plan["points"]["nonfinite"] == 11 and plan["points"]["used"] == len(cloud) - 11
+
+
+@pytest.mark.parametrize(
+    ("body", "kind", "query", "status", "field"),
+    [
+        (b"abc", "text/csv", "", 415, "content-type"),
+        (b"", None, "", 415, "content-type"),
+        (b"x" * 2_000_001, "application/octet-stream", "", 413, "body"),
+        (b"\x00" * 13, "application/octet-stream", "", 422, "body"),
+        (b"not npy", "application/x-npy", "", 422, "body"),
+        (b"VERSION .7\nFIELDS x y", "application/pcd", "", 422, "body"),
+        (b"ply\nformat nonsense", "application/ply", "", 422, "body"),
+        (np.zeros((60_000, 3), "<f4").tobytes(), "application/octet-stream", "", 413, "points"),
+        (np.zeros((10, 3), "<f4").tobytes(), "application/octet-stream", "task=juggle", 422,
+         "task"),
+        (np.zeros((10, 3), "<f4").tobytes(), "application/octet-stream", "up=1,2", 422, "up"),
+        (np.zeros((10, 3), "<f4").tobytes(), "application/octet-stream", "gain=2", 422, "gain"),
+        (np.full((10, 3), np.nan, "<f4").tobytes(), "application/octet-stream", "", 422,
+         "points"),
+        (b"--x\r\n", "multipart/form-data; boundary=x", "", 501, None),
+    ],
+)
+def test_bad_input_is_a_clear_4xx(client, body, kind, query, status, field):
+    headers = {"content-type": kind} if kind else {}
+    response = client.post(f"/plan?{query}", content=body, headers=headers)
+    assert response.status_code == status, response.text
+    error = response.json()["error"]
+    assert error["code"] and error["message"]
+    assert error.get("field") == field
+
+
+def test_json_errors_name_the_field(client):
+    response = client.post("/plan", json={"points": [[0, 0, 0]] * 10, "task": "juggle"})
+    assert response.status_code == 422
+    error = response.json()["error"]
+    assert error["field"] == "task" and "'pick'" in error["message"]
+    response = client.post("/plan", content=b"{not json", headers={"content-type":
+                                                                   "application/json"})
+    assert response.status_code == 422 and response.json()["error"]["field"] == "body"
+    response = client.post("/plan", json={"viewpoint": [0, 0, 0]})
+    assert response.status_code == 422 and response.json()["error"]["field"] == "points"
+
+
+def test_operations_endpoints(client):
+    assert client.get("/healthz").json() == {"status": "ok"}
+    ready = client.get("/readyz")
+    assert ready.status_code == 200 and ready.json()["status"] == "ready"
+    assert len(ready.json()["pids"]) == 1
+    metrics = client.get("/metrics").text
+    assert 'boxgrasp_requests_total{route="http",status="200"}' in metrics
+    assert "boxgrasp_stage_seconds_bucket" in metrics
+    assert "boxgrasp_queue_depth" in metrics and "boxgrasp_worker_restarts" in metrics
+    spec = client.get("/openapi.json").json()
+    content = spec["paths"]["/plan"]["post"]["requestBody"]["content"]
+    assert {"application/json", "application/octet-stream", "application/pcd"} <= set(content)
+    assert "PlanRequest" in spec["components"]["schemas"]
+
+
+def test_pointcloud2_cdr_round_trip(cloud):
+    from service.decoders import from_pointcloud2_cdr
+
+    decoded = from_pointcloud2_cdr(pointcloud2_cdr(cloud))
+    assert np.allclose(decoded, cloud)

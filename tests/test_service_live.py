@@ -1,0 +1,217 @@
+"""The real thing: `python -m service` as a subprocess (uvicorn, a worker process, a zenoh peer
+listening on loopback), driven over HTTP and zenoh; a worker killed mid-request, a full queue,
+a deadline; a schemathesis run against the OpenAPI spec. Every loop is bounded in count and
+time."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import zenoh
+
+from service.decoders import pointcloud2_cdr
+
+import shapes
+
+BINARY = {"content-type": "application/octet-stream"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server():
+    http_port, zenoh_port = free_port(), free_port()
+    env = dict(os.environ, BOXGRASP_MAX_POINTS="1500000")
+    process = subprocess.Popen(
+        [sys.executable, "-m", "service", "--port", str(http_port), "--workers", "1",
+         "--queue-depth", "0", "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}",
+         "--no-zenoh-scouting", "--log-level", "warning"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    base = f"http://127.0.0.1:{http_port}"
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
+                break
+        except httpx.HTTPError:
+            pass
+        if process.poll() is not None:
+            pytest.fail(f"service exited: {process.stderr.read().decode()[-2000:]}")
+        time.sleep(0.2)
+    else:
+        process.kill()
+        pytest.fail("service did not become ready in 90 s")
+    yield {"base": base, "zenoh": f"tcp/127.0.0.1:{zenoh_port}", "process": process}
+    process.send_signal(signal.SIGTERM)
+    try:
+        process.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        process.kill()
+
+
+@pytest.fixture(scope="module")
+def small():
+    return shapes.cloud("T", n=3000, seed=4).astype("<f4")
+
+
+@pytest.fixture(scope="module")
+def slow():
+    """A million points: long enough to plan that a second request arrives meanwhile."""
+    rng = np.random.default_rng(0)
+    return (rng.normal(size=(1_000_000, 3)) * [0.08, 0.05, 0.03]).astype("<f4")
+
+
+def wait_ready(base, *, restarts=None, timeout=60.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        state = httpx.get(f"{base}/readyz", timeout=2)
+        body = state.json()
+        if state.status_code == 200 and (restarts is None or body["restarts"] >= restarts):
+            return body
+        time.sleep(0.1)
+    raise AssertionError(f"not ready after {timeout} s: {body}")
+
+
+def wait_busy(base, timeout=30.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if httpx.get(f"{base}/readyz", timeout=2).json()["busy"] >= 1:
+            return
+        time.sleep(0.01)
+    raise AssertionError("the slow request never reached a worker")
+
+
+def in_background(function):
+    result = {}
+    thread = threading.Thread(target=lambda: result.setdefault("value", function()))
+    thread.start()
+    return thread, result
+
+
+def test_plan_over_http(server, small):
+    response = httpx.post(f"{server['base']}/plan?viewpoint=0.5,0.4,0.6&up=0,0,1",
+                          content=small.tobytes(), headers=BINARY, timeout=30)
+    assert response.status_code == 200, response.text
+    assert response.json()["points"]["used"] == len(small)
+
+
+def test_full_queue_is_503_at_once(server, small, slow):
+    base = server["base"]
+    thread, result = in_background(lambda: httpx.post(
+        f"{base}/plan", content=slow.tobytes(), headers=BINARY, timeout=60))
+    wait_busy(base)
+    start = time.perf_counter()
+    refused = httpx.post(f"{base}/plan", content=small.tobytes(), headers=BINARY, timeout=30)
+    elapsed = time.perf_counter() - start
+    thread.join(timeout=60)
+    assert refused.status_code == 503
+    assert refused.headers["retry-after"] == "1"
+    assert refused.json()["error"]["code"] == "busy"
+    assert elapsed < 0.1, elapsed
+    assert result["value"].status_code == 200
+
+
+def test_a_killed_worker_fails_its_request_and_the_pool_heals(server, small, slow):
+    base = server["base"]
+    before = wait_ready(base)
+    thread, result = in_background(lambda: httpx.post(
+        f"{base}/plan", content=slow.tobytes(), headers=BINARY, timeout=60))
+    wait_busy(base)
+    os.kill(before["pids"][0], signal.SIGKILL)
+    thread.join(timeout=60)
+    assert result["value"].status_code == 500
+    assert result["value"].json()["error"]["code"] == "worker_died"
+    after = wait_ready(base, restarts=before["restarts"] + 1)
+    assert after["pids"] != before["pids"]
+    again = httpx.post(f"{base}/plan", content=small.tobytes(), headers=BINARY, timeout=30)
+    assert again.status_code == 200
+
+
+def test_deadline_is_504_and_the_worker_is_reclaimed(server, small, slow):
+    base = server["base"]
+    before = wait_ready(base)
+    response = httpx.post(f"{base}/plan?deadline_ms=50", content=slow.tobytes(), headers=BINARY,
+                          timeout=60)
+    assert response.status_code == 504
+    assert response.json()["error"]["code"] == "deadline_exceeded"
+    wait_ready(base, restarts=before["restarts"] + 1)
+    again = httpx.post(f"{base}/plan", content=small.tobytes(), headers=BINARY, timeout=30)
+    assert again.status_code == 200
+
+
+@pytest.fixture
+def peer(server):
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("connect/endpoints", json.dumps([server["zenoh"]]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(config)
+    time.sleep(0.5)  # let the peers meet before the first query
+    yield session
+    session.close()
+
+
+def query(session, selector, payload, encoding):
+    for _ in range(20):  # the route may take a moment to appear: bounded retries
+        replies = list(session.get(selector, payload=payload, encoding=encoding, timeout=30))
+        if replies:
+            return replies[0]
+        time.sleep(0.25)
+    raise AssertionError("no reply from the service over zenoh")
+
+
+def test_zenoh_queryable(peer, small):
+    reply = query(peer, "boxgrasp/plan?viewpoint=0.5,0.4,0.6;up=0,0,1;task=pick",
+                  small.tobytes(), "application/octet-stream")
+    assert reply.ok is not None, reply.err.payload.to_string()
+    plan = json.loads(reply.ok.payload.to_bytes())
+    assert plan["points"]["used"] == len(small) and plan["stages"][0]["name"] == "task"
+    body = json.dumps({"points": small[:2000].tolist(), "task": "show"}).encode()
+    reply = query(peer, "boxgrasp/plan", body, "application/json")
+    assert json.loads(reply.ok.payload.to_bytes())["pregrasps"] is not None
+    reply = query(peer, "boxgrasp/plan", pointcloud2_cdr(small), "application/cdr")
+    assert json.loads(reply.ok.payload.to_bytes())["points"]["used"] == len(small)
+    reply = query(peer, "boxgrasp/plan?task=juggle", small.tobytes(),
+                  "application/octet-stream")
+    assert reply.err is not None
+    error = json.loads(reply.err.payload.to_bytes())["error"]
+    assert error["field"] == "task"
+
+
+def test_zenoh_stream_of_pointcloud2(peer, small):
+    received = []
+    subscriber = peer.declare_subscriber(
+        "boxgrasp/robot7/pregrasps", lambda sample: received.append(sample.payload.to_bytes()))
+    time.sleep(0.5)
+    end = time.monotonic() + 30
+    while not received and time.monotonic() < end:
+        peer.put("boxgrasp/robot7/cloud", pointcloud2_cdr(small), encoding="application/cdr")
+        time.sleep(1.0)
+    subscriber.undeclare()
+    assert received, "no plan was published for the streamed cloud"
+    plan = json.loads(received[0])
+    assert plan["points"]["used"] == len(small)
+
+
+def test_no_server_errors_for_any_input(server):
+    """schemathesis against the live OpenAPI spec: whatever it sends, never a 5xx."""
+    run = subprocess.run(
+        [str(Path(sys.executable).parent / "schemathesis"), "run",
+         f"{server['base']}/openapi.json", "--checks", "not_a_server_error",
+         "--max-examples", "20", "--request-timeout", "30", "--phases", "examples,fuzzing",
+         "--workers", "1"],
+        capture_output=True, text=True, timeout=480)
+    assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
