@@ -15,9 +15,9 @@ setup: $(BIN)/python
 setup-test: $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[dev]'
 
-# The main job. Until the service lands (issue 5) it plans pre-grasps for the shipped sample.
+# The main job: the service (HTTP on 127.0.0.1:8000, zenoh in peer mode), embedded defaults.
 run: setup
-	$(BIN)/boxgrasp plan
+	$(BIN)/boxgrasp serve
 
 test: setup-test
 	$(BIN)/ruff check .
@@ -26,6 +26,8 @@ test: setup-test
 bench: setup-test
 	$(BIN)/python bench/mvbb.py --json bench/results/mvbb.json
 	$(BIN)/python bench/decompose.py --json bench/results/decompose.json
+	$(BIN)/python bench/plan.py --json bench/results/plan.json
+	$(BIN)/python bench/service.py --json bench/results/service.json
 
 lint: setup-test
 	$(BIN)/ruff check .

@@ -27,7 +27,8 @@ ERROR_SCHEMA = {
     "type": "object",
     "properties": {"error": {"type": "object", "properties": {
         "code": {"type": "string"}, "message": {"type": "string"},
-        "field": {"type": "string"}}, "required": ["code", "message"]}},
+        "field": {"type": "string"}, "status": {"type": "integer"}},
+        "required": ["code", "message"]}},
     "required": ["error"],
 }
 ERRORS = {
@@ -101,8 +102,8 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
     async def validation_error(_: Request, error: RequestValidationError) -> JSONResponse:
         first = error.errors()[0]
         where = ".".join(str(p) for p in first["loc"])
-        return JSONResponse({"error": {"code": "invalid", "message": f"{where}: {first['msg']}",
-                                       "field": where}}, status_code=422)
+        return JSONResponse(ServiceError(422, "invalid", f"{where}: {first['msg']}",
+                                         where).body(), status_code=422)
 
     @app.post(
         "/plan",

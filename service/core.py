@@ -32,7 +32,7 @@ class ServiceError(Exception):
         self.headers = headers or {}
 
     def body(self) -> dict:
-        error = {"code": self.code, "message": self.message}
+        error = {"code": self.code, "message": self.message, "status": self.status}
         if self.field:
             error["field"] = self.field
         return {"error": error}

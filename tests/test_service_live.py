@@ -191,6 +191,27 @@ def test_zenoh_queryable(peer, small):
     assert error["field"] == "task"
 
 
+def test_typed_clients(server, small):
+    from clients.client import HttpClient, PlanError, ZenohClient
+
+    with HttpClient(server["base"]) as client:
+        assert client.ready()
+        plan = client.plan(small, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="show",
+                           hand={"max_opening": 0.1}, filters={"collision": {"enabled": False}})
+        assert plan.points["used"] == len(small)
+        assert all(g.preshape == "pincher" for g in plan.pregrasps)
+        with pytest.raises(PlanError) as error:
+            client.plan(small[:3])
+        assert error.value.status == 422 and error.value.field == "points"
+    with ZenohClient([server["zenoh"]]) as client:
+        time.sleep(0.5)
+        plan = client.plan(small, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1])
+        assert plan.points["used"] == len(small)
+        with pytest.raises(PlanError) as error:
+            client.plan(small[:3])
+        assert error.value.status == 422 and error.value.code == "too_few_points"
+
+
 def test_zenoh_stream_of_pointcloud2(peer, small):
     received = []
     subscriber = peer.declare_subscriber(

@@ -1,0 +1,139 @@
+"""Benchmark: the service end to end, all in one run, against in-process plan() on the same
+clouds. Starts `python -m service` on loopback (HTTP and a zenoh peer), then measures:
+
+* P50 / P99 latency for a 10k- and an 86k-point cloud via HTTP binary (float32), HTTP JSON and
+  the zenoh queryable, next to plan() in this process;
+* throughput (plans/s) of 1 and of 2 workers under 4 concurrent clients.
+
+    python bench/service.py [--requests 40] [--json PATH]
+
+Targets (issue 5): binary HTTP adds <= 10 % + 3 ms over in-process; zenoh no more than HTTP;
+2 workers >= 1.8x the throughput of one. On this 2-core machine the benchmark itself shares
+the cores with the workers, which flatters nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+import httpx  # noqa: E402
+import numpy as np  # noqa: E402
+
+from boxgrasp import plan  # noqa: E402
+from boxgrasp.teacher.clouds import view_cloud  # noqa: E402
+from clients.client import ZenohClient  # noqa: E402
+
+import _timing  # noqa: E402, F401  (one BLAS thread, as in the workers)
+
+CAMERA = [0.35, -0.25, 0.35]
+OPTIONS = {"viewpoint": CAMERA, "up": [0, 0, 1], "task": "show", "hand": {"max_opening": 0.15}}
+QUERY = "viewpoint=0.35,-0.25,0.35&up=0,0,1&task=show&hand.max_opening=0.15"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start(workers: int):
+    http_port, zenoh_port = free_port(), free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "service", "--port", str(http_port), "--workers", str(workers),
+         "--queue-depth", "16", "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}",
+         "--no-zenoh-scouting", "--log-level", "error"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        env=dict(os.environ, OMP_NUM_THREADS="1"))
+    base = f"http://127.0.0.1:{http_port}"
+    end = time.monotonic() + 120
+    while time.monotonic() < end:
+        try:
+            if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
+                return process, base, f"tcp/127.0.0.1:{zenoh_port}"
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    process.kill()
+    raise SystemExit("the service did not start")
+
+
+def percentiles(function, count: int) -> tuple[float, float]:
+    function()
+    times = []
+    for _ in range(count):
+        start = time.perf_counter()
+        function()
+        times.append((time.perf_counter() - start) * 1e3)
+    return float(np.percentile(times, 50)), float(np.percentile(times, 99))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--requests", type=int, default=40, help="per measurement")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    clouds = {n: view_cloud("duck", n, camera_position=CAMERA, seed=3).astype("<f4")
+              for n in (10_000, 86_000)}
+    results: dict = {"latency_ms": {}, "throughput_per_s": {}}
+    process, base, endpoint = start(workers=1)
+    try:
+        http = httpx.Client(base_url=base, timeout=60)
+        zenoh_client = ZenohClient([endpoint])
+        time.sleep(0.5)
+        for n, cloud in clouds.items():
+            body, listed = cloud.tobytes(), cloud.tolist()
+            rows = {
+                "in_process": lambda c=cloud: plan(c, **OPTIONS),
+                "http_binary": lambda b=body: http.post(
+                    f"/plan?{QUERY}", content=b,
+                    headers={"content-type": "application/octet-stream"}).raise_for_status(),
+                "http_json": lambda p=listed: http.post(
+                    "/plan", json={"points": p, **OPTIONS}).raise_for_status(),
+                "zenoh": lambda c=cloud: zenoh_client.plan(c, **OPTIONS),
+            }
+            results["latency_ms"][n] = {}
+            for name, call in rows.items():
+                p50, p99 = percentiles(call, args.requests)
+                results["latency_ms"][n][name] = {"p50": p50, "p99": p99}
+                print(f"{n:>6} points {name:>12}: p50 {p50:7.2f} ms  p99 {p99:7.2f} ms")
+        zenoh_client.close()
+        http.close()
+    finally:
+        process.terminate()
+        process.wait(timeout=30)
+    body = clouds[86_000].tobytes()
+    for workers in (1, 2):
+        process, base, _ = start(workers)
+        try:
+            with httpx.Client(base_url=base, timeout=60) as http:
+                def one() -> None:
+                    http.post(f"/plan?{QUERY}", content=body,
+                              headers={"content-type": "application/octet-stream"}
+                              ).raise_for_status()
+                one()
+                start_time = time.perf_counter()
+                with ThreadPoolExecutor(4) as pool:
+                    list(pool.map(lambda _: one(), range(args.requests)))
+                rate = args.requests / (time.perf_counter() - start_time)
+        finally:
+            process.terminate()
+            process.wait(timeout=30)
+        results["throughput_per_s"][workers] = rate
+        print(f"throughput, {workers} worker(s), 86k points: {rate:6.2f} plans/s")
+    one, two = results["throughput_per_s"][1], results["throughput_per_s"][2]
+    print(f"2 workers / 1 worker: {two / one:.2f}x  (target >= 1.8x)")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,25 @@
+# A zenoh router and two stateless boxgrasp replicas. From the repository root:
+#   docker compose -f docker/compose.yaml up --build
+# HTTP: replica 1 on :8001, replica 2 on :8002 (put any HTTP load balancer in front).
+# zenoh: robots connect to the router at tcp/<host>:7447; a query on boxgrasp/plan reaches one
+# replica, and each replica plans the clouds streamed to boxgrasp/<robot>/cloud.
+services:
+  router:
+    image: eclipse/zenoh:1.0.0
+    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    ports: ["7447:7447"]
+
+  boxgrasp-1: &replica
+    build: {context: .., dockerfile: docker/Dockerfile}
+    environment:
+      BOXGRASP_WORKERS: "2"
+      BOXGRASP_ZENOH_MODE: client
+      BOXGRASP_ZENOH_CONNECT: '["tcp/router:7447"]'
+      BOXGRASP_ZENOH_SCOUTING: "false"
+    depends_on: [router]
+    ports: ["8001:8000"]
+    restart: unless-stopped
+
+  boxgrasp-2:
+    <<: *replica
+    ports: ["8002:8000"]
