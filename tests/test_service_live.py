@@ -31,35 +31,45 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def server():
+def launch(workers: int = 1, queue_depth: int = 0) -> dict:
+    """Start `python -m service` on free loopback ports and wait (at most 90 s) until ready."""
     http_port, zenoh_port = free_port(), free_port()
     env = dict(os.environ, BOXGRASP_MAX_POINTS="1500000")
     process = subprocess.Popen(
-        [sys.executable, "-m", "service", "--port", str(http_port), "--workers", "1",
-         "--queue-depth", "0", "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}",
-         "--no-zenoh-scouting", "--log-level", "warning"],
+        [sys.executable, "-m", "service", "--port", str(http_port), "--workers", str(workers),
+         "--queue-depth", str(queue_depth), "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}",
+         "--no-zenoh-scouting", "--log-level", "info"],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     base = f"http://127.0.0.1:{http_port}"
     deadline = time.monotonic() + 90
     while time.monotonic() < deadline:
         try:
             if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                break
+                return {"base": base, "zenoh": f"tcp/127.0.0.1:{zenoh_port}",
+                        "process": process}
         except httpx.HTTPError:
             pass
         if process.poll() is not None:
             pytest.fail(f"service exited: {process.stderr.read().decode()[-2000:]}")
         time.sleep(0.2)
-    else:
-        process.kill()
-        pytest.fail("service did not become ready in 90 s")
-    yield {"base": base, "zenoh": f"tcp/127.0.0.1:{zenoh_port}", "process": process}
+    process.kill()
+    pytest.fail("service did not become ready in 90 s")
+
+
+def stop(process, timeout: float = 30.0) -> int:
     process.send_signal(signal.SIGTERM)
     try:
-        process.wait(timeout=30)
+        return process.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         process.kill()
+        raise AssertionError(f"the service did not stop within {timeout} s") from None
+
+
+@pytest.fixture(scope="module")
+def server():
+    running = launch()
+    yield running
+    stop(running["process"])
 
 
 @pytest.fixture(scope="module")
@@ -236,3 +246,21 @@ def test_no_server_errors_for_any_input(server):
          "--workers", "1"],
         capture_output=True, text=True, timeout=480)
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
+
+
+def test_graceful_shutdown_finishes_the_request_in_flight(slow):
+    running = launch()
+    base, process = running["base"], running["process"]
+    thread, result = in_background(lambda: httpx.post(
+        f"{base}/plan", content=slow.tobytes(), headers=BINARY, timeout=60))
+    wait_busy(base)
+    # uvicorn shuts down gracefully, then re-raises SIGTERM so the exit status tells why.
+    assert stop(process) in (0, -signal.SIGTERM)
+    thread.join(timeout=60)
+    assert result["value"].status_code == 200
+    assert result["value"].json()["points"]["used"] == len(slow)
+    # The log is JSON lines, and the request's line carries its id.
+    lines = [json.loads(line) for line in process.stderr.read().decode().splitlines()
+             if line.startswith("{")]
+    planned = [line for line in lines if line.get("message") == "plan"]
+    assert planned and planned[-1]["status"] == 200 and len(planned[-1]["request_id"]) == 32
