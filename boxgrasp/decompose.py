@@ -32,7 +32,9 @@ every proposal gets a two-cut estimate Θ₂ (the cut, then the best cut of each
 bounding volumes in this box's frame, in the same scope as Θ); when the best Θ₂ is below
 ``lookahead_gain`` (default 0.7) that split is accepted and its halves are tried like any
 other box. The bar is well below ``gain`` because round shapes reach Θ₂ ≈ 0.8 with two cuts and
-must not be sliced by it; a table reaches about 0.3. ``lookahead=False`` gives the paper's rule.
+must not be sliced by it; a table reaches about 0.3. Nor may it peel off a layer thinner than
+5 mm: on a single-view cloud that is one visible face of a solid, not a part.
+``lookahead=False`` gives the paper's rule.
 
 The choice of cut depends only on the box's points, never on the threshold, and a higher
 threshold only accepts more, so a higher threshold does not give fewer boxes (tested).
@@ -59,6 +61,8 @@ MIN_POINTS_FRACTION = 0.01
 MIN_POINTS_FLOOR = 30
 #: Default bar of the two-cut lookahead estimate Θ₂ (see the module docstring).
 LOOKAHEAD_GAIN = 0.7
+#: The thinnest half (m) a lookahead split may produce (see :meth:`_Splitter.thick`).
+LOOKAHEAD_MIN_THICKNESS = 0.005
 #: Two-cut estimates closer than this count as tied (see :meth:`_Splitter.try_split`).
 LOOKAHEAD_TIE = 0.02
 #: Where the volume gain Θ is measured (see the module docstring).
@@ -334,7 +338,7 @@ class _Splitter:
             if theta2 < self.lookahead_gain:
                 if second is not first:
                     trial = self.evaluate(part, local, grid, second)
-                if not trial.noise_only:
+                if not trial.noise_only and self.thick(trial):
                     trial.theta2 = theta2
                     self.accept(part, trial, "split_lookahead",
                                 f"volume gain Θ = {trial.theta:.3f} ≥ {self.gain:.3f}, but the "
@@ -347,6 +351,14 @@ class _Splitter:
                     reason=f"{trial.where}: volume gain Θ = {trial.theta:.3f} ≥ "
                     f"{self.gain:.3f}{look}; kept whole")
         self.final.append(part)
+
+    @staticmethod
+    def thick(trial: _Trial) -> bool:
+        """A lookahead split may not peel off a layer thinner than
+        :data:`LOOKAHEAD_MIN_THICKNESS`: on a single-view cloud that is one visible face of a
+        solid, whose box is only as thick as the depth noise."""
+        return all(box.extents.min() >= LOOKAHEAD_MIN_THICKNESS
+                   for box, noise in zip(trial.fits, trial.noise, strict=True) if not noise)
 
     def scoped(self, before: float, after: float) -> float:
         """The volume gain of replacing volume ``before`` by ``after``, in this run's scope."""

@@ -22,10 +22,12 @@ from boxgrasp.points import preprocess
 from boxgrasp.projection import EMPTY, face_grids
 from boxgrasp.schema import (
     BoxOut,
+    Calibration,
     Plan,
     PlanRequest,
     Pregrasp,
     Rejection,
+    SceneBox,
     Scores,
     Stage,
     StepOut,
@@ -73,6 +75,138 @@ def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -
     decomposition = decompose(clean, request.gain)
     lap("decompose")
     return select(clean, decomposition, request, report=report, timings=lap.timings)
+
+
+def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = None,
+                depth: np.ndarray | None = None, calibration: Calibration | Mapping,
+                request: PlanRequest | Mapping | None = None, **options) -> Plan:
+    """Plan from a stereo pair (``left``, ``right``: ``(H, W)`` or ``(H, W, 3)`` uint8) or a
+    depth image (``depth``: ``(H, W)``, scaled by ``calibration.depth_scale``): points,
+    segmentation (support plane, clusters, the object), then :func:`plan` on the object.
+    The camera position is the default viewpoint. See :mod:`boxgrasp.stereo` and
+    :mod:`boxgrasp.segment`."""
+    from boxgrasp.mvbb import mvbb
+    from boxgrasp.segment import choose, segment
+    from boxgrasp.stereo import (
+        disparity,
+        matcher_parameters,
+        points_from_depth,
+        points_from_disparity,
+        rectify,
+    )
+
+    lap = _Stopwatch()
+    request = parse_request(request, **options)
+    try:
+        calibration = Calibration.model_validate(calibration)
+    except ValidationError as error:
+        first = error.errors()[0]
+        where = ".".join(["calibration", *(str(p) for p in first["loc"])])
+        raise InputError(f"{where}: {first['msg']}", field=where, code="invalid") from None
+    pose = None if calibration.camera_to_world is None else np.asarray(
+        calibration.camera_to_world, float)
+    stereo = request.stereo
+    if depth is not None:
+        image = np.asarray(depth)
+        _check_size("depth", image, calibration)
+        fx, fy, cx, cy = _intrinsics(calibration)
+        scale = calibration.depth_scale or (0.001 if image.dtype.kind in "ui" else 1.0)
+        cloud = points_from_depth(image, fx, fy, cx, cy, depth_scale=scale, near=stereo.near,
+                                  far=stereo.far, camera_to_world=pose)
+        threshold = request.segmentation.plane_threshold
+        lap("depth")
+    elif left is not None and right is not None:
+        left, right = np.asarray(left), np.asarray(right)
+        _check_size("left", left, calibration)
+        if left.shape[:2] != right.shape[:2]:
+            raise InputError(f"the left image is {left.shape[1]}x{left.shape[0]} but the right "
+                             f"is {right.shape[1]}x{right.shape[0]}", field="right",
+                             code="size_mismatch")
+        if calibration.full():
+            left, right, (fx, fy, cx, cy, baseline), rotation = rectify(
+                left, right, calibration.K1, calibration.D1, calibration.K2, calibration.D2,
+                calibration.R, calibration.T)
+            # Points come out in the rectified left frame; map them back to the original one.
+            back = np.eye(4)
+            back[:3, :3] = np.asarray(rotation).T
+            pose = back if pose is None else pose @ back
+        else:
+            fx, fy, cx, cy = _intrinsics(calibration)
+            baseline = calibration.baseline
+            if baseline is None:
+                raise InputError("calibration.baseline is needed for a rectified stereo pair",
+                                 field="calibration.baseline", code="missing")
+        extra = stereo.model_dump(exclude={"near", "far"})
+        parameters = matcher_parameters(left.shape[1], fx, baseline, near=stereo.near,
+                                        far=stereo.far, **extra)
+        cloud = points_from_disparity(disparity(left, right, parameters), fx, fy, cx, cy,
+                                      baseline, near=stereo.near, far=stereo.far,
+                                      camera_to_world=pose)
+        threshold = np.maximum(request.segmentation.plane_threshold,
+                               3 * cloud.depth_sigma(fx, baseline))
+        lap("stereo")
+    else:
+        raise InputError("send a stereo pair (left and right) or a depth image", field="left",
+                         code="missing")
+    options = request.segmentation
+    up = None if request.up is None else np.asarray(request.up, float)
+    segmentation = segment(cloud.points, up=up, plane_threshold=threshold,
+                           remove_plane=options.remove_plane, workspace=options.workspace,
+                           tolerance=options.tolerance, min_cluster=options.min_cluster)
+    near = None if options.object_point is None else np.asarray(options.object_point, float)
+    chosen = choose(segmentation, cloud.points, options.object, near)
+    lap("segment")
+    camera = np.zeros(3) if pose is None else pose[:3, 3]
+    if "viewpoint" not in request.model_fields_set:
+        request = request.model_copy(update={"viewpoint": camera.tolist()})
+    objects = [cloud.points[o] for o in segmentation.objects]
+    # Other objects are obstacles for the collision filter: their boxes.
+    others = {i: mvbb(points) for i, points in enumerate(objects)}
+    plans = []
+    for index in chosen:
+        scene = [SceneBox(center=b.center.tolist(), rotation=b.rotation.tolist(),
+                          extents=b.extents.tolist()) for i, b in others.items() if i != index]
+        one = request.model_copy(update={"scene_boxes": [*request.scene_boxes, *scene]},
+                                 deep=True)
+        plane = segmentation.plane
+        if up is not None and plane is not None and one.filters.support.height is None:
+            # The support plane is the table found by segmentation, not the object's bottom.
+            center = objects[index].mean(axis=0)
+            foot = center - (plane.normal @ center - plane.offset) * plane.normal
+            one.filters.support.height = float(foot @ up / np.linalg.norm(up))
+        timings = dict(lap.timings) if not plans else {}
+        clean, report = preprocess(objects[index])
+        start = time.perf_counter()
+        decomposition = decompose(clean, request.gain)
+        timings["decompose"] = (time.perf_counter() - start) * 1e3
+        result = select(clean, decomposition, one, report=report, timings=timings)
+        result.scene = {**segmentation.report(), "pixels": int(np.prod(cloud.shape)),
+                        "valid_points": len(cloud.points), "object": index,
+                        "object_pixels": cloud.pixels[segmentation.objects[index]].size}
+        plans.append(result)
+    first = plans[0]
+    if len(plans) > 1:
+        first.objects = plans[1:]
+    return first
+
+
+def _check_size(name: str, image: np.ndarray, calibration: Calibration) -> None:
+    if image.ndim not in (2, 3):
+        raise InputError(f"{name} must be an image (H, W) or (H, W, C), got {image.shape}",
+                         field=name, code="bad_shape")
+    height, width = image.shape[:2]
+    if calibration.width is not None and calibration.width != width or (
+            calibration.height is not None and calibration.height != height):
+        raise InputError(f"{name} is {width}x{height} but the calibration says "
+                         f"{calibration.width}x{calibration.height}", field=name,
+                         code="size_mismatch")
+
+
+def _intrinsics(calibration: Calibration) -> tuple[float, float, float, float]:
+    try:
+        return calibration.intrinsics()
+    except ValueError as error:
+        raise InputError(str(error), field="calibration", code="missing") from None
 
 
 def select(points: np.ndarray, decomposition: Decomposition, request: PlanRequest, *,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import base64
 import binascii
 from enum import StrEnum
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -143,6 +143,68 @@ class SceneBox(Model):
     extents: Vector
 
 
+Matrix3 = Annotated[list[Vector], Field(min_length=3, max_length=3)]
+
+
+class Calibration(Model):
+    """Camera calibration for images. A rectified stereo pair: ``fx, fy, cx, cy, baseline``.
+    An unrectified pair: the full stereo calibration ``K1, D1, K2, D2, R, T`` (OpenCV's
+    convention; rectified with OpenCV). A depth image: ``fx, fy, cx, cy`` and ``depth_scale``.
+    ``width``/``height``, when given, are checked against the images. With
+    ``camera_to_world`` (4 × 4) points and poses are in the world frame, else in the left
+    (rectified) camera frame: x right, y down, z forward."""
+
+    fx: float | None = Field(None, gt=0, description="focal length in pixels (x)")
+    fy: float | None = Field(None, gt=0, description="focal length in pixels (y)")
+    cx: float | None = Field(None, description="principal point x, pixels")
+    cy: float | None = Field(None, description="principal point y, pixels")
+    baseline: float | None = Field(None, gt=0, le=2, description="stereo baseline, m")
+    width: int | None = Field(None, gt=0, le=16384)
+    height: int | None = Field(None, gt=0, le=16384)
+    K1: Matrix3 | None = None
+    D1: list[float] | None = Field(None, max_length=14)
+    K2: Matrix3 | None = None
+    D2: list[float] | None = Field(None, max_length=14)
+    R: Matrix3 | None = None
+    T: Vector | None = None
+    depth_scale: float | None = Field(None, gt=0, description=(
+        "metres per depth unit (default 0.001 for 16-bit images, 1 for float images)"))
+    camera_to_world: Annotated[list[Annotated[list[float], Field(min_length=4, max_length=4)]],
+                               Field(min_length=4, max_length=4)] | None = None
+
+    def full(self) -> bool:
+        return all(v is not None for v in (self.K1, self.D1, self.K2, self.D2, self.R, self.T))
+
+    def intrinsics(self) -> tuple[float, float, float, float]:
+        missing = [k for k in ("fx", "fy", "cx", "cy") if getattr(self, k) is None]
+        if missing:
+            raise ValueError(f"calibration needs {', '.join(missing)} (or K1..T for an "
+                             "unrectified pair)")
+        return self.fx, self.fy, self.cx, self.cy
+
+
+class StereoOptions(Model):
+    """Matcher settings; ``near``/``far`` (m) set the disparity search, the rest override
+    StereoSGBM's parameters (``blockSize``, ``uniquenessRatio``, …)."""
+
+    model_config = ConfigDict(extra="allow")
+    near: float = Field(0.2, gt=0, description="nearest depth of interest, m")
+    far: float = Field(2.0, gt=0, description="farthest depth of interest, m")
+
+
+class SegmentationOptions(Model):
+    remove_plane: bool = True
+    plane_threshold: float = Field(0.004, gt=0, le=0.1, description=(
+        "least distance from the support plane of an object point, m (stereo: at least "
+        "3 sigma of the depth noise)"))
+    workspace: Annotated[list[Vector], Field(min_length=2, max_length=2)] | None = Field(
+        None, description="[lower, upper] corners of a box to crop to")
+    tolerance: float = Field(0.01, gt=0, le=0.2, description="clustering gap, m")
+    min_cluster: int = Field(200, ge=1, description="smaller clusters are noise")
+    object: Literal["largest", "nearest", "all"] = "largest"
+    object_point: Vector | None = Field(None, description="for object=nearest")
+
+
 class PlanRequest(Model):
     """What a robot controller sends to ``POST /plan`` (JSON), or to :func:`boxgrasp.plan`."""
 
@@ -160,6 +222,8 @@ class PlanRequest(Model):
     standoff: float = Field(0.1, ge=0, le=1, description="pre-grasp distance before the target")
     projection_cells: int = Field(15, ge=2, le=64, description="projection grid size per side")
     scene_boxes: list[SceneBox] = Field([], description="other objects, for the collision filter")
+    stereo: StereoOptions = StereoOptions()
+    segmentation: SegmentationOptions = SegmentationOptions()
     deadline_ms: float | None = Field(None, gt=0, description="the service's time budget")
 
     model_config = ConfigDict(
@@ -280,6 +344,10 @@ class StepOut(Model):
 
 class Plan(Model):
     pregrasps: list[Pregrasp]
+    scene: dict | None = Field(None, description=(
+        "for images: what segmentation removed (plane points, small clusters) and kept"))
+    objects: list[Plan] | None = Field(None, description="segmentation.object=all: one plan "
+                                       "per further object")
     rejected: list[Rejection]
     stages: list[Stage]
     explanation: str | None = None

@@ -17,7 +17,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from boxgrasp.errors import InputError
 from boxgrasp.plan import MODEL_VERSION
-from boxgrasp.schema import Plan, PlanRequest
+from boxgrasp.schema import Calibration, Plan, PlanRequest
 from boxgrasp.version import __version__
 from service import decoders
 from service.core import Service, ServiceError, new_request_id
@@ -36,11 +36,17 @@ ERRORS = {
     for status, text in [
         (413, "body or point count over the limit"), (415, "unsupported media type"),
         (422, "bad input: the field and the limit"), (500, "a worker died"),
-        (501, "images need the stereo input (not yet)"),
         (503, "busy: all workers taken and the queue full (see Retry-After)"),
         (504, "the deadline passed")]
 }
 BINARY = {"schema": {"type": "string", "format": "binary"}}
+IMAGES = {"schema": {"type": "object", "properties": {
+    "left": {"type": "string", "format": "binary", "description": "PNG/JPEG, left camera"},
+    "right": {"type": "string", "format": "binary", "description": "PNG/JPEG, right camera"},
+    "depth": {"type": "string", "format": "binary", "description": "16-bit PNG depth image"},
+    "calibration": {"type": "string", "description": "JSON: see the Calibration schema"},
+    "request": {"type": "string", "description": "JSON: the PlanRequest options"}},
+    "required": ["calibration"]}}
 DESCRIPTION = """Grasp planning by minimum-volume box decomposition (Huebner, Ruthotto & Kragic
 2008). Send the points of one object; get ranked pre-grasps, every rejected hypothesis with the
 filter and the reason, per-stage counts, the boxes and the decomposition steps.
@@ -48,7 +54,11 @@ filter and the reason, per-stage counts, the boxes and the decomposition steps.
 Binary bodies (`application/octet-stream`: little-endian float32 xyz triples,
 `application/x-npy`, PCD as `application/pcd`, PLY as `application/ply`) take the request's
 options as query parameters: vectors as `x,y,z`, nested fields with dots, e.g.
-`?viewpoint=0.5,0.3,0.5&up=0,0,1&task=pick&hand.max_opening=0.1`."""
+`?viewpoint=0.5,0.3,0.5&up=0,0,1&task=pick&hand.max_opening=0.1`.
+
+Images (`multipart/form-data`): parts `left` and `right` (a stereo pair, PNG or JPEG) or
+`depth` (a 16-bit PNG), `calibration` (JSON, the Calibration schema) and `request` (JSON, the
+PlanRequest options). The plan then also says what segmentation removed (`scene`)."""
 QUERY_OPTIONS = [
     {"name": name, "in": "query", "required": False, "schema": {"type": "string"},
      "description": text}
@@ -115,7 +125,7 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
             "requestBody": {"required": True, "content": {
                 decoders.JSON: {"schema": {"$ref": "#/components/schemas/PlanRequest"}},
                 decoders.OCTET: BINARY, decoders.NPY: BINARY, decoders.PCD[0]: BINARY,
-                decoders.PLY[0]: BINARY}},  # multipart (images) joins when stereo lands
+                decoders.PLY[0]: BINARY, decoders.MULTIPART: IMAGES}},
         },
     )
     async def plan(request: Request) -> Response:
@@ -125,10 +135,13 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
             raise ServiceError(415, "unsupported_media_type",
                                f"content type {kind or '(none)'!r} is not one of "
                                f"{', '.join(decoders.MEDIA_TYPES)}", "content-type")
-        if kind == decoders.MULTIPART:
-            raise ServiceError(501, "not_implemented", "stereo pairs and depth images are not "
-                               "accepted yet; send a point cloud")
         body = await _read_body(request, settings.max_body_bytes)
+        if kind == decoders.MULTIPART:
+            images, calibration, options = await decoders.from_multipart(request.headers, body)
+            plan_json = await service.plan(None, options, request_id=request_id, route="http",
+                                           images=images, calibration=calibration)
+            return Response(plan_json, media_type="application/json",
+                            headers={"X-Request-ID": request_id})
         if kind == decoders.JSON:
             points, options = decoders.from_json(body)
         else:
@@ -189,6 +202,9 @@ def _add_request_schema(app: FastAPI) -> None:
         components = spec.setdefault("components", {}).setdefault("schemas", {})
         components.update(schema.pop("$defs", {}))
         components["PlanRequest"] = schema
+        calibration = Calibration.model_json_schema(ref_template="#/components/schemas/{model}")
+        components.update(calibration.pop("$defs", {}))
+        components["Calibration"] = calibration
         return spec
 
     app.openapi = openapi

@@ -73,18 +73,22 @@ class Service:
                                f"{self.settings.max_points}", "points")
         return points
 
-    async def plan(self, points: np.ndarray, options: dict, *, request_id: str,
-                   route: str) -> bytes:
-        """Plan on the pool; returns the plan's JSON bytes or raises :class:`ServiceError`."""
+    async def plan(self, points: np.ndarray | None, options: dict, *, request_id: str,
+                   route: str, images: dict | None = None,
+                   calibration: dict | None = None) -> bytes:
+        """Plan on the pool — from points, or from encoded images and their calibration;
+        returns the plan's JSON bytes or raises :class:`ServiceError`."""
         start = time.perf_counter()
         status = 200
         try:
-            self.check_points(points)
+            if points is not None:
+                self.check_points(points)
             deadline_ms = min(self.settings.deadline_ms,
                               options.get("deadline_ms") or self.settings.deadline_ms)
             self.metrics.queue.set(self.pool.waiting)
             try:
-                reply = await self.pool.submit(Job(request_id, points, options),
+                reply = await self.pool.submit(Job(request_id, points, options, images,
+                                                   calibration),
                                                time.monotonic() + deadline_ms / 1e3)
             except Busy as error:
                 raise ServiceError(503, error.code, str(error), headers={
@@ -111,4 +115,5 @@ class Service:
             self.metrics.latency.labels(route).observe(elapsed)
             log.info("plan", extra={"request_id": request_id, "route": route,
                                     "status": status, "ms": round(elapsed * 1e3, 2),
-                                    "points": int(len(points))})
+                                    "points": None if points is None else int(len(points)),
+                                    "images": sorted(images) if images else None})

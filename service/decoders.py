@@ -213,3 +213,69 @@ def pointcloud2_cdr(points: np.ndarray, frame_id: str = "camera") -> bytes:
         is_bigendian=False, point_step=12, row_step=12 * len(data),
         data=data.view(np.uint8).ravel(), is_dense=True)
     return bytes(store.serialize_cdr(message, POINTCLOUD2))
+
+
+#: The parts of a ``multipart/form-data`` plan request.
+IMAGE_PARTS = ("left", "right", "depth")
+
+
+def decode_image(name: str, data: bytes) -> np.ndarray:
+    """A PNG or JPEG (8-bit grey or colour; 16-bit PNG for depth) → an array, RGB order."""
+    import cv2
+
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(f"{name} is not a readable PNG or JPEG image", field=name,
+                         code="bad_encoding")
+    if image.ndim == 3 and image.shape[2] == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    elif image.ndim == 3 and image.shape[2] == 4:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
+    return image
+
+
+async def from_multipart(headers, body: bytes) -> tuple[dict, dict, dict]:
+    """``left``/``right`` or ``depth`` image parts, ``calibration`` and ``request`` JSON parts
+    → (images as bytes, calibration, options). The images are decoded by the worker."""
+    import json
+
+    from starlette.formparsers import MultiPartException, MultiPartParser
+
+    async def stream():
+        yield body
+
+    try:
+        form = await MultiPartParser(headers, stream(), max_files=4, max_fields=8,
+                                     max_part_size=1 << 20).parse()
+    except MultiPartException as error:
+        raise InputError(f"the multipart body is malformed: {error}", field="body",
+                         code="bad_encoding") from None
+    images = {}
+    for name in IMAGE_PARTS:
+        part = form.get(name)
+        if part is not None:
+            images[name] = await part.read() if hasattr(part, "read") else part.encode()
+    if "depth" not in images and not {"left", "right"} <= set(images):
+        raise InputError("send parts left and right (a stereo pair) or depth, with "
+                         "calibration", field="left", code="missing")
+
+    async def json_part(name: str) -> dict:
+        part = form.get(name)
+        if part is None:
+            return {}
+        text = await part.read() if hasattr(part, "read") else part
+        try:
+            value = json.loads(text)
+        except ValueError as error:
+            raise InputError(f"{name} is not JSON: {error}", field=name,
+                             code="bad_encoding") from None
+        if not isinstance(value, dict):
+            raise InputError(f"{name} must be a JSON object", field=name, code="bad_type")
+        return value
+
+    calibration = await json_part("calibration")
+    if not calibration:
+        raise InputError("the calibration part is missing", field="calibration",
+                         code="missing")
+    options = parse_request(await json_part("request")).model_dump(exclude_unset=True)
+    return images, calibration, options

@@ -59,8 +59,10 @@ class NotRunning(PoolError):
 @dataclass
 class Job:
     request_id: str
-    points: np.ndarray  # (N, 3) float32 or float64
+    points: np.ndarray | None  # (N, 3) float32 or float64; None for images
     options: dict  # PlanRequest fields, without the points
+    images: dict | None = None  # encoded left/right or depth images (decoded by the worker)
+    calibration: dict | None = None
 
 
 @dataclass
@@ -80,7 +82,7 @@ def _worker_main(conn, warm: bool) -> None:
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(name, "1")
     from boxgrasp.errors import InputError
-    from boxgrasp.plan import plan
+    from boxgrasp.plan import plan, plan_images
 
     if warm:  # the first plan pays for imports and caches; pay it before the first request
         rng = np.random.default_rng(0)
@@ -94,7 +96,14 @@ def _worker_main(conn, warm: bool) -> None:
         if job is None:
             return
         try:
-            result = plan(job.points, job.options)
+            if job.images is not None:
+                from service.decoders import decode_image
+
+                images = {k: decode_image(k, v) for k, v in job.images.items()}
+                result = plan_images(**images, calibration=job.calibration,
+                                     request=job.options)
+            else:
+                result = plan(job.points, job.options)
             result.request_id = job.request_id
             reply = Reply("ok", result.model_dump_json().encode(), timings=result.timings)
         except InputError as error:

@@ -120,7 +120,7 @@ def test_non_finite_points_are_dropped_and_counted(client, cloud):
         (np.zeros((10, 3), "<f4").tobytes(), "application/octet-stream", "gain=2", 422, "gain"),
         (np.full((10, 3), np.nan, "<f4").tobytes(), "application/octet-stream", "", 422,
          "points"),
-        (b"--x\r\n", "multipart/form-data; boundary=x", "", 501, None),
+        (b"--x\r\n", "multipart/form-data; boundary=x", "", 422, "left"),
     ],
 )
 def test_bad_input_is_a_clear_4xx(client, body, kind, query, status, field):
@@ -164,3 +164,56 @@ def test_pointcloud2_cdr_round_trip(cloud):
 
     decoded = from_pointcloud2_cdr(pointcloud2_cdr(cloud))
     assert np.allclose(decoded, cloud)
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    from boxgrasp.teacher.render import Scene, StereoCamera
+
+    camera = StereoCamera(eye=(0.38, -0.3, 0.37))
+    world = Scene(seed=1)
+    world.add_mesh("duck", (0.0, 0.0), yaw=0.5)
+    world.settle()
+    left, right, depth, _ = world.stereo(camera)
+    world.close()
+    return camera, left, right, depth
+
+
+def png(image):
+    import cv2
+
+    ok, data = cv2.imencode(".png", image[:, :, ::-1] if image.ndim == 3 else image)
+    assert ok
+    return data.tobytes()
+
+
+def test_stereo_pair_and_depth_image_over_multipart(client, rendered):
+    import json as js
+
+    camera, left, right, depth = rendered
+    calibration = {**camera.calibration(), "camera_to_world": camera.camera_to_world().tolist()}
+    request = {"up": [0, 0, 1], "task": "show", "stereo": {"near": 0.3, "far": 1.5}}
+    files = {"left": ("left.png", png(left), "image/png"),
+             "right": ("right.png", png(right), "image/png")}
+    data = {"calibration": js.dumps(calibration), "request": js.dumps(request)}
+    response = client.post("/plan", files=files, data=data)
+    assert response.status_code == 200, response.text
+    plan = response.json()
+    assert plan["scene"]["objects"] == 1 and plan["scene"]["plane_points"] > 100_000
+    assert plan["stages"][0]["kept"] == 24 and plan["boxes"]
+    millimetres = np.round(depth * 1000).astype(np.uint16)
+    response = client.post("/plan", files={"depth": ("d.png", png(millimetres), "image/png")},
+                           data=data)
+    assert response.status_code == 200, response.text
+    assert response.json()["scene"]["objects"] == 1
+    # Sizes that disagree with the calibration are a 422 naming the image.
+    small = {"left": ("l.png", png(left[::2, ::2]), "image/png"),
+             "right": ("r.png", png(right[::2, ::2]), "image/png")}
+    response = client.post("/plan", files=small, data=data)
+    assert response.status_code == 422 and response.json()["error"]["field"] == "left"
+    assert "320x240" in response.json()["error"]["message"]
+    response = client.post("/plan", files={"left": ("l.png", b"nope", "image/png"),
+                                           "right": ("r.png", b"nope", "image/png")}, data=data)
+    assert response.status_code == 422 and response.json()["error"]["field"] == "left"
+    response = client.post("/plan", files=files, data={"request": js.dumps(request)})
+    assert response.status_code == 422 and response.json()["error"]["field"] == "calibration"

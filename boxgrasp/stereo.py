@@ -1,0 +1,155 @@
+"""Stereo pairs and depth images → 3D points (step 1 of the method).
+
+A rectified pair is matched with OpenCV's semi-global block matcher (StereoSGBM); its parameters
+follow from the image size and the depth range of interest (:func:`matcher_parameters`), each
+overridable. An unrectified pair (full calibration K1, D1, K2, D2, R, T) is rectified with
+OpenCV first. Disparities come back with 1/16-pixel resolution; invalid and out-of-range ones
+are dropped; the left–right consistency check is SGBM's ``disp12MaxDiff`` (a pixel whose
+disparity disagrees with the right view's by more than that many pixels is invalid).
+
+Points are ``(N, 3)`` in the left (rectified) camera frame — x right, y down, z forward — or in
+the world frame when a camera-to-world transform is given; each point keeps the index of its
+pixel, so segmentation results map back onto the image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from boxgrasp.errors import InputError
+
+#: Default depth range of interest (m): a table-top seen from an arm's camera.
+NEAR, FAR = 0.2, 2.0
+
+
+#: Disparity noise (pixels, one sigma) assumed for the per-point depth uncertainty.
+DISPARITY_SIGMA = 0.25
+
+
+@dataclass(frozen=True)
+class Cloud:
+    """Points ``(N, 3)``, the flat pixel index ``(N,)`` each came from (of an image ``shape``,
+    height × width) and each point's depth along the optical axis ``(N,)``."""
+
+    points: np.ndarray
+    pixels: np.ndarray
+    shape: tuple[int, int]
+    depth: np.ndarray
+
+    def depth_sigma(self, fx: float, baseline: float,
+                    disparity_sigma: float = DISPARITY_SIGMA) -> np.ndarray:
+        """Stereo depth uncertainty per point: ``z² · σ_d / (fx · B)`` (m)."""
+        return self.depth**2 * disparity_sigma / (fx * baseline)
+
+
+def matcher_parameters(width: int, fx: float, baseline: float, channels: int = 1, *,
+                       near: float = NEAR, far: float = FAR, block_size: int | None = None,
+                       **overrides) -> dict:
+    """StereoSGBM parameters for images ``width`` wide, from the depth range ``[near, far]``:
+    the disparity search spans ``fx·B/far … fx·B/near`` (``numDisparities`` a multiple of 16),
+    the block size grows with the image, ``P1 = 8·c·b²`` and ``P2 = 32·c·b²`` as OpenCV
+    recommends, uniqueness 10 %, speckle filtering, and a 1-pixel left–right check."""
+    if not 0 < near < far:
+        raise InputError(f"the depth range must have 0 < near < far, got {near}, {far}",
+                         field="stereo.near", code="out_of_range")
+    block = block_size or (5 if width <= 800 else 7)
+    if block < 1 or block % 2 == 0:
+        raise InputError(f"block_size must be odd and >= 1, got {block}",
+                         field="stereo.block_size", code="out_of_range")
+    low = int(np.floor(fx * baseline / far))
+    high = int(np.ceil(fx * baseline / near))
+    count = max(16, int(np.ceil((high - low) / 16)) * 16)
+    parameters = {
+        "minDisparity": low, "numDisparities": count, "blockSize": block,
+        "P1": 8 * channels * block**2, "P2": 32 * channels * block**2,
+        "disp12MaxDiff": 1, "uniquenessRatio": 10, "speckleWindowSize": 100,
+        "speckleRange": 2, "preFilterCap": 63,
+    }
+    unknown = set(overrides) - set(parameters)
+    if unknown:
+        raise InputError(f"unknown stereo parameters {sorted(unknown)}; known: "
+                         f"{sorted(parameters)}", field="stereo", code="unknown_value")
+    parameters.update(overrides)
+    return parameters
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    import cv2
+
+    if image.ndim == 3:
+        return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY if image.shape[2] == 3 else
+                            cv2.COLOR_RGBA2GRAY)
+    if image.dtype != np.uint8:
+        return cv2.normalize(image, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return image
+
+
+def disparity(left: np.ndarray, right: np.ndarray, parameters: dict) -> np.ndarray:
+    """Disparity ``(H, W)`` float32 in pixels of a rectified pair; NaN where invalid."""
+    import cv2
+
+    if left.shape[:2] != right.shape[:2]:
+        raise InputError(f"the left image is {left.shape[1]}x{left.shape[0]} and the right "
+                         f"{right.shape[1]}x{right.shape[0]}; they must match",
+                         field="right", code="size_mismatch")
+    matcher = cv2.StereoSGBM_create(mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY, **parameters)
+    raw = matcher.compute(_grey(left), _grey(right))  # int16, 1/16 px
+    valid = raw > (parameters["minDisparity"] - 1) * 16
+    return np.where(valid, raw.astype(np.float32) / 16.0, np.nan)
+
+
+def points_from_disparity(disp: np.ndarray, fx: float, fy: float, cx: float, cy: float,
+                          baseline: float, *, near: float = NEAR, far: float = FAR,
+                          camera_to_world: np.ndarray | None = None) -> Cloud:
+    """Reproject a disparity map: ``z = fx·B/d``, ``x = (u − cx)·z/fx``, ``y = (v − cy)·z/fy``;
+    points outside ``[near, far]`` are dropped. Only valid pixels are touched."""
+    flat = disp.ravel()
+    # z in [near, far]  <=>  d in [fx·B/far, fx·B/near]; NaN fails both comparisons.
+    low, high = fx * baseline / far, fx * baseline / near
+    pixels = np.flatnonzero((flat >= low) & (flat <= high))
+    z = (fx * baseline) / flat[pixels].astype(np.float64)
+    return _cloud(pixels, z, disp.shape, fx, fy, cx, cy, camera_to_world)
+
+
+def points_from_depth(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float, *,
+                      depth_scale: float = 1.0, near: float = 0.0, far: float = np.inf,
+                      camera_to_world: np.ndarray | None = None) -> Cloud:
+    """Back-project a depth image (``depth · depth_scale`` metres along the optical axis;
+    0, NaN and out-of-range pixels are dropped)."""
+    z = depth.ravel().astype(np.float64) * depth_scale
+    pixels = np.flatnonzero((z > max(near, 0.0)) & (z <= far))
+    return _cloud(pixels, z[pixels], depth.shape, fx, fy, cx, cy, camera_to_world)
+
+
+def _cloud(pixels, z, shape, fx, fy, cx, cy, camera_to_world) -> Cloud:
+    v, u = np.divmod(pixels, shape[1])
+    points = np.empty((len(z), 3))
+    points[:, 0] = (u - cx) * (z / fx)
+    points[:, 1] = (v - cy) * (z / fy)
+    points[:, 2] = z
+    if camera_to_world is not None:
+        pose = np.asarray(camera_to_world, float)
+        points = points @ pose[:3, :3].T + pose[:3, 3]
+    return Cloud(points, pixels, tuple(shape), z)
+
+
+def rectify(left: np.ndarray, right: np.ndarray, K1, D1, K2, D2, R, T):
+    """Rectify an unrectified pair with OpenCV; returns the rectified images and the
+    rectified intrinsics ``(fx, fy, cx, cy, baseline)`` and the rotation from the original
+    left camera to the rectified one."""
+    import cv2
+
+    size = (left.shape[1], left.shape[0])
+    K1, K2, R, T = (np.asarray(a, float) for a in (K1, K2, R, T))
+    D1, D2 = (np.asarray(d, float) for d in (D1, D2))
+    R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(K1, D1, K2, D2, size, R, T.reshape(3, 1),
+                                                alpha=0)
+    maps = [cv2.initUndistortRectifyMap(K, D, Ri, Pi, size, cv2.CV_32FC1)
+            for K, D, Ri, Pi in ((K1, D1, R1, P1), (K2, D2, R2, P2))]
+    rectified = [cv2.remap(image, *m, cv2.INTER_LINEAR) for image, m in zip((left, right), maps,
+                                                                            strict=True)]
+    fx, fy, cx, cy = P1[0, 0], P1[1, 1], P1[0, 2], P1[1, 2]
+    baseline = -P2[0, 3] / P2[0, 0]
+    return rectified[0], rectified[1], (fx, fy, cx, cy, baseline), R1

@@ -1,0 +1,165 @@
+"""pybullet scenes rendered the way a robot's cameras see them: a textured table with objects
+dropped on it, a rectified stereo pair (the right camera is the left one shifted by the
+baseline along its x axis) and the exact depth and segmentation of the left view.
+
+TinyRenderer in DIRECT mode: no display, no GPU. Objects get a random-dot texture so the
+stereo matcher has something to match. Camera frame as OpenCV's: x right, y down, z forward.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from boxgrasp.teacher.clouds import CATALOGUE, data_path
+
+
+@dataclass(frozen=True)
+class StereoCamera:
+    """A rectified stereo head. ``fov_deg`` is the vertical field of view."""
+
+    eye: tuple[float, float, float] = (0.45, -0.35, 0.45)
+    target: tuple[float, float, float] = (0.0, 0.0, 0.04)
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    width: int = 640
+    height: int = 480
+    fov_deg: float = 45.0
+    baseline: float = 0.06
+    near: float = 0.05
+    far: float = 3.0
+
+    @property
+    def focal(self) -> float:
+        return (self.height / 2) / np.tan(np.radians(self.fov_deg) / 2)
+
+    def calibration(self) -> dict:
+        """The rectified-pair calibration the service takes (``fx, fy, cx, cy, baseline``)."""
+        return {"fx": self.focal, "fy": self.focal, "cx": (self.width - 1) / 2,
+                "cy": (self.height - 1) / 2, "baseline": self.baseline,
+                "width": self.width, "height": self.height}
+
+    def frame(self) -> np.ndarray:
+        """Rotation ``(3, 3)``: columns are the camera's x (right), y (down), z (forward)."""
+        forward = np.asarray(self.target, float) - np.asarray(self.eye, float)
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, self.up)
+        right /= np.linalg.norm(right)
+        return np.stack([right, np.cross(forward, right), forward], axis=1)
+
+    def camera_to_world(self, shift: float = 0.0) -> np.ndarray:
+        """4 × 4 pose of the left camera (or one shifted ``shift`` m along its x axis)."""
+        pose = np.eye(4)
+        pose[:3, :3] = self.frame()
+        pose[:3, 3] = np.asarray(self.eye, float) + self.frame()[:, 0] * shift
+        return pose
+
+
+def random_dots(path: str, size: int = 512, seed: int = 0) -> str:
+    """Write a random-dot texture (grey noise at a few scales) as PNG; returns the path."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    image = np.zeros((size, size), np.float32)
+    for scale in (4, 16, 64):
+        noise = rng.random((size // scale * 4, size // scale * 4)).astype(np.float32)
+        image += cv2.resize(noise, (size, size), interpolation=cv2.INTER_NEAREST)
+    image = (255 * (image - image.min()) / np.ptp(image)).astype(np.uint8)
+    cv2.imwrite(path, np.dstack([image] * 3))
+    return path
+
+
+@dataclass
+class Scene:
+    """A pybullet world (DIRECT) with a table top at z = 0 and objects on it."""
+
+    seed: int = 0
+    client: int = field(init=False)
+    objects: dict[str, int] = field(init=False, default_factory=dict)
+
+    def __post_init__(self) -> None:
+        import pybullet as p
+
+        self.p = p
+        self.client = p.connect(p.DIRECT)
+        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        self.textures = tempfile.mkdtemp(prefix="boxgrasp-textures-")
+        self.rng = np.random.default_rng(self.seed)
+        table = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.6, 0.6, 0.02],
+                                       physicsClientId=self.client)
+        look = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.6, 0.6, 0.02],
+                                   physicsClientId=self.client)
+        self.table = p.createMultiBody(0, table, look, basePosition=[0, 0, -0.02],
+                                       physicsClientId=self.client)
+        self._texture(self.table)
+
+    def _texture(self, body: int) -> None:
+        path = random_dots(os.path.join(self.textures, f"dots{body}.png"),
+                           seed=int(self.rng.integers(1 << 30)))
+        texture = self.p.loadTexture(path, physicsClientId=self.client)
+        self.p.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1],
+                                 physicsClientId=self.client)
+
+    def add_mesh(self, name: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
+        """Drop a catalogue mesh (``duck``, ``mug``, …) at ``position`` (x, y) and ``yaw``."""
+        p = self.p
+        file, scale, tilt = CATALOGUE[name]
+        path = os.path.join(data_path(), file)
+        orientation = p.getQuaternionFromEuler([np.radians(tilt), 0, yaw])
+        visual = p.createVisualShape(p.GEOM_MESH, fileName=path, meshScale=[scale] * 3,
+                                     physicsClientId=self.client)
+        collision = p.createCollisionShape(p.GEOM_MESH, fileName=path, meshScale=[scale] * 3,
+                                           physicsClientId=self.client)
+        body = p.createMultiBody(0.1, collision, visual, basePosition=[*position, 0.3],
+                                 baseOrientation=orientation, physicsClientId=self.client)
+        self._texture(body)
+        self.objects[name] = body
+        return body
+
+    def add_box(self, name: str, extents, position=(0.0, 0.0), yaw: float = 0.0) -> int:
+        p = self.p
+        half = [e / 2 for e in extents]
+        body = p.createMultiBody(
+            0.1, p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client),
+            p.createVisualShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client),
+            basePosition=[*position, half[2] + 0.01],
+            baseOrientation=p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=self.client)
+        self._texture(body)
+        self.objects[name] = body
+        return body
+
+    def settle(self, steps: int = 480) -> None:
+        for _ in range(steps):
+            self.p.stepSimulation(physicsClientId=self.client)
+
+    def render(self, camera: StereoCamera, shift: float = 0.0):
+        """RGB ``(H, W, 3)`` uint8, metric depth along the optical axis ``(H, W)`` and the
+        body id of each pixel ``(H, W)`` (-1: background), for the left camera shifted
+        ``shift`` m along its x axis."""
+        p = self.p
+        pose = camera.camera_to_world(shift)
+        eye = pose[:3, 3]
+        forward, down = pose[:3, 2], pose[:3, 1]
+        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), (-down).tolist())
+        projection = p.computeProjectionMatrixFOV(camera.fov_deg, camera.width / camera.height,
+                                                  camera.near, camera.far)
+        _, _, rgba, depth, segmentation = p.getCameraImage(
+            camera.width, camera.height, view, projection, renderer=p.ER_TINY_RENDERER,
+            physicsClientId=self.client)
+        rgba = np.asarray(rgba, np.uint8).reshape(camera.height, camera.width, 4)
+        buffer = np.asarray(depth, np.float64).reshape(camera.height, camera.width)
+        metric = camera.far * camera.near / (camera.far - (camera.far - camera.near) * buffer)
+        segmentation = np.asarray(segmentation).reshape(camera.height, camera.width)
+        return rgba[:, :, :3].copy(), metric, segmentation
+
+    def stereo(self, camera: StereoCamera):
+        """``left, right, depth, segmentation`` of a rectified pair (depth and segmentation
+        of the left view)."""
+        left, depth, segmentation = self.render(camera)
+        right, _, _ = self.render(camera, camera.baseline)
+        return left, right, depth, segmentation
+
+    def close(self) -> None:
+        self.p.disconnect(physicsClientId=self.client)

@@ -1,0 +1,183 @@
+"""Stereo pairs and depth images rendered in pybullet (TinyRenderer, DIRECT) → object points
+and plans, against the renderer's exact depth and segmentation."""
+
+import numpy as np
+import pytest
+
+from boxgrasp import InputError
+from boxgrasp.plan import plan_images
+from boxgrasp.segment import cluster, fit_plane, segment
+from boxgrasp.stereo import disparity, matcher_parameters, points_from_disparity
+from boxgrasp.teacher.render import Scene, StereoCamera
+
+#: About 0.6 m from the duck, looking down at 40°.
+CAMERA = StereoCamera(eye=(0.38, -0.3, 0.37))
+RANGE = {"near": 0.3, "far": 1.5}
+WIDE_HAND = {"max_opening": 0.15, "finger_length": 0.07}
+
+
+@pytest.fixture(scope="module")
+def scene():
+    world = Scene(seed=1)
+    duck = world.add_mesh("duck", (0.0, 0.0), yaw=0.5)
+    box = world.add_box("box", (0.04, 0.03, 0.05), (0.15, 0.12), yaw=0.3)
+    world.settle()
+    left, right, depth, mask = world.stereo(CAMERA)
+    yield {"left": left, "right": right, "depth": depth, "mask": mask, "duck": duck,
+           "box": box}
+    world.close()
+
+
+def calibration(world=True):
+    out = CAMERA.calibration()
+    if world:
+        out["camera_to_world"] = CAMERA.camera_to_world().tolist()
+    return out
+
+
+def test_matcher_parameters():
+    c = CAMERA.calibration()
+    p = matcher_parameters(640, c["fx"], c["baseline"], **RANGE)
+    assert p["numDisparities"] % 16 == 0
+    assert p["minDisparity"] <= c["fx"] * c["baseline"] / 1.5
+    assert p["minDisparity"] + p["numDisparities"] >= c["fx"] * c["baseline"] / 0.3
+    assert p["P1"] == 8 * p["blockSize"] ** 2 and p["P2"] == 32 * p["blockSize"] ** 2
+    assert matcher_parameters(640, 500, 0.1, uniquenessRatio=5)["uniquenessRatio"] == 5
+    with pytest.raises(InputError, match="unknown stereo parameters"):
+        matcher_parameters(640, 500, 0.1, bogus=1)
+    with pytest.raises(InputError, match="odd"):
+        matcher_parameters(640, 500, 0.1, block_size=4)
+
+
+def test_stereo_depth_within_one_percent(scene):
+    c = CAMERA.calibration()
+    disp = disparity(scene["left"], scene["right"],
+                     matcher_parameters(640, c["fx"], c["baseline"], **RANGE))
+    depth = c["fx"] * c["baseline"] / disp
+    on_duck = (scene["mask"] == scene["duck"]) & np.isfinite(depth)
+    truth = scene["depth"][on_duck]
+    assert 0.5 < np.median(truth) < 0.7  # the duck is about 0.6 m away
+    error = np.abs(depth[on_duck] - truth) / truth
+    assert np.median(error) < 0.01, np.median(error)
+    assert on_duck.sum() > 0.8 * (scene["mask"] == scene["duck"]).sum()  # few holes
+
+
+def iou(a, b):
+    return (a & b).sum() / (a | b).sum()
+
+
+def test_segmented_object_matches_the_render_mask(scene):
+    c = CAMERA.calibration()
+    disp = disparity(scene["left"], scene["right"],
+                     matcher_parameters(640, c["fx"], c["baseline"], **RANGE))
+    cloud = points_from_disparity(disp, c["fx"], c["fy"], c["cx"], c["cy"], c["baseline"],
+                                  camera_to_world=CAMERA.camera_to_world(), **RANGE)
+    threshold = np.maximum(0.004, 3 * cloud.depth_sigma(c["fx"], c["baseline"]))
+    result = segment(cloud.points, up=[0, 0, 1], plane_threshold=threshold)
+    assert len(result.objects) == 2  # the duck and the box; table noise is gone
+    truth = scene["mask"].ravel() == scene["duck"]
+    found = np.zeros(truth.size, bool)
+    found[cloud.pixels[result.objects[0]]] = True
+    seen = np.zeros(truth.size, bool)
+    seen[cloud.pixels] = True
+    assert iou(found & seen, truth & seen) >= 0.9  # where the matcher gave a depth
+    assert iou(found, truth) >= 0.85  # holes included
+    assert result.plane_points > 0.5 * len(cloud.points)
+    assert abs(result.plane.normal @ [0, 0, 1]) > 0.99 and abs(result.plane.offset) < 0.005
+
+
+def test_stereo_to_plan_for_the_duck(scene):
+    result = plan_images(left=scene["left"], right=scene["right"], calibration=calibration(),
+                         up=[0, 0, 1], task="show", stereo=RANGE)
+    assert result.scene["objects"] == 2 and result.scene["object"] == 0
+    assert result.pregrasps, result.explanation
+    for grasp in result.pregrasps:
+        assert np.linalg.norm(np.asarray(grasp.target)[:2]) < 0.1  # on the duck, at the origin
+        assert grasp.position[2] > 0  # above the table
+    # The box is an obstacle for the collision filter, the camera the default viewpoint.
+    assert {"stereo", "segment", "decompose", "filters"} <= set(result.timings)
+
+
+def test_depth_image_path(scene):
+    rng = np.random.default_rng(0)
+    noisy = scene["depth"] + rng.normal(scale=0.001, size=scene["depth"].shape)
+    millimetres = np.round(noisy * 1000).astype(np.uint16)  # a 16-bit depth PNG's content
+    result = plan_images(depth=millimetres, calibration=calibration(), up=[0, 0, 1],
+                         task="show", stereo=RANGE, segmentation={"object": "all"})
+    assert result.scene["objects"] == 2 and len(result.objects) == 1
+    assert result.objects[0].scene["object"] == 1
+    # The duck's plan is complete (every hypothesis kept or rejected with a reason); the box,
+    # a simple block, gets pre-grasps.
+    duck = result
+    assert duck.stages[0].kept == 24 and (duck.pregrasps or duck.explanation)
+    assert len(duck.rejected) + duck.stages[-1].kept == 24 * len(duck.boxes)
+    assert result.objects[0].pregrasps, result.objects[0].explanation
+
+
+def test_unrectified_calibration_is_rectified_with_opencv(scene):
+    c = CAMERA.calibration()
+    K = [[c["fx"], 0, c["cx"]], [0, c["fy"], c["cy"]], [0, 0, 1]]
+    full = {"K1": K, "K2": K, "D1": [0] * 5, "D2": [0] * 5, "R": np.eye(3).tolist(),
+            "T": [-c["baseline"], 0, 0], "camera_to_world": CAMERA.camera_to_world().tolist()}
+    result = plan_images(left=scene["left"], right=scene["right"], calibration=full,
+                         up=[0, 0, 1], hand=WIDE_HAND, stereo=RANGE)
+    assert result.scene["objects"] == 2
+    assert result.points["used"] > 0.8 * result.scene["object_pixels"]
+
+
+def test_nearest_object_by_point(scene):
+    result = plan_images(depth=scene["depth"], calibration=calibration(), up=[0, 0, 1],
+                         stereo=RANGE, hand=WIDE_HAND,
+                         segmentation={"object": "nearest", "object_point": [0.15, 0.12, 0.0]})
+    assert result.scene["object"] == 1  # the box, not the (larger) duck
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"left": np.zeros((480, 640), np.uint8), "right": np.zeros((240, 320), np.uint8)},
+         "right"),
+        ({"left": np.zeros((240, 320), np.uint8), "right": np.zeros((240, 320), np.uint8)},
+         "left"),
+        ({"depth": np.zeros((480, 640, 3, 2))}, "depth"),
+        ({}, "left"),
+    ],
+)
+def test_bad_images(kwargs, field):
+    with pytest.raises(InputError) as error:
+        plan_images(calibration=CAMERA.calibration(), **kwargs)
+    assert error.value.field == field
+
+
+def test_calibration_errors():
+    left = np.zeros((480, 640), np.uint8)
+    with pytest.raises(InputError) as error:
+        plan_images(left=left, right=left, calibration={"fx": 500, "fy": 500, "cx": 320,
+                                                        "cy": 240})
+    assert error.value.field == "calibration.baseline"
+    with pytest.raises(InputError) as error:
+        plan_images(left=left, right=left, calibration={"fx": -1})
+    assert error.value.field == "calibration.fx"
+
+
+def test_an_empty_table_leaves_nothing():
+    world = Scene(seed=3)
+    world.settle(10)
+    _, depth, _ = world.render(CAMERA)
+    world.close()
+    with pytest.raises(InputError) as error:
+        plan_images(depth=depth, calibration=calibration(), up=[0, 0, 1], stereo=RANGE)
+    assert error.value.code == "nothing_left" and "plane points" in error.value.message
+
+
+def test_plane_and_clusters_on_synthetic_points():
+    rng = np.random.default_rng(0)
+    table = np.c_[rng.uniform(-0.5, 0.5, (20000, 2)), rng.normal(scale=0.001, size=20000)]
+    blobs = [rng.normal(scale=0.01, size=(500, 3)) + [x, 0, 0.05] for x in (-0.2, 0.0, 0.25)]
+    points = np.concatenate([table, *blobs])
+    plane = fit_plane(points, up=[0, 0, 1])
+    assert plane.normal @ [0, 0, 1] > 0.999 and abs(plane.offset) < 0.001
+    labels = cluster(np.concatenate(blobs), tolerance=0.02)
+    assert len(np.unique(labels)) == 3
+    result = segment(points, up=[0, 0, 1], min_cluster=100)
+    assert [len(o) for o in result.objects] == [500, 500, 500]
