@@ -279,3 +279,38 @@ async def from_multipart(headers, body: bytes) -> tuple[dict, dict, dict]:
                          code="missing")
     options = parse_request(await json_part("request")).model_dump(exclude_unset=True)
     return images, calibration, options
+
+
+def from_json_images(payload: bytes) -> tuple[dict, dict, dict]:
+    """``{"images": {"left", "right"} | {"depth"} (base64 PNG/JPEG), "calibration": {…},
+    "request": {…}}`` → (encoded images, calibration, options), as :func:`from_multipart`."""
+    import base64
+    import binascii
+    import json
+
+    try:
+        message = json.loads(payload)
+    except ValueError as error:
+        raise InputError(f"the payload is not JSON: {error}", field="payload",
+                         code="bad_encoding") from None
+    images = message.get("images")
+    if not isinstance(images, dict) or not (
+            "depth" in images or {"left", "right"} <= set(images)):
+        raise InputError("images must hold left and right, or depth (base64 PNG/JPEG)",
+                         field="images", code="missing")
+    encoded = {}
+    for name in IMAGE_PARTS:
+        if name in images:
+            try:
+                encoded[name] = base64.b64decode(images[name], validate=True)
+            except (binascii.Error, ValueError, TypeError):
+                raise InputError(f"images.{name} is not base64", field=f"images.{name}",
+                                 code="bad_encoding") from None
+    calibration = message.get("calibration")
+    if not isinstance(calibration, dict):
+        raise InputError("the calibration object is missing", field="calibration",
+                         code="missing")
+    request = message.get("request") or {}
+    if not isinstance(request, dict):
+        raise InputError("request must be a JSON object", field="request", code="bad_type")
+    return encoded, calibration, parse_request(request).model_dump(exclude_unset=True)

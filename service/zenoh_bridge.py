@@ -1,6 +1,8 @@
 """The zenoh face: a queryable ``<prefix>/plan`` and a streaming subscriber.
 
-* Query ``<prefix>/plan`` with a payload: JSON (a PlanRequest), or a binary cloud whose zenoh
+* Query ``<prefix>/plan`` with a payload: JSON (a PlanRequest, or images: ``{"images":
+  {"left": base64 PNG/JPEG, "right": …} or {"depth": …}, "calibration": {…}, "request":
+  {…}}``), or a binary cloud whose zenoh
   encoding says what it is (``application/octet-stream`` float32 xyz — also assumed for the
   default ``zenoh/bytes`` —, ``application/x-npy``, ``application/pcd``, ``application/ply``,
   ``application/cdr`` for a ROS 2 PointCloud2) with the options as selector parameters
@@ -39,19 +41,25 @@ def zenoh_config(settings) -> zenoh.Config:
     return config
 
 
-def decode(payload: bytes, encoding: str, parameters: str, *, default: str) -> tuple:
-    """Points and options from a zenoh payload, its encoding and selector parameters."""
+def decode(payload: bytes, encoding: str, parameters: str, *, default: str) -> dict:
+    """The :meth:`Service.plan` arguments (``points``, ``options``, maybe ``images`` and
+    ``calibration``) from a zenoh payload, its encoding and selector parameters."""
     kind = decoders.media_type(encoding.split(";")[0]) if encoding else ""
     if kind in ("", "zenoh/bytes"):
         kind = default
     if kind in ("application/json", "text/json", "text/plain"):
-        return decoders.from_json(payload)
+        if b'"images"' in payload[:4096]:
+            images, calibration, options = decoders.from_json_images(payload)
+            return {"points": None, "options": options, "images": images,
+                    "calibration": calibration}
+        points, options = decoders.from_json(payload)
+        return {"points": points, "options": options}
     pairs = [tuple(p.split("=", 1)) for p in parameters.split(";") if "=" in p]
     options = decoders.options_from_query(pairs)
     if kind in CDR:
-        return decoders.from_pointcloud2_cdr(payload), options
+        return {"points": decoders.from_pointcloud2_cdr(payload), "options": options}
     if kind in (decoders.OCTET, decoders.NPY, *decoders.PCD, *decoders.PLY):
-        return decoders.decode_body(kind, payload), options
+        return {"points": decoders.decode_body(kind, payload), "options": options}
     raise ServiceError(415, "unsupported_media_type", f"encoding {encoding!r} is not JSON, "
                        "float32 xyz, npy, PCD, PLY or CDR PointCloud2", "encoding")
 
@@ -90,10 +98,9 @@ class ZenohBridge:
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             encoding = str(query.encoding) if query.payload is not None else ""
-            points, options = decode(payload, encoding, str(query.parameters),
-                                     default=decoders.OCTET)
-            body = await self.service.plan(points, options, request_id=request_id,
-                                           route="zenoh")
+            arguments = decode(payload, encoding, str(query.parameters),
+                               default=decoders.OCTET)
+            body = await self.service.plan(**arguments, request_id=request_id, route="zenoh")
             query.reply(query.key_expr, body, encoding="application/json")
         except ServiceError as error:
             query.reply_err(error.json(), encoding="application/json")
@@ -127,9 +134,8 @@ class ZenohBridge:
                 payload, encoding, _ = self._latest.pop(robot)
                 request_id = new_request_id()
                 try:
-                    points, options = decode(payload, encoding, "",
-                                             default=CDR[0])
-                    body = await self.service.plan(points, options, request_id=request_id,
+                    arguments = decode(payload, encoding, "", default=CDR[0])
+                    body = await self.service.plan(**arguments, request_id=request_id,
                                                    route="zenoh_stream")
                 except ServiceError as error:
                     body = error.json()

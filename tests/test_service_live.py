@@ -222,6 +222,33 @@ def test_typed_clients(server, small):
         assert error.value.status == 422 and error.value.code == "too_few_points"
 
 
+def test_zenoh_images(peer):
+    import base64
+
+    import cv2
+
+    from boxgrasp.teacher.render import Scene, StereoCamera
+
+    camera = StereoCamera(eye=(0.38, -0.3, 0.37))
+    world = Scene(seed=2)
+    world.add_box("box", (0.05, 0.04, 0.06), (0.0, 0.0), yaw=0.4)
+    world.settle()
+    _, depth, _ = world.render(camera)
+    world.close()
+    ok, png = cv2.imencode(".png", np.round(depth * 1000).astype(np.uint16))
+    message = {"images": {"depth": base64.b64encode(png.tobytes()).decode()},
+               "calibration": {**camera.calibration(),
+                               "camera_to_world": camera.camera_to_world().tolist()},
+               "request": {"up": [0, 0, 1], "stereo": {"near": 0.3, "far": 1.5}}}
+    reply = query(peer, "boxgrasp/plan", json.dumps(message).encode(), "application/json")
+    assert reply.ok is not None, reply.err.payload.to_string()
+    plan = json.loads(reply.ok.payload.to_bytes())
+    assert plan["scene"]["objects"] == 1 and plan["pregrasps"]
+    message["images"] = {"left": "not base64!"}
+    reply = query(peer, "boxgrasp/plan", json.dumps(message).encode(), "application/json")
+    assert json.loads(reply.err.payload.to_bytes())["error"]["field"] == "images"
+
+
 def test_zenoh_stream_of_pointcloud2(peer, small):
     received = []
     subscriber = peer.declare_subscriber(
