@@ -66,14 +66,19 @@ def start(workers: int):
     raise SystemExit("the service did not start")
 
 
-def percentiles(function, count: int) -> tuple[float, float]:
-    function()
-    times = []
+def interleaved(calls: dict, count: int) -> dict[str, dict[str, float]]:
+    """P50/P99 (ms) of each call, measured round-robin — one of each per round — so that the
+    machine's noise hits every transport and the in-process baseline alike."""
+    for call in calls.values():
+        call()
+    times: dict[str, list[float]] = {name: [] for name in calls}
     for _ in range(count):
-        start = time.perf_counter()
-        function()
-        times.append((time.perf_counter() - start) * 1e3)
-    return float(np.percentile(times, 50)), float(np.percentile(times, 99))
+        for name, call in calls.items():
+            start = time.perf_counter()
+            call()
+            times[name].append((time.perf_counter() - start) * 1e3)
+    return {name: {"p50": float(np.percentile(t, 50)), "p99": float(np.percentile(t, 99))}
+            for name, t in times.items()}
 
 
 def main() -> None:
@@ -100,11 +105,13 @@ def main() -> None:
                     "/plan", json={"points": p, **OPTIONS}).raise_for_status(),
                 "zenoh": lambda c=cloud: zenoh_client.plan(c, **OPTIONS),
             }
-            results["latency_ms"][n] = {}
-            for name, call in rows.items():
-                p50, p99 = percentiles(call, args.requests)
-                results["latency_ms"][n][name] = {"p50": p50, "p99": p99}
-                print(f"{n:>6} points {name:>12}: p50 {p50:7.2f} ms  p99 {p99:7.2f} ms")
+            measured = interleaved(rows, args.requests)
+            results["latency_ms"][n] = measured
+            base = measured["in_process"]["p50"]
+            for name, row in measured.items():
+                extra = row["p50"] - base
+                print(f"{n:>6} points {name:>12}: p50 {row['p50']:7.2f} ms  p99 {row['p99']:7.2f}"
+                      f" ms  (+{extra:6.2f} ms, {100 * extra / base:+5.1f} % over in-process)")
         zenoh_client.close()
         http.close()
     finally:

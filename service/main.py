@@ -63,7 +63,9 @@ def serve(argv: list[str] | None = None) -> int:
     settings = parse_args(argv)
     configure_logging(settings.log_level)
     app = create_app(settings)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_config=None,
+    # asyncio loop: the pool waits on worker pipes with loop.add_reader (uvloop answers
+    # differently there); httptools parses HTTP when installed (uvicorn[standard]).
+    uvicorn.run(app, host=settings.host, port=settings.port, log_config=None, loop="asyncio",
                 timeout_graceful_shutdown=int(settings.shutdown_grace_s), access_log=False)
     return 0
 

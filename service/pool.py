@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass
+from multiprocessing.shared_memory import SharedMemory
 
 import numpy as np
 
@@ -65,6 +67,26 @@ class Job:
     calibration: dict | None = None
 
 
+@dataclass(frozen=True)
+class _SharedArray:
+    """A job's points left in a shared-memory block by the parent."""
+
+    name: str
+    shape: tuple
+    dtype: str
+
+    def load(self) -> np.ndarray:
+        block = SharedMemory(name=self.name)
+        try:
+            return np.array(np.ndarray(self.shape, np.dtype(self.dtype), buffer=block.buf))
+        finally:
+            block.close()
+
+
+#: Clouds larger than this (bytes) go to the worker through shared memory.
+SHARED_MEMORY_BYTES = 256 * 1024
+
+
 @dataclass
 class Reply:
     """What a worker sends back: ``kind`` is ``ok`` (``body``: the plan's JSON bytes, and its
@@ -103,7 +125,8 @@ def _worker_main(conn, warm: bool) -> None:
                 result = plan_images(**images, calibration=job.calibration,
                                      request=job.options)
             else:
-                result = plan(job.points, job.options)
+                points = job.points.load() if isinstance(job.points, _SharedArray) else job.points
+                result = plan(points, job.options)
             result.request_id = job.request_id
             reply = Reply("ok", result.model_dump_json().encode(), timings=result.timings)
         except InputError as error:
@@ -153,11 +176,23 @@ class Worker:
             raise WorkerDied(f"worker {self.pid} sent {message!r} instead of ready")
 
     async def call(self, job: Job, timeout: float) -> Reply:
+        shared = None
+        if job.points is not None and job.points.nbytes > SHARED_MEMORY_BYTES:
+            # Big clouds travel through shared memory, not through the pipe's small buffer.
+            shared = SharedMemory(create=True, size=job.points.nbytes)
+            np.ndarray(job.points.shape, job.points.dtype, buffer=shared.buf)[:] = job.points
+            job = dataclasses.replace(job, points=_SharedArray(shared.name, job.points.shape,
+                                                               job.points.dtype.str))
         try:
-            self.conn.send(job)
-        except (BrokenPipeError, OSError) as error:
-            raise WorkerDied(f"worker {self.pid} is gone: {error!r}") from None
-        return await self._receive(timeout)
+            try:
+                self.conn.send(job)
+            except (BrokenPipeError, OSError) as error:
+                raise WorkerDied(f"worker {self.pid} is gone: {error!r}") from None
+            return await self._receive(timeout)
+        finally:
+            if shared is not None:
+                shared.close()
+                shared.unlink()
 
     def alive(self) -> bool:
         return self.process.is_alive()
