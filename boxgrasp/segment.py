@@ -25,7 +25,8 @@ from boxgrasp.errors import InputError
 
 @dataclass(frozen=True)
 class Plane:
-    """``normal · x = offset``; ``normal (3,)`` unit, towards the side the objects are on."""
+    """``normal · x = offset``; ``normal (3,)`` unit, towards the side the objects are on;
+    ``inliers``: how many of the RANSAC scoring sample lie on it."""
 
     normal: np.ndarray
     offset: float
@@ -91,8 +92,7 @@ def fit_plane(points: np.ndarray, *, up: np.ndarray | None = None, threshold: fl
         _, vectors = np.linalg.eigh(centred.T @ centred)
         refined = vectors[:, 0] * (np.sign(vectors[:, 0] @ normal) or 1.0)
         normal, offset = refined, float(refined @ center)
-    count = int((np.abs(points @ normal - offset) < threshold).sum())
-    return Plane(normal, float(offset), count)
+    return Plane(normal, float(offset), len(inliers))
 
 
 def cluster(points: np.ndarray, tolerance: float = 0.01) -> np.ndarray:

@@ -41,7 +41,7 @@ class Cloud:
     def depth_sigma(self, fx: float, baseline: float,
                     disparity_sigma: float = DISPARITY_SIGMA) -> np.ndarray:
         """Stereo depth uncertainty per point: ``z² · σ_d / (fx · B)`` (m)."""
-        return self.depth**2 * disparity_sigma / (fx * baseline)
+        return self.depth**2 * np.float32(disparity_sigma / (fx * baseline))
 
 
 def matcher_parameters(width: int, fx: float, baseline: float, channels: int = 1, *,
@@ -109,7 +109,7 @@ def points_from_disparity(disp: np.ndarray, fx: float, fy: float, cx: float, cy:
     # z in [near, far]  <=>  d in [fx·B/far, fx·B/near]; NaN fails both comparisons.
     low, high = fx * baseline / far, fx * baseline / near
     pixels = np.flatnonzero((flat >= low) & (flat <= high))
-    z = (fx * baseline) / flat[pixels].astype(np.float64)
+    z = np.float32(fx * baseline) / flat[pixels].astype(np.float32, copy=False)
     return _cloud(pixels, z, disp.shape, fx, fy, cx, cy, camera_to_world)
 
 
@@ -118,19 +118,21 @@ def points_from_depth(depth: np.ndarray, fx: float, fy: float, cx: float, cy: fl
                       camera_to_world: np.ndarray | None = None) -> Cloud:
     """Back-project a depth image (``depth · depth_scale`` metres along the optical axis;
     0, NaN and out-of-range pixels are dropped)."""
-    z = depth.ravel().astype(np.float64) * depth_scale
+    z = depth.ravel().astype(np.float32) * np.float32(depth_scale)
     pixels = np.flatnonzero((z > max(near, 0.0)) & (z <= far))
     return _cloud(pixels, z[pixels], depth.shape, fx, fy, cx, cy, camera_to_world)
 
 
 def _cloud(pixels, z, shape, fx, fy, cx, cy, camera_to_world) -> Cloud:
-    v, u = np.divmod(pixels, shape[1])
-    points = np.empty((len(z), 3))
-    points[:, 0] = (u - cx) * (z / fx)
-    points[:, 1] = (v - cy) * (z / fy)
+    """Scene clouds are float32 (a third of a million points per VGA image; depth noise is
+    far above float32's resolution); the chosen object is promoted to float64 later."""
+    v, u = np.divmod(pixels.astype(np.int32), np.int32(shape[1]))
+    points = np.empty((len(z), 3), np.float32)
+    points[:, 0] = (u - np.float32(cx)) * (z / np.float32(fx))
+    points[:, 1] = (v - np.float32(cy)) * (z / np.float32(fy))
     points[:, 2] = z
     if camera_to_world is not None:
-        pose = np.asarray(camera_to_world, float)
+        pose = np.asarray(camera_to_world, np.float32)
         points = points @ pose[:3, :3].T + pose[:3, 3]
     return Cloud(points, pixels, tuple(shape), z)
 
