@@ -23,3 +23,28 @@ def median_ms(function, *, repeats: int = 15, warmup: int = 2, budget_s: float =
         function()
         times.append(time.perf_counter() - start)
     return float(np.median(times) * 1e3)
+
+
+def interleaved(calls: dict, repeats: int = 15) -> dict[str, np.ndarray]:
+    """Times (ms) of each call, measured round-robin — one of each per round — so that the
+    machine's noise hits every call and its baseline alike."""
+    for call in calls.values():
+        call()
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, call in calls.items():
+            start = time.perf_counter()
+            call()
+            times[name].append((time.perf_counter() - start) * 1e3)
+    return {name: np.array(t) for name, t in times.items()}
+
+
+def report(rows: dict, targets: str, path=None) -> None:
+    """Print ``name: value`` rows and the targets; write them as JSON to ``path`` if given."""
+    import json
+
+    for name, value in rows.items():
+        print(f"{name:>26}: {value:8.2f}")
+    print(f"targets: {targets}")
+    if path:
+        path.write_text(json.dumps(rows, indent=2) + "\n")

@@ -10,7 +10,6 @@ Targets (issue 3): selection for 3 boxes <= 2 ms and for 20 boxes <= 10 ms; plan
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -23,7 +22,7 @@ from boxgrasp.decompose import Decomposition, Part, decompose  # noqa: E402
 from boxgrasp.plan import parse_request, select  # noqa: E402
 from boxgrasp.teacher.clouds import view_cloud  # noqa: E402
 
-from _timing import median_ms  # noqa: E402  (sets one thread first)
+from _timing import interleaved, median_ms, report  # noqa: E402  (sets one thread first)
 
 CAMERA = [0.35, -0.25, 0.35]
 
@@ -57,16 +56,15 @@ def main() -> None:
         rows[f"select_{count}_boxes_ms"] = median_ms(
             lambda p=points, d=decomposition: select(p, d, request), repeats=50)
     duck = view_cloud("duck", 86_000, camera_position=CAMERA)
-    rows["decompose_duck_ms"] = median_ms(lambda: decompose(duck), repeats=15)
-    rows["plan_duck_ms"] = median_ms(
-        lambda: plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="show",
-                     hand={"max_opening": 0.15}), repeats=15)
-    rows["plan_minus_decompose_ms"] = rows["plan_duck_ms"] - rows["decompose_duck_ms"]
-    for name, value in rows.items():
-        print(f"{name:>26}: {value:8.2f}")
-    print("targets: select 3 boxes <= 2 ms, 20 boxes <= 10 ms; plan on the duck <= 60 ms")
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=2) + "\n")
+    times = interleaved({
+        "decompose": lambda: decompose(duck),
+        "plan": lambda: plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="show",
+                             hand={"max_opening": 0.15}),
+    }, repeats=15)
+    rows["decompose_duck_ms"] = float(np.median(times["decompose"]))
+    rows["plan_duck_ms"] = float(np.median(times["plan"]))
+    rows["plan_minus_decompose_ms"] = float(np.median(times["plan"] - times["decompose"]))
+    report(rows, "select 3 boxes <= 2 ms, 20 boxes <= 10 ms; plan on the duck <= 60 ms", args.json)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ from boxgrasp import plan  # noqa: E402
 from boxgrasp.teacher.clouds import view_cloud  # noqa: E402
 from clients.client import ZenohClient  # noqa: E402
 
-import _timing  # noqa: E402, F401  (one BLAS thread, as in the workers)
+from _timing import interleaved  # noqa: E402  (one BLAS thread, as in the workers)
 
 CAMERA = [0.35, -0.25, 0.35]
 OPTIONS = {"viewpoint": CAMERA, "up": [0, 0, 1], "task": "show", "hand": {"max_opening": 0.15}}
@@ -66,21 +66,6 @@ def start(workers: int):
     raise SystemExit("the service did not start")
 
 
-def interleaved(calls: dict, count: int) -> dict[str, dict[str, float]]:
-    """P50/P99 (ms) of each call, measured round-robin — one of each per round — so that the
-    machine's noise hits every transport and the in-process baseline alike."""
-    for call in calls.values():
-        call()
-    times: dict[str, list[float]] = {name: [] for name in calls}
-    for _ in range(count):
-        for name, call in calls.items():
-            start = time.perf_counter()
-            call()
-            times[name].append((time.perf_counter() - start) * 1e3)
-    return {name: {"p50": float(np.percentile(t, 50)), "p99": float(np.percentile(t, 99))}
-            for name, t in times.items()}
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--requests", type=int, default=40, help="per measurement")
@@ -105,7 +90,9 @@ def main() -> None:
                     "/plan", json={"points": p, **OPTIONS}).raise_for_status(),
                 "zenoh": lambda c=cloud: zenoh_client.plan(c, **OPTIONS),
             }
-            measured = interleaved(rows, args.requests)
+            measured = {name: {"p50": float(np.percentile(t, 50)),
+                               "p99": float(np.percentile(t, 99))}
+                        for name, t in interleaved(rows, args.requests).items()}
             results["latency_ms"][n] = measured
             base = measured["in_process"]["p50"]
             for name, row in measured.items():

@@ -9,7 +9,6 @@ Targets (issue 6): pair → object cloud <= 60 ms; stereo → full plan <= 150 m
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -22,7 +21,7 @@ from boxgrasp.segment import segment  # noqa: E402
 from boxgrasp.stereo import disparity, matcher_parameters, points_from_disparity  # noqa: E402
 from boxgrasp.teacher.render import Scene, StereoCamera  # noqa: E402
 
-from _timing import median_ms  # noqa: E402  (sets one thread first)
+from _timing import median_ms, report  # noqa: E402  (sets one thread first)
 
 CAMERA = StereoCamera(eye=(0.38, -0.3, 0.37))
 RANGE = {"near": 0.3, "far": 1.5}
@@ -60,11 +59,7 @@ def main() -> None:
             stereo=RANGE)),
         "object_points": len(points),
     }
-    for name, value in rows.items():
-        print(f"{name:>26}: {value:8.2f}")
-    print("targets: pair -> object cloud <= 60 ms, stereo -> full plan <= 150 ms")
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=2) + "\n")
+    report(rows, "pair -> object cloud <= 60 ms, stereo -> full plan <= 150 ms", args.json)
 
 
 if __name__ == "__main__":

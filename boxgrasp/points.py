@@ -51,6 +51,8 @@ def as_points(points, *, field: str = "points", min_points: int = 1) -> np.ndarr
             field=field,
             code="too_few_points",
         )
+    if _all_finite(array):
+        return array
     finite = np.isfinite(array).all(axis=1)
     if not finite.all():
         raise InputError(
@@ -64,9 +66,17 @@ def as_points(points, *, field: str = "points", min_points: int = 1) -> np.ndarr
 def drop_nonfinite(points, *, field: str = "points") -> tuple[np.ndarray, int]:
     """Return the finite rows of an ``(N, 3)`` array and how many rows were dropped."""
     array = _as_array(points, field)
+    if _all_finite(array):
+        return array, 0
     finite = np.isfinite(array).all(axis=1)
     dropped = int(len(array) - finite.sum())
     return (array if dropped == 0 else array[finite]), dropped
+
+
+def _all_finite(array: np.ndarray) -> bool:
+    """True when every value is finite, in one pass: a NaN or inf makes the sum non-finite
+    (an overflowing sum of finite values only sends the caller to the exact check)."""
+    return bool(np.isfinite(array.sum()))
 
 
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:

@@ -23,7 +23,7 @@ from boxgrasp.hypotheses import Hypotheses
 CELLS = 15
 EMPTY = 1.0
 #: Boxes with more points than this are gridded from an even stride of them.
-MAX_GRID_POINTS = 20_000
+MAX_GRID_POINTS = 8192  # ~36 per cell of a 15 x 15 grid
 
 
 def face_grids(box: Box, points: np.ndarray, cells: int = CELLS) -> np.ndarray:

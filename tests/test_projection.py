@@ -51,7 +51,8 @@ def test_permuted_box_axes_permute_the_grids(rng):
 
 def test_orientations_match_a_direct_hand_frame_grid(rng):
     # Jitter keeps points off the cell borders, where mirrored flooring may differ by one cell.
-    points = step_cloud(rng) + rng.normal(scale=1e-5, size=(40000, 3))
+    # Fewer points than MAX_GRID_POINTS, so the grid sees every one of them.
+    points = step_cloud(rng, 3000) + rng.normal(scale=1e-5, size=(6000, 3))
     box = Box([0, 0, 0.025], np.eye(3), [0.1, 0.08, 0.05])
     points = points[(np.abs(points[:, 1]) < 0.04) & (points[:, 2] > 0) & (points[:, 2] < 0.05)
                     & (np.abs(points[:, 0]) < 0.05)]
