@@ -327,13 +327,18 @@ class _Splitter:
                 proposal.estimate = grid.two_cut_estimate(proposal)
             # Near-ties are common (a table: the top off, or two legs with a slice of the top)
             # and voxel noise would decide them; when the split will be taken, one more level
-            # of cuts decides, then the more balanced cut.
+            # of cuts decides, then the cut that frees the most compact part (the top plate
+            # fills its box, a slice with two legs does not), then the more balanced cut.
             best = min(p.estimate for p in proposals)
             tied = [p for p in proposals if p.estimate <= best + LOOKAHEAD_TIE]
             if len(tied) > 1 and self.scoped(box.volume, box.volume * best) < self.lookahead_gain:
                 for proposal in tied:
                     proposal.deeper = grid.three_cut_estimate(proposal)
-            second = min(tied, key=lambda p: (p.deeper, -p.balance, p.estimate))
+                deepest = min(p.deeper for p in tied)
+                tied = [p for p in tied if p.deeper <= deepest + LOOKAHEAD_TIE]
+                for proposal in tied:
+                    proposal.compact = grid.compactness(proposal)
+            second = max(tied, key=lambda p: (p.compact, p.balance, -p.estimate))
             theta2 = self.scoped(box.volume, box.volume * second.estimate)
             if theta2 < self.lookahead_gain:
                 if second is not first:
@@ -437,6 +442,7 @@ class _Proposal:
     balance: float
     estimate: float = math.inf
     deeper: float = math.inf
+    compact: float = 0.0
 
 
 class _VoxelGrid:
@@ -464,6 +470,11 @@ class _VoxelGrid:
         box's."""
         halves = np.split(self.occupied, [proposal.k], axis=proposal.axis)
         return sum(_Cuts(h).best_volume() for h in halves) / self.cuts.whole
+
+    def compactness(self, proposal: _Proposal) -> float:
+        """The larger of the two halves' fill ratios (occupied voxels over bounding voxels)."""
+        halves = np.split(self.occupied, [proposal.k], axis=proposal.axis)
+        return max(int(h.sum()) / max(_Cuts(h).whole, 1) for h in halves)
 
     def three_cut_estimate(self, proposal: _Proposal) -> float:
         """This cut and then the best two cuts of each half (the tie-breaker of the lookahead)."""

@@ -203,3 +203,12 @@ def test_single_view_duck_is_a_body_and_a_head():
     # The head box sits above the body box's centre and is the smaller one.
     assert head.box.volume < body.box.volume
     assert head.box.center[2] > body.box.center[2]
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.002])
+def test_table_is_five_boxes_for_every_seed(noise):
+    """The lookahead's tie-breaks (one more level, then the most compact part) make the table
+    robust to sampling: top + four legs for ten different clouds."""
+    counts = [len(decompose(shapes.cloud("table", seed=seed, noise=noise)).boxes)
+              for seed in range(10)]
+    assert counts == [5] * 10, counts
