@@ -1,0 +1,82 @@
+"""The teacher's pieces: GraspIt!-style quality from contacts, and the floating Panda hand
+executing pre-grasps planned from a rendered depth image (real pybullet physics)."""
+
+import numpy as np
+import pytest
+
+from boxgrasp.plan import plan_images
+from boxgrasp.teacher.hands import PandaHand, execute
+from boxgrasp.teacher.quality import contact_wrenches, grasp_quality
+from boxgrasp.teacher.render import Scene, StereoCamera
+
+PATCH = [[0.02, 0.01, 0.01], [0.02, -0.01, -0.01], [-0.02, 0.01, -0.01], [-0.02, -0.01, 0.01]]
+INWARD = [[-1, 0, 0], [-1, 0, 0], [1, 0, 0], [1, 0, 0]]
+
+
+def test_force_closure_of_two_finger_patches():
+    quality = grasp_quality(PATCH, INWARD, [0, 0, 0], 0.035)
+    assert quality.force_closure and quality.eps > 0.05 and quality.vol > 0
+    assert not grasp_quality(PATCH[:1], INWARD[:1], [0, 0, 0], 0.035).force_closure
+    frictionless = grasp_quality(PATCH, INWARD, [0, 0, 0], 0.035, friction=0.0)
+    assert frictionless.eps < quality.eps
+    # More friction, a larger wrench space.
+    assert grasp_quality(PATCH, INWARD, [0, 0, 0], 0.035, friction=0.8).vol > quality.vol
+
+
+def test_wrenches_are_cone_edges_with_scaled_torques():
+    wrenches = contact_wrenches(np.array([[0.0, 0, 0.01]]), np.array([[0.0, 0, -1]]),
+                                np.zeros(3), 0.02, friction=0.5, edges=8)
+    assert wrenches.shape == (8, 6)
+    assert np.allclose(wrenches[:, 2], -1)  # unit normal component
+    assert np.allclose(np.linalg.norm(wrenches[:, :2], axis=1), 0.5)  # on the cone
+    assert np.allclose(wrenches[:, 3:], np.cross([0, 0, 0.01], wrenches[:, :3]) / 0.02)
+
+
+@pytest.fixture(scope="module")
+def block_scene():
+    world = Scene(seed=2)
+    block = world.add_box("block", (0.05, 0.04, 0.06), (0.0, 0.0), yaw=0.4)
+    world.p.changeDynamics(block, -1, lateralFriction=1.0, physicsClientId=world.client)
+    world.settle()
+    camera = StereoCamera(eye=(0.38, -0.3, 0.37))
+    _, depth, _ = world.render(camera)
+    calibration = {**camera.calibration(), "camera_to_world": camera.camera_to_world().tolist()}
+    plan = plan_images(depth=depth, calibration=calibration, up=[0, 0, 1],
+                       stereo={"near": 0.3, "far": 1.5})
+    hand = PandaHand(world.client)
+    state = world.p.saveState(physicsClientId=world.client)
+    yield world, block, plan, hand, state
+    world.close()
+
+
+def test_planned_grasps_lift_the_block(block_scene):
+    world, block, plan, hand, state = block_scene
+    assert plan.pregrasps
+    outcomes = []
+    for grasp in plan.pregrasps[:3]:
+        world.p.restoreState(state, physicsClientId=world.client)
+        outcomes.append(execute(hand, block, grasp))
+    assert all(o.success and o.code == "lifted" for o in outcomes), outcomes
+    assert all(0.14 < o.lifted < 0.17 for o in outcomes)
+    assert all(0.03 < o.width < 0.06 for o in outcomes)  # closed on the block
+
+
+def test_a_grasp_beside_the_object_closes_on_nothing(block_scene):
+    world, block, plan, hand, state = block_scene
+    world.p.restoreState(state, physicsClientId=world.client)
+    grasp = plan.pregrasps[0].model_dump()
+    shift = np.array([0.2, 0.2, 0.0])
+    for key in ("position", "standoff", "target"):
+        grasp[key] = (np.asarray(grasp[key]) + shift).tolist()
+    outcome = execute(hand, block, grasp)
+    assert not outcome.success and outcome.code == "no_contact"
+    assert outcome.width < 0.005
+
+
+def test_a_start_in_collision_is_rejected(block_scene):
+    world, block, plan, hand, state = block_scene
+    world.p.restoreState(state, physicsClientId=world.client)
+    grasp = plan.pregrasps[0].model_dump()
+    grasp["standoff"] = (np.asarray(grasp["position"]) - [0, 0, 0.08]).tolist()  # in the table
+    outcome = execute(hand, block, grasp)
+    assert outcome.code == "start_in_collision" and not outcome.success
