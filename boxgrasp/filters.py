@@ -231,9 +231,40 @@ def _finger_boxes(h: Hypotheses, hand: Hand, clearance: float) -> tuple[np.ndarr
     return centers, half, rotations
 
 
+#: The least depth (m) a raised hypothesis keeps its fingers on the object (see below).
+MIN_GRIP = 0.01
+
+
+def _lowest_point(h: Hypotheses, ctx: Context) -> np.ndarray:
+    """The lowest point along ``up`` of the palm and fingers of each hypothesis ``(H,)``."""
+    centers, half, rotations = ctx.hand_parts(h)
+    radius = np.einsum("hpj,hpj->hp", np.abs(np.einsum("hpij,i->hpj", rotations, ctx.up)), half)
+    return (np.einsum("hpi,i->hp", centers, ctx.up) - radius).min(axis=1)
+
+
+def raise_above_support(h: Hypotheses, ctx: Context) -> int:
+    """Pull back, along the approach, the hypotheses whose hand would reach under the support
+    plane — a robot stops short of the table rather than giving up the grasp — as long as the
+    fingers keep :data:`MIN_GRIP` on the object. Changes ``h`` in place; returns how many."""
+    if ctx.up is None or ctx.support_height is None:
+        return 0
+    floor = ctx.support_height + ctx.settings.support.clearance
+    shortfall = floor - _lowest_point(h, ctx)
+    down = -(h.approach @ ctx.up)
+    reach = np.einsum("ij,ij->i", h.position - h.target, h.approach)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        back = np.where(down > 0.1, shortfall / down, np.inf)
+    fix = (shortfall > 0) & (back <= reach - MIN_GRIP)
+    h.position[fix] -= h.approach[fix] * back[fix, None]
+    h.standoff[fix] -= h.approach[fix] * back[fix, None]
+    ctx._hand_parts = None
+    return int(fix.sum())
+
+
 def support(h: Hypotheses, ctx: Context) -> Verdict:
-    """With ``up`` known: no approach from below the support plane, and no fingertip below it
-    (the paper's hand would go into the table)."""
+    """With ``up`` known: no approach from below the support plane, and no part of the hand
+    below it (the paper's hand would go into the table). Hypotheses that only go too deep are
+    first raised (:func:`raise_above_support`)."""
     removed = np.zeros(len(h), dtype=bool)
     verdict = Verdict(removed)
     if ctx.up is None or ctx.support_height is None:
@@ -241,10 +272,7 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
     settings = ctx.settings.support
     upward = h.approach @ ctx.up
     below = upward > settings.max_upward_cos
-    centers, half, rotations = ctx.hand_parts(h)
-    # Lowest point of each finger box along up: centre minus its support radius.
-    radius = np.einsum("hpj,hpj->hp", np.abs(np.einsum("hpij,i->hpj", rotations, ctx.up)), half)
-    lowest = (np.einsum("hpi,i->hp", centers, ctx.up) - radius)[:, 1:].min(axis=1)
+    lowest = _lowest_point(h, ctx)
     floor = ctx.support_height + settings.clearance
     deep = lowest < floor
     degrees = np.degrees(np.arcsin(np.clip(upward, -1, 1)))
@@ -254,8 +282,9 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
                               "plane")
     for i in np.flatnonzero(deep & ~below):
         verdict.codes[i] = "fingers_below_support"
-        verdict.reasons[i] = (f"a fingertip would reach {floor - lowest[i]:.3f} m below the support"
-                              f" plane (+{settings.clearance:.3f} m clearance)")
+        verdict.reasons[i] = (f"the hand would reach {floor - lowest[i]:.3f} m below the support"
+                              f" plane (+{settings.clearance:.3f} m clearance), even raised to "
+                              f"{MIN_GRIP:.3f} m of grip")
     verdict.removed = below | deep
     verdict.detail = {"highest_margin": float((lowest - floor)[~below].max())
                       if (~below).any() else None}
@@ -347,6 +376,8 @@ def run_all(h: Hypotheses, ctx: Context) -> tuple[dict[str, Verdict], dict[str, 
     """Every filter but the task filter, on all hypotheses (a disabled one removes nothing).
     Returns the verdicts and each filter's time in ms."""
     s = ctx.settings
+    if s.support.enabled:
+        raise_above_support(h, ctx)
     cover = _face_cover(ctx) if (s.occlusion.enabled or s.blocking.enabled) else None
     filters = {
         "size": (s.size.enabled, lambda: size(h, ctx)),

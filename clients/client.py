@@ -53,6 +53,17 @@ def query_options(options: dict, prefix: str = "") -> list[tuple[str, str]]:
     return out
 
 
+def _png(image: np.ndarray) -> bytes:
+    """PNG bytes of an image (RGB or grey uint8, or uint16 depth)."""
+    import cv2
+
+    array = np.asarray(image)
+    ok, data = cv2.imencode(".png", array[:, :, ::-1] if array.ndim == 3 else array)
+    if not ok:
+        raise ValueError(f"cannot encode an image of {array.dtype} {array.shape} as PNG")
+    return data.tobytes()
+
+
 def _float32(points) -> bytes:
     array = np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 3))
     return array.tobytes()
@@ -89,6 +100,17 @@ class HttpClient:
                                   params=query_options(options),
                                   headers={"content-type": "application/octet-stream"})
         return self._answer(response)
+
+    def plan_images(self, calibration: dict, *, left=None, right=None, depth=None,
+                    **options) -> Plan:
+        """Send a stereo pair (``left``, ``right``) or a ``depth`` image (arrays, encoded here
+        as PNG) with their calibration; ``options`` as for :meth:`plan`."""
+        PlanRequest.model_validate(options)
+        files = {name: (f"{name}.png", _png(image), "image/png")
+                 for name, image in (("left", left), ("right", right), ("depth", depth))
+                 if image is not None}
+        data = {"calibration": json.dumps(calibration), "request": json.dumps(options)}
+        return self._answer(self.http.post("/plan", files=files, data=data))
 
     def plan_json(self, request: PlanRequest) -> Plan:
         response = self.http.post("/plan", content=request.model_dump_json(exclude_unset=True),
@@ -127,12 +149,27 @@ class ZenohClient:
     def close(self) -> None:
         self.session.close()
 
+    def plan_images(self, calibration: dict, *, left=None, right=None, depth=None,
+                    **options) -> Plan:
+        """As :meth:`HttpClient.plan_images`, over zenoh (base64 PNG in a JSON payload)."""
+        import base64
+
+        PlanRequest.model_validate(options)
+        images = {name: base64.b64encode(_png(image)).decode()
+                  for name, image in (("left", left), ("right", right), ("depth", depth))
+                  if image is not None}
+        payload = json.dumps({"images": images, "calibration": calibration,
+                              "request": options}).encode()
+        return self._get(f"{self.prefix}/plan", payload, "application/json")
+
     def plan(self, points, **options) -> Plan:
         PlanRequest.model_validate(options)
         parameters = ";".join(f"{k}={v}" for k, v in query_options(options))
         selector = f"{self.prefix}/plan" + (f"?{parameters}" if parameters else "")
-        replies = list(self.session.get(selector, payload=_float32(points),
-                                        encoding="application/octet-stream",
+        return self._get(selector, _float32(points), "application/octet-stream")
+
+    def _get(self, selector: str, payload: bytes, encoding: str) -> Plan:
+        replies = list(self.session.get(selector, payload=payload, encoding=encoding,
                                         timeout=self.timeout))
         if not replies:
             raise PlanError(504, "no_reply", f"no boxgrasp service answered on {selector} "

@@ -88,9 +88,15 @@ def test_support_plane():
     assert not v["support"].removed[top_down]
     assert v["support"].codes[side_vertical_closing] == "fingers_below_support"
     assert "below the support plane" in v["support"].reasons[side_vertical_closing]
-    # A power grasp goes in to the block's full depth: its fingertips would touch the table.
-    h, v = verdicts(flat, preshape="backup", up=(0, 0, 1), support=0.0)
-    assert v["support"].codes[top_down] == "fingers_below_support"
+    # A power grasp would go in to the block's full depth, fingertips on the table: it is
+    # raised along its approach instead, keeping its grip.
+    ctx = context(flat, up=(0, 0, 1), support=0.0)
+    h = generate(flat, finger_length=ctx.hand.finger_length, preshape="backup")
+    deep = h.position[top_down].copy()
+    found, _ = run_all(h, ctx)
+    assert not found["support"].removed[top_down]
+    assert h.position[top_down][2] > deep[2] + 0.004
+    assert np.allclose(h.standoff[top_down], h.position[top_down] - 0.1 * h.approach[top_down])
     # Without `up` the filter has nothing to go on and keeps everything.
     h, v = verdicts(flat)
     assert not v["support"].removed.any()

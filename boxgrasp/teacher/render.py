@@ -130,6 +130,15 @@ class Scene:
         self.objects[name] = body
         return body
 
+    def add_urdf(self, name: str, path: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
+        """Drop a URDF object (e.g. pybullet_data's ``random_urdfs/123/123.urdf``)."""
+        p = self.p
+        body = p.loadURDF(os.path.join(data_path(), path), [*position, 0.15],
+                          p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=self.client)
+        self._texture(body)
+        self.objects[name] = body
+        return body
+
     def settle(self, steps: int = 480) -> None:
         for _ in range(steps):
             self.p.stepSimulation(physicsClientId=self.client)

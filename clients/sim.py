@@ -1,0 +1,251 @@
+"""The simulated-hand client: a stand-in for a robot controller, in pybullet.
+
+    boxgrasp-sim run --object block --task pick --via http://127.0.0.1:8000
+    boxgrasp-sim run --object duck --via zenoh:tcp/127.0.0.1:7447
+    boxgrasp-sim eval --objects block,cylinder,random/001 --trials 5 --via http://127.0.0.1:8000
+
+A trial builds a table scene with the object dropped at a random pose, renders a depth image
+from an oblique camera, sends it to the service (HTTP multipart or the zenoh queryable) with
+the viewpoint, ``up``, the task and the hand, then executes the returned pre-grasps in rank
+order (up to ``--tries``) with the Panda hand — the teacher's :func:`execute`, the same
+implementation — and reports whether the object was lifted, held and shaken.
+Baselines of ``eval`` ask the same service differently or not at all: ``centroid`` (a
+top-down grasp at the centroid, closing along the smaller horizontal principal axis),
+``root_box`` (no decomposition: ``gain`` so low that no split is accepted) and ``random``
+(a random surviving hypothesis instead of the ranking).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from boxgrasp.teacher.hands import Outcome, PandaHand, execute
+from boxgrasp.teacher.render import Scene, StereoCamera
+
+CAMERA = StereoCamera(eye=(0.38, -0.3, 0.37))
+RANGE = {"near": 0.3, "far": 1.5}
+#: Objects that fit the Panda hand's 8 cm: primitives, and pybullet_data meshes.
+CATALOGUE = {
+    "block": ("box", (0.05, 0.04, 0.06)),
+    "bar": ("box", (0.12, 0.035, 0.035)),
+    "cube": ("box", (0.045, 0.045, 0.045)),
+    "flat": ("box", (0.09, 0.06, 0.03)),
+}
+
+
+@dataclass
+class Trial:
+    object: str
+    method: str
+    success: bool
+    tries: int
+    plan_ms: float
+    outcomes: list[dict] = field(default_factory=list)
+    explanation: str | None = None
+
+
+def build(name: str, seed: int) -> tuple[Scene, int]:
+    """A scene with ``name`` dropped at a random pose near the table centre."""
+    scene = Scene(seed=seed)
+    rng = np.random.default_rng(seed)
+    position, yaw = tuple(rng.uniform(-0.03, 0.03, 2)), float(rng.uniform(0, np.pi))
+    if name in CATALOGUE:
+        _, extents = CATALOGUE[name]
+        body = scene.add_box(name, extents, position, yaw)
+    elif name.startswith("random/"):
+        number = name.split("/")[1]
+        body = scene.add_urdf(name, f"random_urdfs/{number}/{number}.urdf", position, yaw)
+    else:
+        body = scene.add_mesh(name, position, yaw)
+    scene.p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=scene.client)
+    scene.settle()
+    return scene, body
+
+
+class Planner:
+    """The service, reached over HTTP (``http://…``) or zenoh (``zenoh:<endpoint>``)."""
+
+    def __init__(self, via: str) -> None:
+        from clients.client import HttpClient, ZenohClient
+
+        if via.startswith("zenoh:"):
+            endpoint = via.split(":", 1)[1]
+            self.client = ZenohClient([endpoint] if endpoint else None)
+            time.sleep(0.5)  # let the peers meet
+        else:
+            self.client = HttpClient(via)
+
+    def plan(self, depth: np.ndarray, **options):
+        calibration = {**CAMERA.calibration(),
+                       "camera_to_world": CAMERA.camera_to_world().tolist()}
+        millimetres = np.round(np.nan_to_num(depth, nan=0.0) * 1000).astype(np.uint16)
+        return self.client.plan_images(calibration, depth=millimetres, up=[0, 0, 1],
+                                       stereo=RANGE, **options)
+
+    def close(self) -> None:
+        self.client.close()
+
+
+def centroid_grasp(scene: Scene, body: int) -> dict:
+    """The baseline: top-down at the object's centroid (from the depth image's points would
+    need segmentation; the simulator's own pose stands in for a perfect one), closing along
+    the smaller horizontal principal axis of the object's visible points."""
+    from scipy.spatial.transform import Rotation
+
+    lower, upper = (np.asarray(b) for b in scene.p.getAABB(body, physicsClientId=scene.client))
+    center = (lower + upper) / 2
+    vertices = np.asarray(scene.p.getMeshData(body, physicsClientId=scene.client)[1])
+    if len(vertices) >= 3:
+        position, orientation = scene.p.getBasePositionAndOrientation(
+            body, physicsClientId=scene.client)
+        world = Rotation.from_quat(orientation).apply(vertices) + position
+        flat = world[:, :2] - world[:, :2].mean(axis=0)
+        _, vectors = np.linalg.eigh(flat.T @ flat)
+        closing = np.array([*vectors[:, 0], 0.0])
+    else:
+        closing = np.array([0.0, 1.0, 0.0])
+    approach = np.array([0.0, 0.0, -1.0])
+    x = np.cross(closing, approach)
+    quaternion = Rotation.from_matrix(np.stack([x, closing, approach], axis=1)).as_quat()
+    top = np.array([center[0], center[1], upper[2]])
+    position = top + approach * min(0.037, (upper[2] - lower[2]) / 2)
+    return {"position": position.tolist(), "quaternion": quaternion.tolist(),
+            "approach": approach.tolist(), "standoff": (position - 0.1 * approach).tolist(),
+            "preshape": "backup"}
+
+
+def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task: str = "pick",
+          seed: int = 0, tries: int = 3, image: Path | None = None) -> Trial:
+    """One trial of ``method`` (boxgrasp, centroid, root_box, random) on object ``name``."""
+    scene, body = build(name, seed)
+    hand = PandaHand(scene.client)
+    try:
+        _, depth, _ = scene.render(CAMERA)
+        start = time.perf_counter()
+        explanation = None
+        if method == "centroid":
+            grasps = [centroid_grasp(scene, body)]
+        else:
+            options = {"task": task, "max_results": 50 if method == "random" else tries}
+            if method == "root_box":
+                options["gain"] = 1e-6
+            result = planner.plan(depth, **options)
+            grasps = list(result.pregrasps)
+            explanation = result.explanation
+            if method == "random":
+                grasps = list(np.random.default_rng(seed).permutation(grasps)) if grasps else []
+        plan_ms = (time.perf_counter() - start) * 1e3
+        state = scene.p.saveState(physicsClientId=scene.client)
+        outcomes: list[Outcome] = []
+        for grasp in grasps[:tries]:
+            scene.p.restoreState(state, physicsClientId=scene.client)
+            outcomes.append(execute(hand, body, grasp))
+            if outcomes[-1].success:
+                break
+        if image is not None:
+            write_picture(scene, image, grasps[len(outcomes) - 1] if outcomes else None)
+        success = bool(outcomes and outcomes[-1].success)
+        return Trial(name, method, success, len(outcomes), plan_ms,
+                     [asdict(o) | {"quality": asdict(o.quality)} for o in outcomes],
+                     explanation)
+    finally:
+        scene.close()
+
+
+def write_picture(scene: Scene, path: Path, grasp) -> None:
+    """The scene at grasp time (the last trial's state) with the pre-grasp's approach drawn."""
+    import cv2
+
+    rgb, _, _ = scene.render(CAMERA)
+    image = np.ascontiguousarray(rgb[:, :, ::-1])
+    if grasp is not None:
+        get = grasp.get if isinstance(grasp, dict) else lambda k: getattr(grasp, k)
+        pose = np.linalg.inv(CAMERA.camera_to_world())
+        c = CAMERA.calibration()
+
+        def pixel(point):
+            local = pose[:3, :3] @ np.asarray(point) + pose[:3, 3]
+            return (int(c["fx"] * local[0] / local[2] + c["cx"]),
+                    int(c["fy"] * local[1] / local[2] + c["cy"]))
+
+        cv2.arrowedLine(image, pixel(get("standoff")), pixel(get("position")), (0, 0, 255), 2)
+    cv2.imwrite(str(path), image)
+
+
+def _table(trials: list[Trial]) -> list[dict]:
+    rows = {}
+    for t in trials:
+        row = rows.setdefault((t.object, t.method), {"object": t.object, "method": t.method,
+                                                      "trials": 0, "success": 0, "tries": 0,
+                                                      "plan_ms": []})
+        row["trials"] += 1
+        row["success"] += int(t.success)
+        row["tries"] += t.tries
+        row["plan_ms"].append(t.plan_ms)
+    for row in rows.values():
+        row["success_rate"] = row["success"] / row["trials"]
+        row["mean_tries"] = row["tries"] / row["trials"]
+        row["plan_ms"] = float(np.median(row["plan_ms"]))
+    return list(rows.values())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="boxgrasp-sim", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="command", required=True)
+    run = commands.add_parser("run", help="one trial")
+    run.add_argument("--object", default="block")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--png", type=Path, default=Path("grasp.png"))
+    evaluate = commands.add_parser("eval", help="success rates per object and method")
+    evaluate.add_argument("--objects", default="block,bar,cube,flat")
+    evaluate.add_argument("--trials", type=int, default=5)
+    evaluate.add_argument("--methods", default="boxgrasp,centroid,root_box,random")
+    evaluate.add_argument("--json", type=Path)
+    for command in (run, evaluate):
+        command.add_argument("--via", default="http://127.0.0.1:8000",
+                             help="http://host:port or zenoh:tcp/host:port")
+        command.add_argument("--task", default="pick")
+        command.add_argument("--tries", type=int, default=3)
+    args = parser.parse_args(argv)
+    planner = Planner(args.via)
+    try:
+        if args.command == "run":
+            result = trial(args.object, planner, task=args.task, seed=args.seed,
+                           tries=args.tries, image=args.png)
+            print(json.dumps(asdict(result), indent=2))
+            print(f"{result.object}: {'lifted' if result.success else 'failed'} after "
+                  f"{result.tries} tries; planning {result.plan_ms:.0f} ms; picture {args.png}")
+            return 0 if result.success else 1
+        trials = []
+        objects, methods = args.objects.split(","), args.methods.split(",")
+        total = len(objects) * len(methods) * args.trials
+        for name in objects:
+            for method in methods:
+                for seed in range(args.trials):
+                    trials.append(trial(name, planner, method=method, task=args.task,
+                                        seed=seed, tries=args.tries))
+                    print(f"\r{len(trials)}/{total} trials", end="", file=sys.stderr)
+        print(file=sys.stderr)
+        rows = _table(trials)
+        print(f"{'object':>14} {'method':>10} {'success':>8} {'tries':>6} {'plan ms':>8}")
+        for row in rows:
+            print(f"{row['object']:>14} {row['method']:>10} {row['success_rate']:>8.0%} "
+                  f"{row['mean_tries']:>6.2f} {row['plan_ms']:>8.1f}")
+        if args.json:
+            args.json.write_text(json.dumps({"rows": rows, "trials": [asdict(t) for t in
+                                                                      trials]}, indent=2))
+        return 0
+    finally:
+        planner.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,54 @@
+"""End to end: the simulated-hand client against the real service process (uvicorn + zenoh on
+loopback): a depth image out of a pybullet camera, over the network, a pre-grasp back, the
+Panda hand closes, lifts 15 cm, holds and shakes. Thresholds come from measured rates (block
+and cube: 100 % over 5 seeds each) and fail when planning breaks: the same client executing
+random poses instead of plans lifts far less."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from test_service_live import launch, stop
+
+from boxgrasp.teacher.hands import PandaHand, execute
+from clients.sim import Planner, build, trial
+
+
+@pytest.fixture(scope="module")
+def service():
+    running = launch(workers=2, queue_depth=4)
+    yield running
+    stop(running["process"])
+
+
+@pytest.mark.parametrize("transport", ["http", "zenoh"])
+def test_planned_grasps_lift_the_objects(service, transport):
+    via = service["base"] if transport == "http" else f"zenoh:{service['zenoh']}"
+    planner = Planner(via)
+    try:
+        trials = [trial(name, planner, seed=seed) for name in ("block", "cube")
+                  for seed in range(2)]
+    finally:
+        planner.close()
+    assert all(t.success for t in trials), [(t.object, t.outcomes, t.explanation)
+                                            for t in trials]
+    assert all(t.tries <= 2 for t in trials)
+
+
+def test_random_poses_do_not_lift(service):
+    """The control: poses drawn at random around the object (what a broken planner returns)."""
+    lifted = 0
+    for seed in range(6):
+        scene, body = build("block", seed)
+        hand = PandaHand(scene.client)
+        rng = np.random.default_rng(seed)
+        rotation = Rotation.random(random_state=rng)
+        center = np.asarray(scene.p.getBasePositionAndOrientation(
+            body, physicsClientId=scene.client)[0])
+        approach = rotation.as_matrix()[:, 2]
+        position = center + rng.normal(scale=0.03, size=3)
+        grasp = {"position": position.tolist(), "quaternion": rotation.as_quat().tolist(),
+                 "approach": approach.tolist(),
+                 "standoff": (position - 0.1 * approach).tolist(), "preshape": "backup"}
+        lifted += execute(hand, body, grasp).success
+        scene.close()
+    assert lifted <= 2, lifted
