@@ -153,10 +153,9 @@ class PandaHand:
         for _ in range(count):
             self.p.stepSimulation(physicsClientId=self.client)
 
-    def move_tcp(self, target, *, speed: float = 0.1, stop_on_contact: int | None = None
-                 ) -> bool:
+    def move_tcp(self, target, *, speed: float = 0.1, stop_on_contact: bool = False) -> bool:
         """Move the TCP in a straight line to ``target`` at ``speed`` m/s; with
-        ``stop_on_contact`` (a body id), stop at the first contact with it. True if stopped."""
+        ``stop_on_contact``, stop at the first contact with anything. True if stopped."""
         start = self.tcp()
         distance = float(np.linalg.norm(np.asarray(target) - start))
         steps = max(1, int(distance / speed / STEP))
@@ -164,7 +163,8 @@ class PandaHand:
             point = start + (np.asarray(target) - start) * (i / steps)
             self.hold(self.base_pose(point, self.quaternion)[0])
             self.step()
-            if stop_on_contact is not None and self.touching(stop_on_contact):
+            if stop_on_contact and self.p.getContactPoints(self.body,
+                                                            physicsClientId=self.client):
                 return True
         return False
 
@@ -217,8 +217,9 @@ def execute(hand: PandaHand, body: int, pregrasp, *, lift: float = 0.15, hold_s:
     if hand.colliding():
         return Outcome(False, "start_in_collision", "the hand collides at the stand-off pose")
     if get("preshape") == "backup":
-        # Approach until the first contact (at most a finger length past the target).
-        touched = hand.move_tcp(position + approach * hand.finger_length, stop_on_contact=body)
+        # Approach until the first contact — with the object or anything else, such as the
+        # table under a low object — at most a finger length past the planned TCP.
+        touched = hand.move_tcp(position + approach * hand.finger_length, stop_on_contact=True)
         if touched:
             hand.move_tcp(hand.tcp() - approach * retreat)
     else:
