@@ -15,6 +15,7 @@ whether the object is still between the fingers.
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -62,6 +63,16 @@ _URDF = """<?xml version="1.0"?>
 """
 
 
+@functools.cache
+def _hand_urdf() -> str:
+    """The hand's URDF, written once per process next to nothing else (it names the meshes
+    in pybullet_data by absolute path)."""
+    path = os.path.join(tempfile.mkdtemp(prefix="boxgrasp-hand-"), "panda_hand.urdf")
+    with open(path, "w") as handle:
+        handle.write(_URDF.format(meshes=os.path.join(data_path(), "franka_panda", "meshes")))
+    return path
+
+
 @dataclass
 class PandaHand:
     """A floating Panda hand in the pybullet world ``client``."""
@@ -77,12 +88,7 @@ class PandaHand:
         import pybullet as p
 
         self.p = p
-        folder = tempfile.mkdtemp(prefix="boxgrasp-hand-")
-        path = os.path.join(folder, "panda_hand.urdf")
-        with open(path, "w") as handle:
-            handle.write(_URDF.format(meshes=os.path.join(data_path(), "franka_panda",
-                                                          "meshes")))
-        self.body = p.loadURDF(path, [0, 0, 1.0], useFixedBase=False,
+        self.body = p.loadURDF(_hand_urdf(), [0, 0, 1.0], useFixedBase=False,
                                physicsClientId=self.client)
         self.fingers = (0, 1)
         # Frames by keyword: a positional childFrameOrientation would set the parent's.

@@ -9,6 +9,7 @@ stereo matcher has something to match. Camera frame as OpenCV's: x right, y down
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass, field
 
@@ -172,3 +173,4 @@ class Scene:
 
     def close(self) -> None:
         self.p.disconnect(physicsClientId=self.client)
+        shutil.rmtree(self.textures, ignore_errors=True)
