@@ -1,9 +1,10 @@
 """The HTTP face: FastAPI routes over :class:`service.core.Service`.
 
-``POST /plan`` takes a JSON :class:`~boxgrasp.schema.PlanRequest`, or a binary cloud (float32
-xyz, ``.npy``, PCD, PLY) with the options as query parameters; it answers the
-:class:`~boxgrasp.schema.Plan` or ``{"error": {code, message, field}}`` with 413, 415, 422,
-501, 503 (``Retry-After``) or 504. ``/docs`` is the manual.
+``POST /plan`` takes a JSON :class:`~boxgrasp.schema.PlanRequest`, a binary cloud (float32
+xyz, ``.npy``, PCD, PLY) with the options as query parameters, or images (multipart: a stereo
+pair or a depth image, calibration and request); it answers the
+:class:`~boxgrasp.schema.Plan` or ``{"error": {code, message, field, status}}`` with 413, 415,
+422, 500, 503 (``Retry-After``) or 504. ``/docs`` is the manual.
 """
 
 from __future__ import annotations
