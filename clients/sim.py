@@ -10,7 +10,8 @@ the viewpoint, ``up``, the task and the hand, then executes the returned pre-gra
 order (up to ``--tries``) with the Panda hand — the teacher's :func:`execute`, the same
 implementation — and reports whether the object was lifted, held and shaken.
 Baselines of ``eval`` ask the same service differently or not at all: ``centroid`` (a
-top-down grasp at the centroid, closing along the smaller horizontal principal axis),
+top-down grasp at the centroid of the segmented object points, closing along their smaller
+horizontal principal axis),
 ``root_box`` (no decomposition: ``gain`` so low that no split is accepted) and ``random``
 (a random surviving hypothesis instead of the ranking).
 """
@@ -93,29 +94,33 @@ class Planner:
         self.client.close()
 
 
-def centroid_grasp(scene: Scene, body: int) -> dict:
-    """The baseline: top-down at the object's centroid (from the depth image's points would
-    need segmentation; the simulator's own pose stands in for a perfect one), closing along
-    the smaller horizontal principal axis of the object's visible points."""
+def centroid_grasp(depth: np.ndarray) -> dict | None:
+    """The baseline: what the camera sees of the object (depth image → points → the table
+    removed → the largest cluster), grasped top-down at its centroid, closing along the smaller
+    horizontal principal axis of its points, as deep as half its height (at most the finger)."""
     from scipy.spatial.transform import Rotation
 
-    lower, upper = (np.asarray(b) for b in scene.p.getAABB(body, physicsClientId=scene.client))
-    center = (lower + upper) / 2
-    vertices = np.asarray(scene.p.getMeshData(body, physicsClientId=scene.client)[1])
-    if len(vertices) >= 3:
-        position, orientation = scene.p.getBasePositionAndOrientation(
-            body, physicsClientId=scene.client)
-        world = Rotation.from_quat(orientation).apply(vertices) + position
-        flat = world[:, :2] - world[:, :2].mean(axis=0)
-        _, vectors = np.linalg.eigh(flat.T @ flat)
-        closing = np.array([*vectors[:, 0], 0.0])
-    else:
-        closing = np.array([0.0, 1.0, 0.0])
+    from boxgrasp.errors import InputError
+    from boxgrasp.segment import segment
+    from boxgrasp.stereo import points_from_depth
+
+    c = CAMERA.calibration()
+    cloud = points_from_depth(depth, c["fx"], c["fy"], c["cx"], c["cy"],
+                              camera_to_world=CAMERA.camera_to_world(), **RANGE)
+    try:
+        found = segment(cloud.points, up=[0, 0, 1])
+    except InputError:
+        return None
+    points = cloud.points[found.objects[0]].astype(np.float64)
+    flat = points[:, :2] - points[:, :2].mean(axis=0)
+    _, vectors = np.linalg.eigh(flat.T @ flat)
+    closing = np.array([*vectors[:, 0], 0.0])
     approach = np.array([0.0, 0.0, -1.0])
     x = np.cross(closing, approach)
     quaternion = Rotation.from_matrix(np.stack([x, closing, approach], axis=1)).as_quat()
-    top = np.array([center[0], center[1], upper[2]])
-    position = top + approach * min(0.037, (upper[2] - lower[2]) / 2)
+    top, bottom = points[:, 2].max(), points[:, 2].min()
+    center = points.mean(axis=0)
+    position = np.array([center[0], center[1], top - min(0.037, (top - bottom) / 2)])
     return {"position": position.tolist(), "quaternion": quaternion.tolist(),
             "approach": approach.tolist(), "standoff": (position - 0.1 * approach).tolist(),
             "preshape": "backup"}
@@ -131,7 +136,7 @@ def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task:
         start = time.perf_counter()
         explanation = None
         if method == "centroid":
-            grasps = [centroid_grasp(scene, body)]
+            grasps = [g for g in [centroid_grasp(depth)] if g is not None]
         else:
             options = {"task": task, "max_results": 50 if method == "random" else tries}
             if method == "root_box":
