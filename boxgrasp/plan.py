@@ -18,7 +18,7 @@ from boxgrasp.decompose import Decomposition, decompose
 from boxgrasp.errors import InputError
 from boxgrasp.filters import ORDER, Context, Verdict, order_boxes, run_all
 from boxgrasp.hypotheses import Hypotheses, generate
-from boxgrasp.points import preprocess
+from boxgrasp.points import fill_behind, preprocess
 from boxgrasp.projection import EMPTY, face_grids
 from boxgrasp.schema import (
     BoxOut,
@@ -71,6 +71,8 @@ def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -
         raise InputError("the request carries no points (points or points_b64)", field="points",
                          code="missing")
     clean, report = preprocess(cloud)
+    if request.fill_behind:
+        clean = fill_behind(clean, request.viewpoint)
     lap("clean")
     decomposition = decompose(clean, request.gain)
     lap("decompose")
@@ -176,6 +178,8 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
             one.filters.support.height = float(foot @ up / np.linalg.norm(up))
         timings = dict(lap.timings) if not plans else {}
         clean, report = preprocess(objects[index])
+        if one.fill_behind is not False:  # one camera's view: the default for images
+            clean = fill_behind(clean, camera)
         start = time.perf_counter()
         decomposition = decompose(clean, request.gain)
         timings["decompose"] = (time.perf_counter() - start) * 1e3
@@ -261,6 +265,8 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     counts = {"used": len(points), "dropped_as_noise": len(decomposition.dropped)}
     if report is not None:
         counts.update(input=report.input, nonfinite=report.nonfinite)
+        if report.output != len(points):
+            counts["filled_behind"] = len(points) - report.output
     answer = Plan(
         pregrasps=pregrasps,
         rejected=selection.rejected,

@@ -178,3 +178,32 @@ def preprocess(
         )
     report = CleanReport(n_input, nonfinite, merged, outliers, len(array))
     return array, report
+
+
+def fill_behind(points: np.ndarray, viewpoint, layers: int = 3) -> np.ndarray:
+    """A single view's points ``(N, 3)`` and ``layers`` copies of each, pushed along its view
+    ray (from ``viewpoint``) evenly up to the far side of the cloud's minimum-volume box:
+    ``(N · (layers + 1), 3)``.
+
+    A camera sees the front surface of a solid; the box decomposition, which measures volume,
+    would otherwise cut that surface into thin layers (each visible face is a flat box). The
+    filled cloud stands for the volume the camera could not see, bounded by the box the points
+    already span, so the boxes approximate the solid.
+    """
+    from boxgrasp.mvbb import mvbb
+
+    if layers < 1:
+        return points
+    box = mvbb(points)
+    local = box.to_local(points)
+    eye = box.to_local(np.asarray(viewpoint, float)[None])[0]
+    rays = local - eye
+    rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
+    half = box.half_extents
+    with np.errstate(divide="ignore", invalid="ignore"):
+        exit_at = np.where(rays > 0, (half - local) / rays,
+                           np.where(rays < 0, (-half - local) / rays, np.inf))
+    depth = np.clip(exit_at.min(axis=1), 0.0, None)  # distance to the box's far side
+    steps = depth[:, None] * (np.arange(1, layers + 1) / layers)  # (N, layers)
+    behind = local[:, None] + rays[:, None] * steps[:, :, None]
+    return np.concatenate([points, box.to_world(behind.reshape(-1, 3))])

@@ -222,6 +222,9 @@ class PlanRequest(Model):
     standoff: float = Field(0.1, ge=0, le=1, description="pre-grasp distance before the target")
     projection_cells: int = Field(15, ge=2, le=64, description="projection grid size per side")
     scene_boxes: list[SceneBox] = Field([], description="other objects, for the collision filter")
+    fill_behind: bool | None = Field(None, description=(
+        "treat the points as one camera's view: fill the volume behind the surface before "
+        "the decomposition (default: yes for images, no for point clouds)"))
     stereo: StereoOptions = StereoOptions()
     segmentation: SegmentationOptions = SegmentationOptions()
     deadline_ms: float | None = Field(None, gt=0, description="the service's time budget")

@@ -66,3 +66,27 @@ def test_cleaning_that_leaves_too_little_is_an_error():
     points = np.array([[0, 0, 0], [0, 0, 0.001], [0, 0.001, 0], [0.001, 0, 0], [9, 9, 9.0]])
     with pytest.raises(InputError, match="left after cleaning"):
         preprocess(points, voxel_size=1.0)
+
+
+def test_fill_behind_makes_a_single_view_solid():
+    from boxgrasp import mvbb
+    from boxgrasp.decompose import decompose
+    from boxgrasp.points import fill_behind
+    from boxgrasp.teacher.clouds import Camera, single_view
+
+    rng = np.random.default_rng(0)
+    # The surface of a 5 x 4 x 6 cm block; a camera at a corner sees three faces.
+    local = rng.uniform(-0.5, 0.5, (30000, 3))
+    axis = rng.integers(0, 3, 30000)
+    local[np.arange(30000), axis] = rng.choice([-0.5, 0.5], 30000)
+    surface = local * [0.05, 0.04, 0.06] + [0, 0, 0.03]
+    eye = np.array([0.4, -0.3, 0.4])
+    seen = surface[single_view(surface, Camera(eye, np.array([0, 0, 0.03])))]
+    seen = seen + rng.normal(scale=0.001, size=seen.shape)  # depth noise
+    filled = fill_behind(seen, eye, layers=3)
+    assert filled.shape == (4 * len(seen), 3)
+    assert mvbb(seen).contains(filled, tolerance=1e-6).all()  # never past the view's box
+    assert len(decompose(filled).boxes) == 1
+    box = mvbb(filled)
+    assert box.volume == pytest.approx(mvbb(seen).volume, rel=0.02)
+    assert 0.9 < box.volume / (0.05 * 0.04 * 0.06) < 1.6  # 1 mm noise pads each side
