@@ -180,10 +180,11 @@ def preprocess(
     return array, report
 
 
-def fill_behind(points: np.ndarray, viewpoint, layers: int = 3) -> np.ndarray:
-    """A single view's points ``(N, 3)`` and ``layers`` copies of each, pushed along its view
-    ray (from ``viewpoint``) evenly up to the far side of the cloud's minimum-volume box:
-    ``(N · (layers + 1), 3)``.
+def fill_behind(points: np.ndarray, viewpoint, layers: int = 2,
+                max_seeds: int = 8192) -> np.ndarray:
+    """A single view's points ``(N, 3)`` and ``layers`` copies of (an even stride of at most
+    ``max_seeds`` of) them, pushed along their view rays (from ``viewpoint``) evenly up to the
+    far side of the cloud's minimum-volume box.
 
     A camera sees the front surface of a solid; the box decomposition, which measures volume,
     would otherwise cut that surface into thin layers (each visible face is a flat box). The
@@ -195,7 +196,7 @@ def fill_behind(points: np.ndarray, viewpoint, layers: int = 3) -> np.ndarray:
     if layers < 1:
         return points
     box = mvbb(points)
-    local = box.to_local(points)
+    local = box.to_local(points[:: max(1, len(points) // max_seeds)])
     eye = box.to_local(np.asarray(viewpoint, float)[None])[0]
     rays = local - eye
     rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)

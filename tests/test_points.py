@@ -83,8 +83,9 @@ def test_fill_behind_makes_a_single_view_solid():
     eye = np.array([0.4, -0.3, 0.4])
     seen = surface[single_view(surface, Camera(eye, np.array([0, 0, 0.03])))]
     seen = seen + rng.normal(scale=0.001, size=seen.shape)  # depth noise
-    filled = fill_behind(seen, eye, layers=3)
+    filled = fill_behind(seen, eye, layers=3, max_seeds=len(seen))
     assert filled.shape == (4 * len(seen), 3)
+    assert len(fill_behind(seen, eye, layers=2, max_seeds=1000)) < len(seen) + 2 * 2000
     assert mvbb(seen).contains(filled, tolerance=1e-6).all()  # never past the view's box
     assert len(decompose(filled).boxes) == 1
     box = mvbb(filled)
