@@ -91,11 +91,12 @@ def test_stereo_to_plan_for_the_duck(scene):
                          up=[0, 0, 1], task="show", stereo=RANGE,
                          segmentation={"object": "all"})
     assert result.scene["objects"] == 2 and result.scene["object"] == 0
-    # The duck's plan is complete: every hypothesis kept or rejected with a reason (its
-    # single-view boxes overlap, so the Panda hand may find no free pose; see the notes).
+    # Every hypothesis is kept or rejected with a reason, and the Panda hand gets pre-grasps
+    # on the duck (its view filled behind the surface before the decomposition).
     assert result.stages[0].kept == 24
     assert len(result.rejected) + result.stages[-1].kept == 24 * len(result.boxes)
-    assert result.pregrasps or result.explanation
+    assert result.pregrasps, result.explanation
+    assert result.points["filled_behind"] > 0
     block = result.objects[0]
     assert block.scene["object"] == 1
     assert len(block.rejected) + block.stages[-1].kept == 24 * len(block.boxes)
@@ -113,11 +114,11 @@ def test_depth_image_path(scene):
                          task="show", stereo=RANGE, segmentation={"object": "all"})
     assert result.scene["objects"] == 2 and len(result.objects) == 1
     assert result.objects[0].scene["object"] == 1
-    # The duck's plan is complete (every hypothesis kept or rejected with a reason); the box,
-    # a simple block, gets pre-grasps.
-    duck = result
-    assert duck.stages[0].kept == 24 and (duck.pregrasps or duck.explanation)
-    assert len(duck.rejected) + duck.stages[-1].kept == 24 * len(duck.boxes)
+    # Every hypothesis is kept or rejected with a reason; the block gets pre-grasps (the
+    # duck, from noisy millimetre depth, not always: see the notes).
+    for plan in (result, result.objects[0]):
+        assert len(plan.rejected) + plan.stages[-1].kept == 24 * len(plan.boxes)
+    assert result.pregrasps or result.explanation
     assert result.objects[0].pregrasps, result.objects[0].explanation
 
 
