@@ -19,7 +19,7 @@ from boxgrasp.errors import InputError
 from boxgrasp.filters import ORDER, Context, Verdict, order_boxes, run_all
 from boxgrasp.hypotheses import Hypotheses, generate
 from boxgrasp.points import fill_behind, preprocess
-from boxgrasp.projection import EMPTY, face_grids
+from boxgrasp.projection import EMPTY, face_grids, features
 from boxgrasp.schema import (
     BoxOut,
     Calibration,
@@ -278,6 +278,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         timings=timings,
         versions={"boxgrasp": __version__, "model": MODEL_VERSION},
     )
+    answer._features = features(hypotheses, ranked, grids, boxes)
     lap("answer")
     timings["total"] = sum(v for k, v in timings.items() if k != "total")
     answer.timings = timings  # the model copied the dict; give it the finished one

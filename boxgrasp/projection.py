@@ -59,6 +59,9 @@ def features(
 ) -> np.ndarray:
     """Feature rows ``(len(which), cells² + 3)`` for the hypotheses ``which``, from the per-box
     grids ``{box: (6, cells, cells)}``: the oriented grid, then width, length and depth."""
+    if not len(which):
+        cells = next(iter(grids.values())).shape[-1] if grids else CELLS
+        return np.zeros((0, cells * cells + 3))
     rows = []
     for h in which:
         b, f, k = int(hypotheses.box[h]), int(hypotheses.face[h]), int(hypotheses.orientation[h])
@@ -66,4 +69,4 @@ def features(
         length = face.lengths[1] if k % 2 == 0 else face.lengths[0]
         dims = [hypotheses.width[h], length, face.depth]
         rows.append(np.concatenate([oriented(grids[b][f], k).ravel(), dims]))
-    return np.array(rows).reshape(len(which), -1)
+    return np.array(rows)

@@ -13,7 +13,14 @@ from enum import StrEnum
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    field_validator,
+    model_validator,
+)
 
 Vector = Annotated[list[float], Field(min_length=3, max_length=3)]
 
@@ -346,6 +353,10 @@ class StepOut(Model):
 
 
 class Plan(Model):
+    #: Feature rows (228 for 15 × 15 grids) of the pre-grasps, in their order — for the
+    #: learned ranking and the teacher; not part of the wire format.
+    _features: np.ndarray | None = PrivateAttr(default=None)
+
     pregrasps: list[Pregrasp]
     scene: dict | None = Field(None, description=(
         "for images: what segmentation removed (plane points, small clusters) and kept"))

@@ -1,0 +1,168 @@
+"""Teacher data: the planner's hypotheses on simulated scenes, executed with the simulated hand.
+
+For each scene (an object of the catalogue dropped at a seeded random pose on the table), a
+depth image from an oblique camera goes through :func:`boxgrasp.plan.plan_images` with every
+filter on and no limit on the results; every surviving hypothesis is executed from the same
+saved physics state, and its 228 features are stored with the labels: ``eps``, ``vol`` (from
+the contacts after closing), ``force_closure`` (eps > 0) and ``success`` (lifted, held,
+shaken). One ``.npz`` per scene, so a run resumes where it stopped; ``generate`` spreads the
+scenes over processes and prints a summary.
+
+    python -m boxgrasp.teacher.dataset --objects block,cube --seeds 0-9 --out data/teacher
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+#: The teacher's primitive objects (extents, m); pybullet_data meshes and random_urdfs too.
+PRIMITIVES = {
+    "block": (0.05, 0.04, 0.06), "bar": (0.12, 0.035, 0.035), "cube": (0.045, 0.045, 0.045),
+    "flat": (0.09, 0.06, 0.03), "slab": (0.07, 0.05, 0.02), "post": (0.035, 0.035, 0.09),
+}
+LABELS = ("eps", "vol", "force_closure", "success")
+
+
+def is_validation(name: str) -> bool:
+    """random_urdfs objects whose number ends in 0 are never trained on."""
+    return name.startswith("random/") and name.endswith("0")
+
+
+def scene_file(out: Path, name: str, seed: int) -> Path:
+    return out / f"{name.replace('/', '_')}-{seed:04d}.npz"
+
+
+def label_scene(name: str, seed: int) -> dict[str, np.ndarray]:
+    """Features ``(H, 228)`` and labels ``(H,)`` of every surviving hypothesis of one scene."""
+    from boxgrasp.errors import InputError
+    from boxgrasp.plan import plan_images
+    from boxgrasp.teacher.hands import PandaHand, execute
+    from boxgrasp.teacher.render import Scene, StereoCamera
+
+    camera = StereoCamera(eye=(0.38, -0.3, 0.37))
+    scene = Scene(seed=seed)
+    rng = np.random.default_rng(seed)
+    position, yaw = tuple(rng.uniform(-0.03, 0.03, 2)), float(rng.uniform(0, np.pi))
+    try:
+        if name in PRIMITIVES:
+            body = scene.add_box(name, PRIMITIVES[name], position, yaw)
+        elif name.startswith("random/"):
+            number = name.split("/")[1]
+            body = scene.add_urdf(name, f"random_urdfs/{number}/{number}.urdf", position, yaw)
+        else:
+            body = scene.add_mesh(name, position, yaw)
+        scene.p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=scene.client)
+        scene.settle()
+        _, depth, _ = scene.render(camera)
+        calibration = {**camera.calibration(),
+                       "camera_to_world": camera.camera_to_world().tolist()}
+        empty = {"features": np.zeros((0, 228)), **{k: np.zeros(0) for k in LABELS}}
+        try:
+            plan = plan_images(depth=depth, calibration=calibration, up=[0, 0, 1],
+                               stereo={"near": 0.3, "far": 1.5}, max_results=1000)
+        except InputError:
+            return empty
+        if not plan.pregrasps:
+            return empty
+        hand = PandaHand(scene.client)
+        state = scene.p.saveState(physicsClientId=scene.client)
+        rows = {k: [] for k in LABELS}
+        for grasp in plan.pregrasps:
+            scene.p.restoreState(state, physicsClientId=scene.client)
+            outcome = execute(hand, body, grasp)
+            rows["eps"].append(outcome.quality.eps)
+            rows["vol"].append(outcome.quality.vol)
+            rows["force_closure"].append(float(outcome.quality.force_closure))
+            rows["success"].append(float(outcome.success))
+        return {"features": plan._features, **{k: np.asarray(v) for k, v in rows.items()}}
+    finally:
+        scene.close()
+
+
+def _work(job: tuple[str, int, str]) -> tuple[str, int, int]:
+    name, seed, out = job
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    data = label_scene(name, seed)
+    path = scene_file(Path(out), name, seed)
+    np.savez_compressed(path.with_suffix(".tmp.npz"), **data)
+    os.replace(path.with_suffix(".tmp.npz"), path)  # a file is whole or absent
+    return name, seed, len(data["success"])
+
+
+def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1) -> dict:
+    """Label every (object, seed) scene not yet in ``out``; returns the summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(n, s, str(out)) for n in objects for s in seeds
+            if not scene_file(out, n, s).exists()]
+    start, done = time.perf_counter(), 0
+    grasps = 0
+    if workers > 1 and len(jobs) > 1:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            results = pool.imap_unordered(_work, jobs)
+            for _, _, count in results:
+                done += 1
+                grasps += count
+                print(f"\r{done}/{len(jobs)} scenes, {grasps} grasps", end="", file=sys.stderr)
+    else:
+        for job in jobs:
+            grasps += _work(job)[2]
+            done += 1
+            print(f"\r{done}/{len(jobs)} scenes, {grasps} grasps", end="", file=sys.stderr)
+    print(file=sys.stderr)
+    elapsed = time.perf_counter() - start
+    data = load(out)
+    summary = {"scenes": len(list(out.glob("*.npz"))), "new_scenes": len(jobs),
+               "grasps": int(len(data["success"])),
+               "success_rate": float(data["success"].mean()) if len(data["success"]) else 0.0,
+               "force_closure_rate": float(data["force_closure"].mean())
+               if len(data["success"]) else 0.0,
+               "grasps_per_s": grasps / elapsed if elapsed > 0 else 0.0}
+    return summary
+
+
+def load(out: Path, *, validation: bool | None = None) -> dict[str, np.ndarray]:
+    """All scenes of ``out`` concatenated (``validation``: only, or none of, the held-out)."""
+    parts = []
+    for path in sorted(out.glob("*.npz")):
+        if path.name.endswith(".tmp.npz"):
+            continue
+        name = path.stem.rsplit("-", 1)[0].replace("_", "/")
+        if validation is not None and is_validation(name) != validation:
+            continue
+        with np.load(path) as data:
+            parts.append({k: data[k] for k in ("features", *LABELS)})
+    if not parts:
+        return {"features": np.zeros((0, 228)), **{k: np.zeros(0) for k in LABELS}}
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def _seeds(text: str) -> list[int]:
+    if "-" in text:
+        low, high = text.split("-")
+        return list(range(int(low), int(high) + 1))
+    return [int(s) for s in text.split(",")]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--objects", default=",".join(PRIMITIVES))
+    parser.add_argument("--seeds", default="0-9")
+    parser.add_argument("--out", type=Path, default=Path("data/teacher"))
+    parser.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
+    args = parser.parse_args(argv)
+    summary = generate(args.objects.split(","), _seeds(args.seeds), args.out, args.workers)
+    for key, value in summary.items():
+        print(f"{key:>20}: {value}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
