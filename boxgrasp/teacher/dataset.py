@@ -130,16 +130,19 @@ def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1) 
 def load(out: Path, *, validation: bool | None = None) -> dict[str, np.ndarray]:
     """All scenes of ``out`` concatenated (``validation``: only, or none of, the held-out)."""
     parts = []
-    for path in sorted(out.glob("*.npz")):
+    for index, path in enumerate(sorted(out.glob("*.npz"))):
         if path.name.endswith(".tmp.npz"):
             continue
         name = path.stem.rsplit("-", 1)[0].replace("_", "/")
         if validation is not None and is_validation(name) != validation:
             continue
         with np.load(path) as data:
-            parts.append({k: data[k] for k in ("features", *LABELS)})
+            part = {k: data[k] for k in ("features", *LABELS)}
+        part["scene"] = np.full(len(part["success"]), index)
+        parts.append(part)
     if not parts:
-        return {"features": np.zeros((0, 228)), **{k: np.zeros(0) for k in LABELS}}
+        return {"features": np.zeros((0, 228)), "scene": np.zeros(0, int),
+                **{k: np.zeros(0) for k in LABELS}}
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
