@@ -8,7 +8,7 @@ the contacts after closing), ``force_closure`` (eps > 0) and ``success`` (lifted
 shaken). One ``.npz`` per scene, so a run resumes where it stopped; ``generate`` spreads the
 scenes over processes and prints a summary.
 
-    python -m boxgrasp.teacher.dataset --objects block,cube --seeds 0-9 --out data/teacher
+    python -m boxgrasp.teacher.dataset --seeds 0-4 --out data/teacher   # the whole catalogue
 """
 
 from __future__ import annotations
@@ -28,6 +28,13 @@ PRIMITIVES = {
     "flat": (0.09, 0.06, 0.03), "slab": (0.07, 0.05, 0.02), "post": (0.035, 0.035, 0.09),
 }
 LABELS = ("eps", "vol", "force_closure", "success")
+
+
+def catalogue(random_objects: int = 30) -> list[str]:
+    """The default objects: the primitives, the first ``random_objects`` random_urdfs (those
+    ending in 0 are the validation split), the duck and the mug."""
+    randoms = [f"random/{i:03d}" for i in range(1, random_objects + 1)]
+    return [*PRIMITIVES, *randoms, "duck", "mug"]
 
 
 def is_validation(name: str) -> bool:
@@ -156,12 +163,14 @@ def _seeds(text: str) -> list[int]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--objects", default=",".join(PRIMITIVES))
+    parser.add_argument("--objects", default="all",
+                        help="comma-separated names, or 'all' (see catalogue())")
     parser.add_argument("--seeds", default="0-9")
     parser.add_argument("--out", type=Path, default=Path("data/teacher"))
     parser.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
     args = parser.parse_args(argv)
-    summary = generate(args.objects.split(","), _seeds(args.seeds), args.out, args.workers)
+    objects = catalogue() if args.objects == "all" else args.objects.split(",")
+    summary = generate(objects, _seeds(args.seeds), args.out, args.workers)
     for key, value in summary.items():
         print(f"{key:>20}: {value}")
     return 0
