@@ -127,14 +127,15 @@ def centroid_grasp(depth: np.ndarray) -> dict | None:
 
 
 def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task: str = "pick",
-          seed: int = 0, tries: int = 3, image: Path | None = None) -> Trial:
-    """One trial of ``method`` (boxgrasp, centroid, root_box, random) on object ``name``."""
+          seed: int = 0, tries: int = 3, pictures: list | None = None) -> Trial:
+    """One trial of ``method`` (boxgrasp, centroid, root_box, random) on object ``name``; with
+    ``pictures``, the scene at grasp time (boxes and approach drawn) is appended to it."""
     scene, body = build(name, seed)
     hand = PandaHand(scene.client)
     try:
         _, depth, _ = scene.render(CAMERA)
         start = time.perf_counter()
-        explanation = None
+        explanation, boxes = None, []
         if method == "centroid":
             grasps = [g for g in [centroid_grasp(depth)] if g is not None]
         else:
@@ -143,7 +144,7 @@ def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task:
                 options["gain"] = 1e-6
             result = planner.plan(depth, **options)
             grasps = list(result.pregrasps)
-            explanation = result.explanation
+            explanation, boxes = result.explanation, result.boxes
             if method == "random":
                 grasps = list(np.random.default_rng(seed).permutation(grasps)) if grasps else []
         plan_ms = (time.perf_counter() - start) * 1e3
@@ -154,8 +155,9 @@ def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task:
             outcomes.append(execute(hand, body, grasp))
             if outcomes[-1].success:
                 break
-        if image is not None:
-            write_picture(scene, image, grasps[len(outcomes) - 1] if outcomes else None)
+        if pictures is not None:
+            pictures.append(picture(scene, grasps[len(outcomes) - 1] if outcomes else None,
+                                    boxes))
         success = bool(outcomes and outcomes[-1].success)
         return Trial(name, method, success, len(outcomes), plan_ms,
                      [asdict(o) | {"quality": asdict(o.quality)} for o in outcomes],
@@ -164,24 +166,51 @@ def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task:
         scene.close()
 
 
-def write_picture(scene: Scene, path: Path, grasp) -> None:
-    """The scene at grasp time (the last trial's state) with the pre-grasp's approach drawn."""
+def picture(scene: Scene, grasp=None, boxes=()) -> np.ndarray:
+    """The scene now (BGR, for OpenCV), with the plan's boxes and the chosen approach drawn."""
     import cv2
 
     rgb, _, _ = scene.render(CAMERA)
     image = np.ascontiguousarray(rgb[:, :, ::-1])
+    pose = np.linalg.inv(CAMERA.camera_to_world())
+    c = CAMERA.calibration()
+
+    def pixel(point):
+        local = pose[:3, :3] @ np.asarray(point, float) + pose[:3, 3]
+        return (int(c["fx"] * local[0] / local[2] + c["cx"]),
+                int(c["fy"] * local[1] / local[2] + c["cy"]))
+
+    bits = (np.arange(8)[:, None] >> np.arange(3)) & 1
+    for box in boxes:
+        rotation, extents = np.asarray(box.rotation), np.asarray(box.extents)
+        corners = [pixel(np.asarray(box.center) + rotation @ ((b - 0.5) * extents))
+                   for b in bits]
+        for i in range(8):
+            for k in range(3):
+                j = i | (1 << k)
+                if j != i:
+                    cv2.line(image, corners[i], corners[j], (0, 200, 0), 1)
     if grasp is not None:
         get = grasp.get if isinstance(grasp, dict) else lambda k: getattr(grasp, k)
-        pose = np.linalg.inv(CAMERA.camera_to_world())
-        c = CAMERA.calibration()
-
-        def pixel(point):
-            local = pose[:3, :3] @ np.asarray(point) + pose[:3, 3]
-            return (int(c["fx"] * local[0] / local[2] + c["cx"]),
-                    int(c["fy"] * local[1] / local[2] + c["cy"]))
-
         cv2.arrowedLine(image, pixel(get("standoff")), pixel(get("position")), (0, 0, 255), 2)
-    cv2.imwrite(str(path), image)
+    return image
+
+
+def contact_sheet(images: list[np.ndarray], labels: list[str], path: Path,
+                  columns: int = 6, width: int = 320) -> None:
+    """Thumbnails of ``images`` in a grid, each with its label, written as PNG."""
+    import cv2
+
+    thumbs = []
+    for image, label in zip(images, labels, strict=True):
+        thumb = cv2.resize(image, (width, int(image.shape[0] * width / image.shape[1])))
+        cv2.putText(thumb, label, (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3)
+        cv2.putText(thumb, label, (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
+        thumbs.append(thumb)
+    blank = np.zeros_like(thumbs[0])
+    rows = [thumbs[i:i + columns] for i in range(0, len(thumbs), columns)]
+    rows[-1] += [blank] * (columns - len(rows[-1]))
+    cv2.imwrite(str(path), cv2.vconcat([cv2.hconcat(row) for row in rows]))
 
 
 def _table(trials: list[Trial]) -> list[dict]:
@@ -214,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     evaluate.add_argument("--trials", type=int, default=5)
     evaluate.add_argument("--methods", default="boxgrasp,centroid,root_box,random")
     evaluate.add_argument("--json", type=Path)
+    evaluate.add_argument("--sheet", type=Path, help="a contact-sheet PNG of every trial")
     for command in (run, evaluate):
         command.add_argument("--via", default="http://127.0.0.1:8000",
                              help="http://host:port or zenoh:tcp/host:port")
@@ -223,20 +253,24 @@ def main(argv: list[str] | None = None) -> int:
     planner = Planner(args.via)
     try:
         if args.command == "run":
+            import cv2
+
+            shots: list = []
             result = trial(args.object, planner, task=args.task, seed=args.seed,
-                           tries=args.tries, image=args.png)
+                           tries=args.tries, pictures=shots)
+            cv2.imwrite(str(args.png), shots[0])
             print(json.dumps(asdict(result), indent=2))
             print(f"{result.object}: {'lifted' if result.success else 'failed'} after "
                   f"{result.tries} tries; planning {result.plan_ms:.0f} ms; picture {args.png}")
             return 0 if result.success else 1
-        trials = []
+        trials, shots = [], [] if args.sheet else None
         objects, methods = args.objects.split(","), args.methods.split(",")
         total = len(objects) * len(methods) * args.trials
         for name in objects:
             for method in methods:
                 for seed in range(args.trials):
                     trials.append(trial(name, planner, method=method, task=args.task,
-                                        seed=seed, tries=args.tries))
+                                        seed=seed, tries=args.tries, pictures=shots))
                     print(f"\r{len(trials)}/{total} trials", end="", file=sys.stderr)
         print(file=sys.stderr)
         rows = _table(trials)
@@ -247,6 +281,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.json:
             args.json.write_text(json.dumps({"rows": rows, "trials": [asdict(t) for t in
                                                                       trials]}, indent=2))
+        if args.sheet:
+            contact_sheet(shots, [f"{t.object} {t.method} {'ok' if t.success else 'fail'}"
+                                  for t in trials], args.sheet)
         return 0
     finally:
         planner.close()

@@ -4,13 +4,16 @@ Panda hand closes, lifts 15 cm, holds and shakes. Thresholds come from measured 
 5 of 6 seeds, cube 6 of 6 with up to 3 tries) and fail when planning breaks: the same client
 executing random poses instead of plans lifts at most 2 of 6."""
 
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from test_service_live import launch, stop
 
 from boxgrasp.teacher.hands import PandaHand, execute
-from clients.sim import Planner, build, trial
+from clients.sim import Planner, build, contact_sheet, trial
 
 
 @pytest.fixture(scope="module")
@@ -24,11 +27,17 @@ def service():
 def test_planned_grasps_lift_the_objects(service, transport):
     via = service["base"] if transport == "http" else f"zenoh:{service['zenoh']}"
     planner = Planner(via)
+    shots: list = []
     try:
-        trials = [trial(name, planner, seed=seed) for name in ("block", "cube")
+        trials = [trial(name, planner, seed=seed, pictures=shots) for name in ("block", "cube")
                   for seed in range(2)]
     finally:
         planner.close()
+    assert len(shots) == 4 and shots[0].shape == (480, 640, 3)
+    if transport == "http":
+        sheet = Path(tempfile.mkdtemp()) / "sheet.png"
+        contact_sheet(shots, [t.object for t in trials], sheet, columns=2)
+        assert sheet.stat().st_size > 10_000
     lifted = sum(t.success for t in trials)
     assert lifted >= 3, [(t.object, [o["code"] for o in t.outcomes], t.explanation)
                          for t in trials]
