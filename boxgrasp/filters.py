@@ -33,12 +33,11 @@ FACE_SAMPLES = 7
 @dataclass
 class Verdict:
     """What one filter says: ``removed (H,)`` bool, and for each removed hypothesis its code and
-    reason. ``detail`` carries numbers for the explanation when nothing is left."""
+    reason."""
 
     removed: np.ndarray
     codes: dict[int, str] = field(default_factory=dict)
     reasons: dict[int, str] = field(default_factory=dict)
-    detail: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -104,7 +103,7 @@ def size(h: Hypotheses, ctx: Context) -> Verdict:
     need = h.width + 2 * clearance
     wide = need > ctx.hand.max_opening
     narrow = h.width < ctx.hand.min_opening
-    verdict = Verdict(wide | narrow, detail={"smallest_need": float(need.min()) if len(h) else 0})
+    verdict = Verdict(wide | narrow)
     for i in np.flatnonzero(wide):
         verdict.codes[i] = "too_wide"
         verdict.reasons[i] = (f"face extent {h.width[i]:.3f} m along closing (+{2 * clearance:.3f}"
@@ -161,8 +160,7 @@ def occlusion(h: Hypotheses, ctx: Context, cover: np.ndarray) -> Verdict:
     its hypotheses go (paper III-C: the duck head's bottom face)."""
     limit = ctx.settings.occlusion.max_covered
     covered = cover[h.box, h.face]
-    verdict = Verdict(covered > limit, detail={"least_cover": float(covered.min()) if len(h)
-                                               else 0.0, "limit": limit})
+    verdict = Verdict(covered > limit)
     for i in np.flatnonzero(verdict.removed):
         verdict.codes[i] = "face_occluded"
         verdict.reasons[i] = (f"face {FACE_NAMES[h.face[i]]} of box {h.box[i]} is "
@@ -194,11 +192,9 @@ def visibility(h: Hypotheses, ctx: Context) -> Verdict:
         views.append(("end effector", np.asarray(settings.effector_viewpoint, float)))
     removed = np.zeros(len(h), dtype=bool)
     verdict = Verdict(removed)
-    best = -1.0
     for name, point in views:
         ray = point - h.target
         cos = np.einsum("ij,ij->i", normal, ray) / np.maximum(np.linalg.norm(ray, axis=1), 1e-12)
-        best = max(best, float(cos.max()) if len(h) else -1.0)
         away = (cos <= settings.min_cos) & ~removed
         angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
         limit = np.degrees(np.arccos(settings.min_cos))
@@ -210,7 +206,6 @@ def visibility(h: Hypotheses, ctx: Context) -> Verdict:
                 f"{limit:.0f}°)")
         removed |= away
     verdict.removed = removed
-    verdict.detail = {"best_cos": best, "min_cos": settings.min_cos}
     return verdict
 
 
@@ -286,9 +281,21 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
                               f" plane (+{settings.clearance:.3f} m clearance), even raised to "
                               f"{MIN_GRIP:.3f} m of grip")
     verdict.removed = below | deep
-    verdict.detail = {"highest_margin": float((lowest - floor)[~below].max())
-                      if (~below).any() else None}
     return verdict
+
+
+def cone_angles(approach: np.ndarray, ctx: Context) -> np.ndarray:
+    """Angles (degrees) between approach directions ``(H, 3)`` and the cone's axis."""
+    settings = ctx.settings.approach_cone
+    if settings.direction is not None:
+        axis = np.asarray(settings.direction, float)
+    elif ctx.up is not None:
+        axis = -ctx.up
+    else:
+        raise InputError("the approach cone needs a direction or `up`",
+                         field="filters.approach_cone.direction", code="missing")
+    axis = axis / np.linalg.norm(axis)
+    return np.degrees(np.arccos(np.clip(approach @ axis, -1, 1)))
 
 
 def approach_cone(h: Hypotheses, ctx: Context) -> Verdict:
@@ -298,18 +305,8 @@ def approach_cone(h: Hypotheses, ctx: Context) -> Verdict:
     verdict = Verdict(removed)
     if not settings.enabled:
         return verdict
-    if settings.direction is not None:
-        axis = np.asarray(settings.direction, float)
-    elif ctx.up is not None:
-        axis = -ctx.up
-    else:
-        raise InputError("the approach cone needs a direction or `up`",
-                         field="filters.approach_cone.direction", code="missing")
-    axis = axis / np.linalg.norm(axis)
-    angle = np.degrees(np.arccos(np.clip(h.approach @ axis, -1, 1)))
+    angle = cone_angles(h.approach, ctx)
     verdict.removed = angle > settings.max_angle_deg
-    verdict.detail = {"closest_deg": float(angle.min()) if len(h) else None,
-                      "max_deg": settings.max_angle_deg}
     for i in np.flatnonzero(verdict.removed):
         verdict.codes[i] = "outside_approach_cone"
         verdict.reasons[i] = (f"approach is {angle[i]:.0f}° from the allowed direction "

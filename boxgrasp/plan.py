@@ -16,7 +16,7 @@ from pydantic import TypeAdapter, ValidationError
 from boxgrasp.box import FACE_NAMES, Box
 from boxgrasp.decompose import Decomposition, decompose
 from boxgrasp.errors import InputError
-from boxgrasp.filters import ORDER, Context, Verdict, order_boxes, run_all
+from boxgrasp.filters import ORDER, Context, Verdict, cone_angles, order_boxes, run_all
 from boxgrasp.hypotheses import Hypotheses, generate
 from boxgrasp.points import fill_behind, preprocess
 from boxgrasp.projection import EMPTY, face_grids, features
@@ -162,8 +162,10 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
     if "viewpoint" not in request.model_fields_set:
         request = request.model_copy(update={"viewpoint": camera.tolist()})
     objects = [cloud.points[o] for o in segmentation.objects]
-    # Other objects are obstacles for the collision filter: their boxes.
-    others = {i: mvbb(points) for i, points in enumerate(objects)}
+    # Other objects are obstacles for the collision filter: their boxes (only those that are
+    # another chosen object's obstacle are fitted).
+    others = {i: mvbb(points) for i, points in enumerate(objects)
+              if any(i != c for c in chosen)}
     plans = []
     for index in chosen:
         scene = [SceneBox(center=b.center.tolist(), rotation=b.rotation.tolist(),
@@ -379,9 +381,9 @@ def _explain(h: Hypotheses, verdicts, selection: _Selection, ctx: Context, crite
         hint = ("every remaining approach comes from below the support plane or puts a "
                 "fingertip under it; check `up` and filters.support.height")
     elif last == "approach_cone":
-        axis = verdicts["approach_cone"].detail
-        hint = (f"the closest approach is {axis.get('closest_deg', 0):.0f}° from the cone axis; "
-                f"the cone allows {axis.get('max_deg', 0):.0f}°")
+        closest = cone_angles(h.approach[seen], ctx).min()
+        hint = (f"the closest approach is {closest:.0f}° from the cone axis; the cone allows "
+                f"{s.approach_cone.max_angle_deg:.0f}°")
     else:
         hint = ("the hand collides with another box at every remaining pose; a smaller hand or "
                 "filters.collision.clearance would change that")

@@ -28,17 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from boxgrasp.teacher.hands import Outcome, PandaHand, execute
-from boxgrasp.teacher.render import Scene, StereoCamera
-
-CAMERA = StereoCamera(eye=(0.38, -0.3, 0.37))
-RANGE = {"near": 0.3, "far": 1.5}
-#: Objects that fit the Panda hand's 8 cm: primitives, and pybullet_data meshes.
-CATALOGUE = {
-    "block": ("box", (0.05, 0.04, 0.06)),
-    "bar": ("box", (0.12, 0.035, 0.035)),
-    "cube": ("box", (0.045, 0.045, 0.045)),
-    "flat": ("box", (0.09, 0.06, 0.03)),
-}
+from boxgrasp.teacher.render import TABLE_CAMERA as CAMERA
+from boxgrasp.teacher.render import TABLE_RANGE as RANGE
+from boxgrasp.teacher.render import Scene
+from boxgrasp.teacher.render import drop as build
 
 
 @dataclass
@@ -50,24 +43,6 @@ class Trial:
     plan_ms: float
     outcomes: list[dict] = field(default_factory=list)
     explanation: str | None = None
-
-
-def build(name: str, seed: int) -> tuple[Scene, int]:
-    """A scene with ``name`` dropped at a random pose near the table centre."""
-    scene = Scene(seed=seed)
-    rng = np.random.default_rng(seed)
-    position, yaw = tuple(rng.uniform(-0.03, 0.03, 2)), float(rng.uniform(0, np.pi))
-    if name in CATALOGUE:
-        _, extents = CATALOGUE[name]
-        body = scene.add_box(name, extents, position, yaw)
-    elif name.startswith("random/"):
-        number = name.split("/")[1]
-        body = scene.add_urdf(name, f"random_urdfs/{number}/{number}.urdf", position, yaw)
-    else:
-        body = scene.add_mesh(name, position, yaw)
-    scene.p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=scene.client)
-    scene.settle()
-    return scene, body
 
 
 class Planner:
@@ -84,8 +59,7 @@ class Planner:
             self.client = HttpClient(via)
 
     def plan(self, depth: np.ndarray, **options):
-        calibration = {**CAMERA.calibration(),
-                       "camera_to_world": CAMERA.camera_to_world().tolist()}
+        calibration = CAMERA.world_calibration()
         millimetres = np.round(np.nan_to_num(depth, nan=0.0) * 1000).astype(np.uint16)
         return self.client.plan_images(calibration, depth=millimetres, up=[0, 0, 1],
                                        stereo=RANGE, **options)

@@ -128,3 +128,14 @@ def test_non_finite_points_are_dropped_and_counted():
     result = plan(points)
     assert result.points["nonfinite"] == 7
     assert result.points["used"] == len(points) - 7
+
+
+def test_empty_approach_cone_explains_the_closest_approach():
+    points = shapes.cloud("box", rotation=shapes.random_rotation(np.random.default_rng(3)))
+    result = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], hand={"max_opening": 0.2},
+                  filters={"approach_cone": {"enabled": True, "max_angle_deg": 1}})
+    assert result.pregrasps == []  # the box is tilted: no face within 1° of top-down
+    assert "the approach_cone filter removed the last" in result.explanation
+    closest = float(result.explanation.split("the closest approach is ")[1].split("°")[0])
+    assert closest > 1
+    assert "the cone allows 1°" in result.explanation

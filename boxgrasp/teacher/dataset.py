@@ -22,11 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-#: The teacher's primitive objects (extents, m); pybullet_data meshes and random_urdfs too.
-PRIMITIVES = {
-    "block": (0.05, 0.04, 0.06), "bar": (0.12, 0.035, 0.035), "cube": (0.045, 0.045, 0.045),
-    "flat": (0.09, 0.06, 0.03), "slab": (0.07, 0.05, 0.02), "post": (0.035, 0.035, 0.09),
-}
+from boxgrasp.teacher.render import PRIMITIVES, TABLE_CAMERA, TABLE_RANGE
+
 LABELS = ("eps", "vol", "force_closure", "success")
 
 
@@ -51,29 +48,15 @@ def label_scene(name: str, seed: int) -> dict[str, np.ndarray]:
     from boxgrasp.errors import InputError
     from boxgrasp.plan import plan_images
     from boxgrasp.teacher.hands import PandaHand, execute
-    from boxgrasp.teacher.render import Scene, StereoCamera
+    from boxgrasp.teacher.render import drop
 
-    camera = StereoCamera(eye=(0.38, -0.3, 0.37))
-    scene = Scene(seed=seed)
-    rng = np.random.default_rng(seed)
-    position, yaw = tuple(rng.uniform(-0.03, 0.03, 2)), float(rng.uniform(0, np.pi))
+    scene, body = drop(name, seed)
     try:
-        if name in PRIMITIVES:
-            body = scene.add_box(name, PRIMITIVES[name], position, yaw)
-        elif name.startswith("random/"):
-            number = name.split("/")[1]
-            body = scene.add_urdf(name, f"random_urdfs/{number}/{number}.urdf", position, yaw)
-        else:
-            body = scene.add_mesh(name, position, yaw)
-        scene.p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=scene.client)
-        scene.settle()
-        _, depth, _ = scene.render(camera)
-        calibration = {**camera.calibration(),
-                       "camera_to_world": camera.camera_to_world().tolist()}
+        _, depth, _ = scene.render(TABLE_CAMERA)
         empty = {"features": np.zeros((0, 228)), **{k: np.zeros(0) for k in LABELS}}
         try:
-            plan = plan_images(depth=depth, calibration=calibration, up=[0, 0, 1],
-                               stereo={"near": 0.3, "far": 1.5}, max_results=1000)
+            plan = plan_images(depth=depth, calibration=TABLE_CAMERA.world_calibration(),
+                               up=[0, 0, 1], stereo=TABLE_RANGE, max_results=1000)
         except InputError:
             return empty
         if not plan.pregrasps:

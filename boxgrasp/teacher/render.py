@@ -50,12 +50,27 @@ class StereoCamera:
         right /= np.linalg.norm(right)
         return np.stack([right, np.cross(forward, right), forward], axis=1)
 
+    def world_calibration(self) -> dict:
+        """:meth:`calibration` with the left camera's pose, so points come out in the world."""
+        return {**self.calibration(), "camera_to_world": self.camera_to_world().tolist()}
+
     def camera_to_world(self, shift: float = 0.0) -> np.ndarray:
         """4 × 4 pose of the left camera (or one shifted ``shift`` m along its x axis)."""
         pose = np.eye(4)
         pose[:3, :3] = self.frame()
         pose[:3, 3] = np.asarray(self.eye, float) + self.frame()[:, 0] * shift
         return pose
+
+
+#: The camera of the simulated robot (about 0.6 m from the table centre, 40° down) and the
+#: depth range it plans in.
+TABLE_CAMERA = StereoCamera(eye=(0.38, -0.3, 0.37))
+TABLE_RANGE = {"near": 0.3, "far": 1.5}
+#: Boxes that fit the Panda hand's 8 cm (extents, m).
+PRIMITIVES = {
+    "block": (0.05, 0.04, 0.06), "bar": (0.12, 0.035, 0.035), "cube": (0.045, 0.045, 0.045),
+    "flat": (0.09, 0.06, 0.03), "slab": (0.07, 0.05, 0.02), "post": (0.035, 0.035, 0.09),
+}
 
 
 def random_dots(path: str, size: int = 512, seed: int = 0) -> str:
@@ -171,6 +186,30 @@ class Scene:
         right, _, _ = self.render(camera, camera.baseline)
         return left, right, depth, segmentation
 
+    def add_object(self, name: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
+        """A primitive (:data:`PRIMITIVES`), ``random/NNN`` (pybullet_data's random_urdfs) or
+        a catalogue mesh (``duck``, ``mug``, …), with the friction of a rubber-padded grip."""
+        if name in PRIMITIVES:
+            body = self.add_box(name, PRIMITIVES[name], position, yaw)
+        elif name.startswith("random/"):
+            number = name.split("/")[1]
+            body = self.add_urdf(name, f"random_urdfs/{number}/{number}.urdf", position, yaw)
+        else:
+            body = self.add_mesh(name, position, yaw)
+        self.p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=self.client)
+        return body
+
     def close(self) -> None:
         self.p.disconnect(physicsClientId=self.client)
         shutil.rmtree(self.textures, ignore_errors=True)
+
+
+def drop(name: str, seed: int) -> tuple[Scene, int]:
+    """A settled scene with object ``name`` dropped at a seeded random pose (within 3 cm of the
+    table centre, any yaw); returns the scene and the object's body id."""
+    scene = Scene(seed=seed)
+    rng = np.random.default_rng(seed)
+    position, yaw = tuple(rng.uniform(-0.03, 0.03, 2)), float(rng.uniform(0, np.pi))
+    body = scene.add_object(name, position, yaw)
+    scene.settle()
+    return scene, body
