@@ -135,6 +135,8 @@ class Decomposition:
     lookahead_gain: float | None = LOOKAHEAD_GAIN
     scope: str = "decomposition"
     params: dict = field(default_factory=dict)
+    #: The first box, around every point (before any split or noise drop).
+    root: Part | None = None
 
     @property
     def tries(self) -> int:
@@ -240,7 +242,7 @@ class _Splitter:
 
     def run(self) -> Decomposition:
         every = np.arange(self.columns.shape[1])
-        self.new_part(fit_columns(self.columns), every)
+        root = self.new_part(fit_columns(self.columns), every)
         tries = 0
         while self.queue:
             _, _, part = heapq.heappop(self.queue)
@@ -271,6 +273,7 @@ class _Splitter:
                 "max_tries": self.max_tries,
                 "grid_cells": self.grid_cells,
             },
+            root=root,
         )
 
     def record(self, part: Part, cut, *, code, reason, accepted=False, **values) -> None:

@@ -51,7 +51,19 @@ class Context:
     up: np.ndarray | None
     support_height: float | None
     obstacles: list[Box]  # other objects' boxes
+    whole: int | None = None  # the index in `boxes` of the box around the whole object
     _hand_parts: tuple | None = None
+
+    def ignored(self) -> np.ndarray:
+        """``(B, B + O)`` bool: which of ``boxes + obstacles`` a hypothesis on box ``b`` may
+        touch — its own box, and the whole-object box and the parts inside one another."""
+        count = len(self.boxes)
+        ignore = np.zeros((count, count + len(self.obstacles)), dtype=bool)
+        ignore[np.arange(count), np.arange(count)] = True
+        if self.whole is not None:
+            ignore[self.whole, :count] = True
+            ignore[:count, self.whole] = True
+        return ignore
 
     def hand_parts(self, h: Hypotheses) -> tuple[np.ndarray, ...]:
         """The hand's palm and fingers at every hypothesis (see :func:`_finger_boxes`), once."""
@@ -140,7 +152,7 @@ def _face_cover(ctx: Context) -> np.ndarray:
     centers = np.array([b.center for b in others])
     radius = np.array([np.linalg.norm(b.half_extents) for b in others]) + tolerance
     near = np.linalg.norm(centers[:, None] - centers[None], axis=2) <= radius[:, None] + radius
-    np.fill_diagonal(near, False)
+    near[: len(boxes)] &= ~ctx.ignored()
     cover = np.zeros((len(boxes), 6))
     for b in np.flatnonzero(near[: len(boxes)].any(axis=1)):
         faces = boxes[b].faces
@@ -237,29 +249,109 @@ def _lowest_point(h: Hypotheses, ctx: Context) -> np.ndarray:
     return (np.einsum("hpi,i->hp", centers, ctx.up) - radius).min(axis=1)
 
 
-def raise_above_support(h: Hypotheses, ctx: Context) -> int:
-    """Pull back, along the approach, the hypotheses whose hand would reach under the support
-    plane — a robot stops short of the table rather than giving up the grasp — as long as the
-    fingers keep :data:`MIN_GRIP` on the object. Changes ``h`` in place; returns how many."""
-    if ctx.up is None or ctx.support_height is None:
+#: Withdrawals (along the approach) and lifts (side grasps, along ``up``) tried per hypothesis,
+#: as fractions of the most that keeps :data:`MIN_GRIP` (see :func:`clear_hand`).
+SHIFT_STEPS = 6
+
+
+def _collides(centers, half, rotations, boxes: list[Box], clearance: float,
+              ignore: np.ndarray) -> np.ndarray:
+    """Which of ``P`` hand poses (parts on axis 1, as from :func:`_finger_boxes`) intersect
+    which of ``boxes`` grown by ``clearance``, ``(P, parts, K)``; ``ignore (P, K)``: the boxes
+    each pose is meant to touch (see :meth:`Context.ignored`)."""
+    hit = np.zeros(centers.shape[:2] + (len(boxes),), dtype=bool)
+    if not boxes or not len(centers):
+        return hit.any(axis=(1, 2))
+    oc = np.array([b.center for b in boxes])
+    oh = np.array([b.half_extents for b in boxes]) + clearance
+    orot = np.array([b.rotation for b in boxes])
+    # Bounding spheres first: only pairs that may touch get the separating-axis test.
+    reach = np.linalg.norm(half, axis=2)[:, :, None] + np.linalg.norm(oh, axis=1)[None, None]
+    near = np.linalg.norm(centers[:, :, None] - oc[None, None], axis=3) <= reach
+    near &= ~ignore[:, None, :]
+    pose, part, other = np.nonzero(near)
+    hit[pose, part, other] = _obb_overlap(centers[pose, part], half[pose, part],
+                                          rotations[pose, part], oc[other], oh[other],
+                                          orot[other])
+    return hit
+
+
+def clear_hand(h: Hypotheses, ctx: Context) -> int:
+    """Move the hypotheses whose hand would reach under the support plane or into another box
+    to the nearest pose that is clear: back along the approach (a robot stops short rather than
+    give up the grasp) and, for a side grasp, up along ``up`` (a hand whose palm is deeper than
+    the fingers are wide cannot grasp a low object at its middle), as long as the fingers keep
+    :data:`MIN_GRIP` on the face (half the box, if it is thinner). The least shift that
+    clears both wins; poses that no shift clears stay where they are, for the support and
+    collision filters to reject. Changes ``h`` in place; returns how many moved."""
+    s = ctx.settings
+    floor = None
+    if s.support.enabled and ctx.up is not None and ctx.support_height is not None:
+        floor = ctx.support_height + s.support.clearance
+    others = ctx.boxes + ctx.obstacles if s.collision.enabled else []
+    if floor is None and not others:
         return 0
-    floor = ctx.support_height + ctx.settings.support.clearance
-    shortfall = floor - _lowest_point(h, ctx)
-    down = -(h.approach @ ctx.up)
-    reach = np.einsum("ij,ij->i", h.position - h.target, h.approach)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        back = np.where(down > 0.1, shortfall / down, np.inf)
-    fix = (shortfall > 0) & (back <= reach - MIN_GRIP)
-    h.position[fix] -= h.approach[fix] * back[fix, None]
-    h.standoff[fix] -= h.approach[fix] * back[fix, None]
+    centers, half, rotations = ctx.hand_parts(h)
+    ignore = ctx.ignored()[h.box]
+
+    def blocked(c) -> np.ndarray:  # (P,) for centres (P, 3, 3)
+        bad = np.zeros(len(c), dtype=bool)
+        if floor is not None:
+            radius = np.einsum("hpj,hpj->hp",
+                               np.abs(np.einsum("hpij,i->hpj", rotations[rows], ctx.up)),
+                               half[rows])
+            bad |= (np.einsum("hpi,i->hp", c, ctx.up) - radius).min(axis=1) < floor
+        if others:
+            bad |= _collides(c, half[rows], rotations[rows], others,
+                             s.collision.clearance, ignore[rows]).any(axis=(1, 2))
+        return bad
+
+    rows = np.arange(len(h))
+    stuck = np.flatnonzero(blocked(centers))
+    if not len(stuck):
+        return 0
+    # The shifts each stuck hypothesis may take: back by up to reach - MIN_GRIP; up (side
+    # grasps only) by up to the face's half height along `up` plus half a finger - MIN_GRIP.
+    reach = np.einsum("ij,ij->i", h.position - h.target, h.approach)[stuck]
+    grip = np.minimum(MIN_GRIP, h.depth[stuck] / 2)  # a thin object is gripped by its half
+    back = np.clip(reach - grip, 0, None)
+    if ctx.up is not None:
+        lift_dir = ctx.up - (h.approach[stuck] @ ctx.up)[:, None] * h.approach[stuck]
+        norm = np.linalg.norm(lift_dir, axis=1)
+        side = norm > 0.7  # approach within 45° of horizontal
+        lift_dir = lift_dir / np.maximum(norm, 1e-12)[:, None]
+        boxes = ctx.boxes
+        extents = np.array([boxes[b].half_extents for b in h.box[stuck]])
+        frames = np.array([boxes[b].rotation for b in h.box[stuck]])
+        face_half = np.einsum("ik,ik->i", np.abs(np.einsum("ij,ijk->ik", lift_dir, frames)),
+                              extents)
+        grip = np.minimum(MIN_GRIP, face_half)
+        lift = np.where(side, np.clip(face_half + ctx.hand.finger_width / 2 - grip, 0, None),
+                        0.0)
+    else:
+        lift_dir, lift = np.zeros((len(stuck), 3)), np.zeros(len(stuck))
+    steps = np.linspace(0, 1, SHIFT_STEPS)
+    fb, fl = (a.ravel() for a in np.meshgrid(steps, steps, indexing="ij"))  # (S,)
+    shift = (-h.approach[stuck][:, None] * (back[:, None] * fb)[:, :, None]
+             + lift_dir[:, None] * (lift[:, None] * fl)[:, :, None])  # (C, S, 3)
+    cost = back[:, None] * fb + lift[:, None] * fl  # (C, S)
+    rows = np.repeat(stuck, len(fb))
+    moved = centers[rows] + shift.reshape(-1, 1, 3)
+    clear = ~blocked(moved).reshape(len(stuck), len(fb))
+    cost = np.where(clear, cost, np.inf)
+    best = np.argmin(cost, axis=1)
+    fixed = np.isfinite(cost[np.arange(len(stuck)), best])
+    which, offset = stuck[fixed], shift[np.flatnonzero(fixed), best[fixed]]
+    h.position[which] += offset
+    h.standoff[which] += offset
     ctx._hand_parts = None
-    return int(fix.sum())
+    return int(fixed.sum())
 
 
 def support(h: Hypotheses, ctx: Context) -> Verdict:
     """With ``up`` known: no approach from below the support plane, and no part of the hand
     below it (the paper's hand would go into the table). Hypotheses that only go too deep are
-    first raised (:func:`raise_above_support`)."""
+    first moved clear (:func:`clear_hand`)."""
     removed = np.zeros(len(h), dtype=bool)
     verdict = Verdict(removed)
     if ctx.up is None or ctx.support_height is None:
@@ -278,7 +370,7 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
     for i in np.flatnonzero(deep & ~below):
         verdict.codes[i] = "fingers_below_support"
         verdict.reasons[i] = (f"the hand would reach {floor - lowest[i]:.3f} m below the support"
-                              f" plane (+{settings.clearance:.3f} m clearance), even raised to "
+                              f" plane (+{settings.clearance:.3f} m clearance), even withdrawn to "
                               f"{MIN_GRIP:.3f} m of grip")
     verdict.removed = below | deep
     return verdict
@@ -337,34 +429,23 @@ def _obb_overlap(ca, ha, ra, cb, hb, rb) -> np.ndarray:
 
 def collision(h: Hypotheses, ctx: Context) -> Verdict:
     """The hand at the grasp (palm and fingers as boxes, fingers opened past the width) must not
-    intersect the object's other boxes or other objects' boxes."""
+    intersect the object's other boxes or other objects' boxes — after :func:`clear_hand` has
+    tried shorter and higher poses."""
     removed = np.zeros(len(h), dtype=bool)
     verdict = Verdict(removed)
     others = ctx.boxes + ctx.obstacles
     if not others or not len(h):
         return verdict
-    clearance = ctx.settings.collision.clearance
-    centers, half, rotations = ctx.hand_parts(h)
-    oc = np.array([b.center for b in others])
-    oh = np.array([b.half_extents for b in others]) + clearance
-    orot = np.array([b.rotation for b in others])
-    # Bounding spheres first: only pairs that may touch get the separating-axis test.
-    reach = (np.linalg.norm(half, axis=2)[:, :, None] + np.linalg.norm(oh, axis=1)[None, None])
-    gap = np.linalg.norm(centers[:, :, None] - oc[None, None], axis=3)
-    near = gap <= reach  # (H, 3 parts, K)
-    near[np.arange(len(h)), :, h.box] = False  # the target box is what the hand is meant to touch
-    hyp, part, other = np.nonzero(near)
-    hit = np.zeros(near.shape, dtype=bool)
-    hit[hyp, part, other] = _obb_overlap(centers[hyp, part], half[hyp, part],
-                                         rotations[hyp, part], oc[other], oh[other],
-                                         orot[other])
+    hit = _collides(*ctx.hand_parts(h), others, ctx.settings.collision.clearance,
+                    ctx.ignored()[h.box])
     names = ("palm", "a finger", "a finger")
     removed = hit.any(axis=(1, 2))
     for i in np.flatnonzero(removed):
         p, k = np.argwhere(hit[i])[0]
         what = f"box {k}" if k < len(ctx.boxes) else f"scene box {k - len(ctx.boxes)}"
         verdict.codes[i] = "hand_collision"
-        verdict.reasons[i] = f"{names[p]} would intersect {what} at the grasp pose"
+        verdict.reasons[i] = (f"{names[p]} would intersect {what} at the grasp pose, even "
+                              f"withdrawn to {MIN_GRIP:.3f} m of grip")
     verdict.removed = removed
     return verdict
 
@@ -373,8 +454,7 @@ def run_all(h: Hypotheses, ctx: Context) -> tuple[dict[str, Verdict], dict[str, 
     """Every filter but the task filter, on all hypotheses (a disabled one removes nothing).
     Returns the verdicts and each filter's time in ms."""
     s = ctx.settings
-    if s.support.enabled:
-        raise_above_support(h, ctx)
+    clear_hand(h, ctx)
     cover = _face_cover(ctx) if (s.occlusion.enabled or s.blocking.enabled) else None
     filters = {
         "size": (s.size.enabled, lambda: size(h, ctx)),

@@ -134,6 +134,31 @@ def fit_columns(
     return min(boxes, key=lambda box: box.volume)
 
 
+def upright_box(points, up, floor: float | None = None) -> Box:
+    """The smallest box around ``points (N, 3)`` with one axis along ``up (3,)`` (its third
+    column): the minimum-area rectangle of the points seen from above, times their height.
+    With ``floor`` (the support plane's height along ``up``), the box reaches down to it.
+
+    An object at rest on a table stands on it: this is the box a single view of it is filled
+    in (see :func:`boxgrasp.points.fill_behind`), whatever the camera saw of its sides.
+    """
+    columns = np.ascontiguousarray(as_points(points, min_points=1).T)
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    frame = principal_axes(columns)
+    stride = max(1, columns.shape[1] // SEARCH_POINTS)
+    local = frame.T @ columns[:, ::stride]
+    hull = _Hull(local[:, _extreme_sample(local, SAMPLE_GRID)].T)
+    rotation = frame @ hull.fit_around((frame.T @ up)[None])[1][0]
+    side = rotation[:, 0] - (rotation[:, 0] @ up) * up  # exactly square to up
+    side /= np.linalg.norm(side)
+    rotation = np.stack([side, cross(up, side), up], axis=1)
+    bounds = rotation.T @ columns
+    lower, upper = bounds.min(axis=1), bounds.max(axis=1)
+    if floor is not None:
+        lower[2] = min(lower[2], floor)
+    return Box.from_local_bounds(lower, upper, rotation)
+
+
 def principal_axes(columns: np.ndarray, max_points: int = 8192) -> np.ndarray:
     """Right-handed rotation ``(3, 3)`` whose columns are the principal axes of ``columns (3, N)``,
     largest variance first. Large clouds use an even stride of ``max_points`` points: the frame

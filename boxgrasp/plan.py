@@ -72,7 +72,8 @@ def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -
                          code="missing")
     clean, report = preprocess(cloud)
     if request.fill_behind:
-        clean = fill_behind(clean, request.viewpoint)
+        clean = fill_behind(clean, request.viewpoint, up=request.up,
+                            floor=request.filters.support.height)
     lap("clean")
     decomposition = decompose(clean, request.gain)
     lap("decompose")
@@ -181,7 +182,7 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
         timings = dict(lap.timings) if not plans else {}
         clean, report = preprocess(objects[index])
         if one.fill_behind is not False:  # one camera's view: the default for images
-            clean = fill_behind(clean, camera)
+            clean = fill_behind(clean, camera, up=up, floor=one.filters.support.height)
         start = time.perf_counter()
         decomposition = decompose(clean, request.gain)
         timings["decompose"] = (time.perf_counter() - start) * 1e3
@@ -222,7 +223,12 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     extended and returned in the plan."""
     lap = _Stopwatch(timings)
     timings = lap.timings
-    boxes = [part.box for part in decomposition.boxes]
+    parts = list(decomposition.boxes)
+    whole = None
+    if request.whole_object and len(parts) > 1 and decomposition.root is not None:
+        parts.append(decomposition.root)
+        whole = len(parts) - 1
+    boxes = [part.box for part in parts]
     preshape = request.chosen_preshape()
     hypotheses = generate(boxes, finger_length=request.hand.finger_length, preshape=preshape,
                           standoff=request.standoff)
@@ -236,7 +242,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     obstacles = [Box(b.center, np.asarray(b.rotation, float), b.extents)
                  for b in request.scene_boxes]
     context = Context(boxes, request.hand, request.filters, viewpoint, up, support_height,
-                      obstacles)
+                      obstacles, whole)
     criterion = request.criterion()
     order = order_boxes(criterion, boxes, points.mean(axis=0), viewpoint, up)
     verdicts, filter_ms = run_all(hypotheses, context)
@@ -244,7 +250,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     lap("filters")
 
     survivors = np.flatnonzero(selection.kept)
-    grids = {int(b): face_grids(boxes[b], points[decomposition.boxes[b].indices],
+    grids = {int(b): face_grids(boxes[b], points[parts[b].indices],
                                 request.projection_cells)
              for b in np.unique(hypotheses.box[survivors])}
     lap("projection")
@@ -274,7 +280,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         rejected=selection.rejected,
         stages=stages,
         explanation=explanation,
-        boxes=_boxes_out(decomposition),
+        boxes=_boxes_out(parts, whole),
         decomposition=_steps_out(decomposition),
         points=counts,
         timings=timings,
@@ -423,10 +429,11 @@ def _pregrasp(rank: int, i: int, h: Hypotheses, quaternion, scores) -> Pregrasp:
     )
 
 
-def _boxes_out(decomposition: Decomposition) -> list[BoxOut]:
+def _boxes_out(parts, whole: int | None) -> list[BoxOut]:
     return [BoxOut(id=i, center=p.box.center.tolist(), rotation=p.box.rotation.tolist(),
-                   extents=p.box.extents.tolist(), volume=p.box.volume, points=p.count)
-            for i, p in enumerate(decomposition.boxes)]
+                   extents=p.box.extents.tolist(), volume=p.box.volume, points=p.count,
+                   whole=i == whole)
+            for i, p in enumerate(parts)]
 
 
 def _steps_out(decomposition: Decomposition) -> list[StepOut]:

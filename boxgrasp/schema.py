@@ -229,6 +229,10 @@ class PlanRequest(Model):
     standoff: float = Field(0.1, ge=0, le=1, description="pre-grasp distance before the target")
     projection_cells: int = Field(15, ge=2, le=64, description="projection grid size per side")
     scene_boxes: list[SceneBox] = Field([], description="other objects, for the collision filter")
+    whole_object: bool = Field(True, description=(
+        "also take hypotheses from the box around the whole object: a hand that fits around it "
+        "grasps it whole, the parts serve where it does not (the task's criterion orders it "
+        "with the parts: it is the largest box)"))
     fill_behind: bool | None = Field(None, description=(
         "treat the points as one camera's view: fill the volume behind the surface before "
         "the decomposition (default: yes for images, no for point clouds)"))
@@ -337,6 +341,8 @@ class BoxOut(Model):
     extents: Vector
     volume: float
     points: int
+    whole: bool = Field(False, description=(
+        "the box around the whole object (the decomposition's first box), not one of its parts"))
 
 
 class StepOut(Model):

@@ -12,10 +12,11 @@ EYE = np.eye(3)
 
 
 def context(boxes, *, viewpoint=(1.0, 0.0, 0.0), up=None, support=None, obstacles=(),
-            hand=None, **filters):
+            hand=None, whole=None, **filters):
     settings = Filters.model_validate(filters)
     return Context(list(boxes), hand or Hand(), settings, np.asarray(viewpoint, float),
-                   None if up is None else np.asarray(up, float), support, list(obstacles))
+                   None if up is None else np.asarray(up, float), support, list(obstacles),
+                   whole)
 
 
 def verdicts(boxes, preshape="backup", **kwargs):
@@ -124,6 +125,48 @@ def test_collision_with_a_neighbour():
     h, v = verdicts(near[:1], obstacles=[near[1]])
     assert v["collision"].removed[squeezed]
     assert "scene box 0" in v["collision"].reasons[squeezed]
+
+
+def test_a_side_grasp_of_a_low_object_is_lifted_clear_of_the_table():
+    # 3 cm tall: at its middle height the 4 cm thick palm would reach under the table.
+    low = [Box([0, 0, 0.015], EYE, [0.05, 0.05, 0.03])]
+    ctx = context(low, up=(0, 0, 1), support=0.0)
+    h = generate(low, finger_length=ctx.hand.finger_length, preshape="pincher")
+    side = pick(h, 0, 0, 0)  # +x face, closing along y: horizontal
+    before = h.position[side].copy()
+    found, _ = run_all(h, ctx)
+    assert not found["support"].removed[side]
+    lifted = h.position[side] - before
+    assert lifted[2] > 0.01 and np.allclose(lifted[:2], 0)  # straight up, nothing else
+    # The finger (2 cm wide) still overlaps the 3 cm face by at least MIN_GRIP.
+    assert h.position[side][2] - ctx.hand.finger_width / 2 <= 0.03 - 0.01 + 1e-9
+    # Lifting cannot save a grasp whose lower finger is under the object.
+    assert found["support"].codes[pick(h, 0, 0, 90)] == "fingers_below_support"
+
+
+def test_a_grasp_is_withdrawn_clear_of_a_neighbour_before_it_is_rejected():
+    # A 3 cm bump on a 4 cm block: the fingers of a deep top-down grasp of the bump would reach
+    # into the block below. Withdrawn, they stop short and keep a grip.
+    parts = [Box([0, 0, 0.02], EYE, [0.06, 0.06, 0.04]),
+             Box([0, 0, 0.055], EYE, [0.03, 0.03, 0.03])]
+    ctx = context(parts)
+    h = generate(parts, finger_length=ctx.hand.finger_length, preshape="backup")
+    top = pick(h, 1, 4, 0)  # top-down on the bump
+    before = h.position[top].copy()
+    found, _ = run_all(h, ctx)
+    assert not found["collision"].removed[top]
+    assert h.position[top][2] > before[2]  # pulled back up along the approach
+    assert 0.04 < h.position[top][2] <= 0.07 - 0.01 + 1e-9  # above the block, 1 cm of grip
+    # With the whole object's box as a third box, neither the parts nor the whole see the
+    # others as obstacles: the whole box's grasps touch the parts by design.
+    whole = Box([0, 0, 0.035], EYE, [0.06, 0.06, 0.07])
+    ctx = context([*parts, whole], whole=2)
+    assert ctx.ignored().tolist() == [[True, False, True], [False, True, True],
+                                      [True, True, True]]
+    h = generate([*parts, whole], finger_length=ctx.hand.finger_length)
+    found, _ = run_all(h, ctx)
+    assert not found["collision"].removed[h.box == 2].any()
+    assert not found["occlusion"].removed[h.box == 2].any()
 
 
 def test_disabled_filters_remove_nothing():

@@ -25,8 +25,9 @@ def duck():
 def test_paper_duck_example(duck):
     """IROS 2008, Section IV-C: 'show' picks the head (outermost box) for a pincher grasp;
     the head's face on the body is occluded, some head hypotheses are blocked, and the
-    visible-face filter cuts further."""
-    result = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="show", hand=WIDE_HAND)
+    visible-face filter cuts further. The paper's method: the parts only."""
+    result = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="show", hand=WIDE_HAND,
+                  whole_object=False)
     assert len(result.boxes) == 2
     body, head = result.boxes
     assert head.center[2] > body.center[2]
@@ -51,9 +52,17 @@ def test_paper_duck_example(duck):
 
 
 def test_pick_takes_the_largest_box_with_a_power_grasp(duck):
+    parts = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", hand=WIDE_HAND,
+                 whole_object=False)
+    assert {g.box for g in parts.pregrasps} == {0}
+    # With the whole object's box (the default) a hand that fits around it grasps it whole.
     result = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", hand=WIDE_HAND)
+    assert len(result.boxes) == len(parts.boxes) + 1
+    assert [b.whole for b in result.boxes] == [False] * len(parts.boxes) + [True]
+    whole = result.boxes[-1]
+    assert whole.points == len(duck) and whole.volume > sum(b.volume for b in parts.boxes[:2])
     assert result.pregrasps
-    assert {g.box for g in result.pregrasps} == {0}
+    assert {g.box for g in result.pregrasps} == {whole.id}
     assert all(g.preshape == "backup" for g in result.pregrasps)
     ranks = [g.scores.geometric for g in result.pregrasps]
     assert ranks == sorted(ranks, reverse=True)
@@ -76,12 +85,13 @@ def test_fallback_to_the_next_box_when_the_first_yields_nothing():
     points, _ = shapes.union_surface(parts, 8000, np.random.default_rng(0))
     result = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick",
                   hand={"max_opening": 0.05})
-    assert len(result.boxes) == 2
+    assert len(result.boxes) == 3 and result.boxes[2].whole
     assert result.pregrasps and {g.box for g in result.pregrasps} == {1}
-    cube = [r for r in result.rejected if r.box == 0]
-    assert all(r.filter == "task" and "come first but keep no hypothesis" in r.reason
-               for r in cube)
-    assert all("size" in r.also for r in cube)
+    # The whole object (10 cm) and the cube come first; neither fits a 5 cm opening.
+    first = [r for r in result.rejected if r.box in (0, 2)]
+    assert all(r.filter == "task" and "boxes 2, 0 come first but keep no hypothesis" in r.reason
+               for r in first)
+    assert all("size" in r.also for r in first)
 
 
 def test_nothing_left_explains_the_smallest_change():

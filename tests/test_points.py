@@ -91,3 +91,32 @@ def test_fill_behind_makes_a_single_view_solid():
     box = mvbb(filled)
     assert box.volume == pytest.approx(mvbb(seen).volume, rel=0.02)
     assert 0.9 < box.volume / (0.05 * 0.04 * 0.06) < 1.6  # 1 mm noise pads each side
+
+
+def test_fill_behind_with_up_fills_an_upright_box_down_to_the_support():
+    from boxgrasp.decompose import decompose
+    from boxgrasp.mvbb import upright_box
+    from boxgrasp.points import fill_behind
+    from boxgrasp.teacher.clouds import Camera, single_view
+
+    rng = np.random.default_rng(1)
+    # A 6 x 3 x 2.5 cm bar lying on a table at z = 0, turned 30° about z, seen from above at
+    # an angle: only its top and two sides, none of its bottom.
+    yaw = np.radians(30)
+    turn = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    local = rng.uniform(-0.5, 0.5, (30000, 3))
+    axis = rng.integers(0, 3, 30000)
+    local[np.arange(30000), axis] = rng.choice([-0.5, 0.5], 30000)
+    surface = (local * [0.06, 0.03, 0.025]) @ turn.T + [0, 0, 0.0125]
+    eye = np.array([0.35, -0.3, 0.35])
+    seen = surface[single_view(surface, Camera(eye, np.array([0, 0, 0.01])))]
+    seen = seen[seen[:, 2] > 0.002]  # what the segmentation leaves above the table
+    box = upright_box(seen, [0, 0, 1], floor=0.0)
+    assert np.allclose(box.rotation[:, 2], [0, 0, 1])
+    assert np.allclose(np.sort(box.extents), [0.025, 0.03, 0.06], atol=0.002)
+    assert box.center[2] - box.extents[2] / 2 == pytest.approx(0.0, abs=1e-9)
+    filled = fill_behind(seen, eye, up=[0, 0, 1], floor=0.0)
+    assert box.contains(filled, tolerance=1e-6).all()
+    parts = decompose(filled).boxes
+    assert len(parts) == 1
+    assert abs(parts[0].box.rotation[:, np.argmin(parts[0].box.extents)] @ [0, 0, 1]) > 0.99

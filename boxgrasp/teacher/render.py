@@ -67,6 +67,14 @@ class StereoCamera:
 TABLE_CAMERA = StereoCamera(eye=(0.38, -0.3, 0.37))
 TABLE_RANGE = {"near": 0.3, "far": 1.5}
 #: Boxes that fit the Panda hand's 8 cm (extents, m).
+#: Scene objects are scaled to the Panda hand's 8 cm opening, as grasp benchmarks scale their
+#: object sets to the gripper: pybullet_data's random_urdfs are mostly 8-10 cm across where they
+#: rest (2/3 brings them to 5-7 cm), the catalogue duck is the paper's 14 cm (0.7: 10 cm long,
+#: 6 cm wide) and the mug 8 cm wide (0.75: a 6 cm cup). The meshes keep their own sizes in the
+#: decomposition tests (:mod:`boxgrasp.teacher.clouds`) and when added by
+#: :meth:`Scene.add_mesh` or :meth:`Scene.add_urdf` directly.
+SCENE_SCALE = {"random": 2 / 3, "duck": 0.7, "mug": 0.75, "teddy": 0.7, "bunny": 1.0}
+
 PRIMITIVES = {
     "block": (0.05, 0.04, 0.06), "bar": (0.12, 0.035, 0.035), "cube": (0.045, 0.045, 0.045),
     "flat": (0.09, 0.06, 0.03), "slab": (0.07, 0.05, 0.02), "post": (0.035, 0.035, 0.09),
@@ -118,10 +126,13 @@ class Scene:
         self.p.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1],
                                  physicsClientId=self.client)
 
-    def add_mesh(self, name: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
-        """Drop a catalogue mesh (``duck``, ``mug``, …) at ``position`` (x, y) and ``yaw``."""
+    def add_mesh(self, name: str, position=(0.0, 0.0), yaw: float = 0.0,
+                 scale: float = 1.0) -> int:
+        """Drop a catalogue mesh (``duck``, ``mug``, …) at ``position`` (x, y) and ``yaw``,
+        ``scale`` times its catalogue size."""
         p = self.p
-        file, scale, tilt = CATALOGUE[name]
+        file, size, tilt = CATALOGUE[name]
+        scale *= size
         path = os.path.join(data_path(), file)
         orientation = p.getQuaternionFromEuler([np.radians(tilt), 0, yaw])
         visual = p.createVisualShape(p.GEOM_MESH, fileName=path, meshScale=[scale] * 3,
@@ -146,11 +157,13 @@ class Scene:
         self.objects[name] = body
         return body
 
-    def add_urdf(self, name: str, path: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
+    def add_urdf(self, name: str, path: str, position=(0.0, 0.0), yaw: float = 0.0,
+                 scale: float = 1.0) -> int:
         """Drop a URDF object (e.g. pybullet_data's ``random_urdfs/123/123.urdf``)."""
         p = self.p
         body = p.loadURDF(os.path.join(data_path(), path), [*position, 0.15],
-                          p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=self.client)
+                          p.getQuaternionFromEuler([0, 0, yaw]), globalScaling=scale,
+                          physicsClientId=self.client)
         self._texture(body)
         self.objects[name] = body
         return body
@@ -188,14 +201,16 @@ class Scene:
 
     def add_object(self, name: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
         """A primitive (:data:`PRIMITIVES`), ``random/NNN`` (pybullet_data's random_urdfs) or
-        a catalogue mesh (``duck``, ``mug``, …), with the friction of a rubber-padded grip."""
+        a catalogue mesh (``duck``, ``mug``, …), at its :data:`SCENE_SCALE`, with the friction
+        of a rubber-padded grip."""
         if name in PRIMITIVES:
             body = self.add_box(name, PRIMITIVES[name], position, yaw)
         elif name.startswith("random/"):
             number = name.split("/")[1]
-            body = self.add_urdf(name, f"random_urdfs/{number}/{number}.urdf", position, yaw)
+            body = self.add_urdf(name, f"random_urdfs/{number}/{number}.urdf", position, yaw,
+                                 SCENE_SCALE["random"])
         else:
-            body = self.add_mesh(name, position, yaw)
+            body = self.add_mesh(name, position, yaw, SCENE_SCALE.get(name, 1.0))
         self.p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=self.client)
         return body
 
