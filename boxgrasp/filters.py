@@ -8,7 +8,8 @@ the first filter in that order that removes it, and the later ones are listed as
 
 The order is that of the paper's worked example (Section IV-C: "72 hypotheses → 24 after task →
 12 after occlusion/blocking → 8 after visibility"): task, size, occlusion, blocking, visibility,
-then ours.
+then ours; last the learned model's force-closure threshold (``quality``, in
+:mod:`boxgrasp.plan`, which holds the model).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from boxgrasp.hypotheses import Hypotheses
 from boxgrasp.schema import Filters, Hand
 
 ORDER = ("task", "size", "occlusion", "blocking", "visibility", "support", "approach_cone",
-         "collision")
+         "collision", "quality")
 #: Samples per side of the grid a face is tested for cover with (occlusion).
 FACE_SAMPLES = 7
 
@@ -75,12 +76,19 @@ class Context:
 # --- task -> box -------------------------------------------------------------------------------
 
 def order_boxes(criterion: str | int, boxes: Sequence[Box], centroid: np.ndarray,
-                viewpoint: np.ndarray, up: np.ndarray | None) -> list[int]:
+                viewpoint: np.ndarray, up: np.ndarray | None, whole: int | None = None
+                ) -> list[int]:
     """Box indices ordered by a task's criterion (best first), so a plan can fall back to the
     next box. ``outermost``/``innermost``: distance of the box centre from the object's
     centroid; ``top``/``bottom``: height of the centre along ``up`` (required);
-    ``nearest``: distance of the centre from the viewpoint; an int: that box, then the rest."""
+    ``nearest``: distance of the centre from the viewpoint; ``whole``: the box around the whole
+    object (``whole``, or the only box), then the parts, largest first; an int: that box, then
+    the rest."""
     count = len(boxes)
+    if criterion == "whole":
+        first = whole if whole is not None else 0
+        rest = order_boxes("largest", boxes, centroid, viewpoint, up)
+        return [first] + [i for i in rest if i != first]
     if isinstance(criterion, int) and not isinstance(criterion, bool):
         if not 0 <= criterion < count:
             raise InputError(f"box {criterion} does not exist: the decomposition has {count} "
@@ -232,7 +240,7 @@ def _finger_boxes(h: Hypotheses, hand: Hand, clearance: float) -> tuple[np.ndarr
     centers = np.stack([palm_center, finger_center + y * offset, finger_center - y * offset],
                        axis=1)
     finger = [w / 2, w / 2, hand.finger_length / 2]
-    palm = [w, hand.palm_width / 2, hand.palm_depth / 2]
+    palm = [hand.palm_thickness / 2, hand.palm_width / 2, hand.palm_depth / 2]
     half = np.broadcast_to(np.array([palm, finger, finger]), (len(h), 3, 3)).copy()
     rotations = np.broadcast_to(h.rotation[:, None], (len(h), 3, 3, 3))
     return centers, half, rotations
@@ -250,7 +258,7 @@ def _lowest_point(h: Hypotheses, ctx: Context) -> np.ndarray:
 
 
 #: Withdrawals (along the approach) and lifts (side grasps, along ``up``) tried per hypothesis,
-#: as fractions of the most that keeps :data:`MIN_GRIP` (see :func:`clear_hand`).
+#: as fractions (0, 1] of the most that keeps :data:`MIN_GRIP` (see :func:`clear_hand`).
 SHIFT_STEPS = 6
 
 
@@ -261,29 +269,35 @@ def _collides(centers, half, rotations, boxes: list[Box], clearance: float,
     each pose is meant to touch (see :meth:`Context.ignored`)."""
     hit = np.zeros(centers.shape[:2] + (len(boxes),), dtype=bool)
     if not boxes or not len(centers):
-        return hit.any(axis=(1, 2))
+        return hit
     oc = np.array([b.center for b in boxes])
     oh = np.array([b.half_extents for b in boxes]) + clearance
     orot = np.array([b.rotation for b in boxes])
-    # Bounding spheres first: only pairs that may touch get the separating-axis test.
-    reach = np.linalg.norm(half, axis=2)[:, :, None] + np.linalg.norm(oh, axis=1)[None, None]
-    near = np.linalg.norm(centers[:, :, None] - oc[None, None], axis=3) <= reach
-    near &= ~ignore[:, None, :]
-    pose, part, other = np.nonzero(near)
+    # Only the (pose, part, box) triples not ignored whose bounding spheres meet get the
+    # separating-axis test; the spheres are tested on those triples alone.
+    pose, other = np.nonzero(~ignore)
+    parts = centers.shape[1]
+    pose, other = np.repeat(pose, parts), np.repeat(other, parts)
+    part = np.tile(np.arange(parts), len(pose) // parts)
+    gap = centers[pose, part] - oc[other]
+    reach = np.linalg.norm(half[pose, part], axis=1) + np.linalg.norm(oh, axis=1)[other]
+    near = np.einsum("ij,ij->i", gap, gap) <= reach * reach
+    pose, part, other = pose[near], part[near], other[near]
     hit[pose, part, other] = _obb_overlap(centers[pose, part], half[pose, part],
                                           rotations[pose, part], oc[other], oh[other],
                                           orot[other])
     return hit
 
 
-def clear_hand(h: Hypotheses, ctx: Context) -> int:
+def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> int:
     """Move the hypotheses whose hand would reach under the support plane or into another box
     to the nearest pose that is clear: back along the approach (a robot stops short rather than
     give up the grasp) and, for a side grasp, up along ``up`` (a hand whose palm is deeper than
     the fingers are wide cannot grasp a low object at its middle), as long as the fingers keep
     :data:`MIN_GRIP` on the face (half the box, if it is thinner). The least shift that
     clears both wins; poses that no shift clears stay where they are, for the support and
-    collision filters to reject. Changes ``h`` in place; returns how many moved."""
+    collision filters to reject. ``which (H,)`` bool: the hypotheses to consider (default all).
+    Changes ``h`` in place; returns how many moved."""
     s = ctx.settings
     floor = None
     if s.support.enabled and ctx.up is not None and ctx.support_height is not None:
@@ -292,7 +306,7 @@ def clear_hand(h: Hypotheses, ctx: Context) -> int:
     if floor is None and not others:
         return 0
     centers, half, rotations = ctx.hand_parts(h)
-    ignore = ctx.ignored()[h.box]
+    ignore = ctx.ignored()[h.box]  # (H, K); grown below for each hypothesis to move
 
     def blocked(c) -> np.ndarray:  # (P,) for centres (P, 3, 3)
         bad = np.zeros(len(c), dtype=bool)
@@ -306,8 +320,8 @@ def clear_hand(h: Hypotheses, ctx: Context) -> int:
                              s.collision.clearance, ignore[rows]).any(axis=(1, 2))
         return bad
 
-    rows = np.arange(len(h))
-    stuck = np.flatnonzero(blocked(centers))
+    rows = np.flatnonzero(np.ones(len(h), dtype=bool) if which is None else which)
+    stuck = rows[blocked(centers[rows])]
     if not len(stuck):
         return 0
     # The shifts each stuck hypothesis may take: back by up to reach - MIN_GRIP; up (side
@@ -330,8 +344,19 @@ def clear_hand(h: Hypotheses, ctx: Context) -> int:
                         0.0)
     else:
         lift_dir, lift = np.zeros((len(stuck), 3)), np.zeros(len(stuck))
-    steps = np.linspace(0, 1, SHIFT_STEPS)
-    fb, fl = (a.ravel() for a in np.meshgrid(steps, steps, indexing="ij"))  # (S,)
+    if others:  # boxes no shift can bring the hand to are never tested again
+        oc = np.array([b.center for b in others])
+        radius = np.array([np.linalg.norm(b.half_extents) for b in others])
+        span = float(np.linalg.norm(half[0], axis=1).max()) + ctx.hand.finger_length + (
+            ctx.hand.palm_depth + s.collision.clearance)
+        far = (np.linalg.norm(h.position[stuck][:, None] - oc[None], axis=2)
+               > span + (back + lift)[:, None] + radius[None])
+        ignore[stuck] |= far
+    # Back alone, up alone, and both in full: a grasp that needs both is rare, and the full
+    # grid of both would cost SHIFT_STEPS times as much.
+    steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
+    fb = np.concatenate([steps, np.zeros_like(steps), [1.0]])  # (S,)
+    fl = np.concatenate([np.zeros_like(steps), steps, [1.0]])
     shift = (-h.approach[stuck][:, None] * (back[:, None] * fb)[:, :, None]
              + lift_dir[:, None] * (lift[:, None] * fl)[:, :, None])  # (C, S, 3)
     cost = back[:, None] * fb + lift[:, None] * fl  # (C, S)
@@ -341,9 +366,9 @@ def clear_hand(h: Hypotheses, ctx: Context) -> int:
     cost = np.where(clear, cost, np.inf)
     best = np.argmin(cost, axis=1)
     fixed = np.isfinite(cost[np.arange(len(stuck)), best])
-    which, offset = stuck[fixed], shift[np.flatnonzero(fixed), best[fixed]]
-    h.position[which] += offset
-    h.standoff[which] += offset
+    moving, offset = stuck[fixed], shift[np.flatnonzero(fixed), best[fixed]]
+    h.position[moving] += offset
+    h.standoff[moving] += offset
     ctx._hand_parts = None
     return int(fixed.sum())
 
@@ -358,7 +383,7 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
         return verdict
     settings = ctx.settings.support
     upward = h.approach @ ctx.up
-    below = upward > settings.max_upward_cos
+    below = upward > settings.max_upward_cos + 1e-9  # a level approach is not from below
     lowest = _lowest_point(h, ctx)
     floor = ctx.support_height + settings.clearance
     deep = lowest < floor
@@ -452,22 +477,27 @@ def collision(h: Hypotheses, ctx: Context) -> Verdict:
 
 def run_all(h: Hypotheses, ctx: Context) -> tuple[dict[str, Verdict], dict[str, float]]:
     """Every filter but the task filter, on all hypotheses (a disabled one removes nothing).
-    Returns the verdicts and each filter's time in ms."""
+    The filters that do not depend on where the hand is run first; :func:`clear_hand` then
+    moves the hypotheses they keep (a removed one stays where it was planned, and the support
+    and collision verdicts listed for it are those of that pose). Returns the verdicts and
+    each filter's time in ms."""
     s = ctx.settings
-    clear_hand(h, ctx)
     cover = _face_cover(ctx) if (s.occlusion.enabled or s.blocking.enabled) else None
     filters = {
         "size": (s.size.enabled, lambda: size(h, ctx)),
         "occlusion": (s.occlusion.enabled, lambda: occlusion(h, ctx, cover)),
         "blocking": (s.blocking.enabled, lambda: blocking(h, ctx, cover)),
         "visibility": (s.visibility.enabled, lambda: visibility(h, ctx)),
-        "support": (s.support.enabled, lambda: support(h, ctx)),
         "approach_cone": (s.approach_cone.enabled, lambda: approach_cone(h, ctx)),
+        "support": (s.support.enabled, lambda: support(h, ctx)),
         "collision": (s.collision.enabled, lambda: collision(h, ctx)),
     }
     verdicts, ms = {}, {}
     for name, (enabled, run) in filters.items():
         start = time.perf_counter()
+        if name == "support":
+            kept = ~np.logical_or.reduce([v.removed for v in verdicts.values()])
+            clear_hand(h, ctx, kept)
         verdicts[name] = run() if enabled else Verdict(np.zeros(len(h), dtype=bool))
         ms[name] = (time.perf_counter() - start) * 1e3
-    return verdicts, ms
+    return {name: verdicts[name] for name in ORDER if name in verdicts}, ms

@@ -1,8 +1,11 @@
 """``plan()``: points in, ranked pre-grasps out, with the reason behind every rejection.
 
-clean → decompose → hypotheses → filters → projection grids → rank → answer (the steps of
-``../shared/DESIGN.md``). Until the learned model exists (issue "Learned grasp quality") the
-ranking uses a documented geometric score (:func:`geometric_scores`).
+clean → decompose → hypotheses → filters → projection grids → learned quality → rank →
+answer (the steps of ``../shared/DESIGN.md``). The shipped network
+(:func:`boxgrasp.quality.shipped`) scores every hypothesis the heuristics keep; as in the paper
+those with a force-closure probability under 0.5 go (the ``quality`` filter) and the rest are
+ranked by the predicted ``vol`` (``rank_by`` chooses another score, such as the dynamic
+``success``, or the documented geometric score, :func:`geometric_scores`).
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ from boxgrasp.errors import InputError
 from boxgrasp.filters import ORDER, Context, Verdict, cone_angles, order_boxes, run_all
 from boxgrasp.hypotheses import Hypotheses, generate
 from boxgrasp.points import fill_behind, preprocess
-from boxgrasp.projection import EMPTY, face_grids, features
+from boxgrasp.projection import CELLS, EMPTY, face_grids, features
+from boxgrasp.quality import QualityModel, shipped
 from boxgrasp.schema import (
     BoxOut,
     Calibration,
@@ -34,8 +38,14 @@ from boxgrasp.schema import (
 )
 from boxgrasp.version import __version__
 
-MODEL_VERSION = "geometric-1"
+GEOMETRIC_VERSION = "geometric-1"
 _REJECTIONS = TypeAdapter(list[Rejection])
+
+
+def model_version() -> str:
+    """The version of the ranking model a plan uses by default."""
+    model = shipped()
+    return model.version if model is not None else GEOMETRIC_VERSION
 
 
 def parse_request(request: PlanRequest | Mapping | None = None, **options) -> PlanRequest:
@@ -244,18 +254,37 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     context = Context(boxes, request.hand, request.filters, viewpoint, up, support_height,
                       obstacles, whole)
     criterion = request.criterion()
-    order = order_boxes(criterion, boxes, points.mean(axis=0), viewpoint, up)
+    if criterion == "whole" and whole is None and len(parts) > 1:
+        raise InputError("box 'whole' needs whole_object: the plan has only the parts",
+                         field="box", code="unavailable")
+    order = order_boxes(criterion, boxes, points.mean(axis=0), viewpoint, up, whole)
     verdicts, filter_ms = run_all(hypotheses, context)
-    selection = _select(hypotheses, verdicts, order, criterion, request.task)
     lap("filters")
 
-    survivors = np.flatnonzero(selection.kept)
-    grids = {int(b): face_grids(boxes[b], points[parts[b].indices],
-                                request.projection_cells)
-             for b in np.unique(hypotheses.box[survivors])}
+    # Grids, features and the learned scores of every hypothesis the heuristics keep (any box:
+    # the task falls back to the next box when the quality filter empties the first).
+    candidates = np.flatnonzero(~np.logical_or.reduce([v.removed for v in verdicts.values()]))
+    grids = {int(b): face_grids(boxes[b], points[parts[b].indices], request.projection_cells)
+             for b in np.unique(hypotheses.box[candidates])}
+    rows = features(hypotheses, candidates, grids, boxes)
     lap("projection")
+    model = shipped() if request.projection_cells == CELLS else None
+    learned, verdicts["quality"], filter_ms["quality"] = _learned(model, rows, candidates,
+                                                                  len(hypotheses), request)
+    selection = _select(hypotheses, verdicts, order, criterion, request.task)
+    survivors = np.flatnonzero(selection.kept)
+    at = np.searchsorted(candidates, survivors)  # survivors are candidates
     scores = geometric_scores(hypotheses, survivors, grids, context)
-    ranked = survivors[np.argsort(-scores["geometric"], kind="stable")][: request.max_results]
+    scores.update({k: v[at] for k, v in learned.items()})
+    key = str(request.rank_by) if request.rank_by else ("vol" if model else "geometric")
+    if key not in scores:
+        why = ("no model is shipped" if model is None and request.projection_cells == CELLS
+               else f"the model reads {CELLS}x{CELLS} grids" if model is None
+               else f"the model {model.version} has no {key} output")
+        raise InputError(f"rank_by {key!r} needs the learned model: {why}", field="rank_by",
+                         code="unavailable")
+    best = np.argsort(-scores[key], kind="stable")[: request.max_results]
+    ranked = survivors[best]
     lap("rank")
 
     stages = [Stage(name=name, kept=kept, removed=removed, ms=filter_ms.get(name, 0.0))
@@ -263,12 +292,11 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     explanation = None
     if not len(survivors):
         explanation = _explain(hypotheses, verdicts, selection, context, criterion)
-    by_index = {int(h): i for i, h in enumerate(survivors)}
     quaternions = hypotheses.quaternions(ranked)
     pregrasps = [
         _pregrasp(rank, int(h), hypotheses, quaternions[rank],
-                  {k: float(v[by_index[int(h)]]) for k, v in scores.items()})
-        for rank, h in enumerate(ranked)
+                  {k: float(v[i]) for k, v in scores.items()})
+        for rank, (i, h) in enumerate(zip(best, ranked, strict=True))
     ]
     counts = {"used": len(points), "dropped_as_noise": len(decomposition.dropped)}
     if report is not None:
@@ -284,13 +312,39 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         decomposition=_steps_out(decomposition),
         points=counts,
         timings=timings,
-        versions={"boxgrasp": __version__, "model": MODEL_VERSION},
+        versions={"boxgrasp": __version__,
+                  "model": model.version if model is not None else GEOMETRIC_VERSION},
     )
-    answer._features = features(hypotheses, ranked, grids, boxes)
+    answer._features = rows[at[best]]
     lap("answer")
     timings["total"] = sum(v for k, v in timings.items() if k != "total")
     answer.timings = timings  # the model copied the dict; give it the finished one
     return answer
+
+
+def _learned(model: QualityModel | None, rows: np.ndarray, candidates: np.ndarray, count: int,
+             request: PlanRequest) -> tuple[dict[str, np.ndarray], Verdict, float]:
+    """The model's scores of the ``candidates`` (feature ``rows``) and the quality filter's
+    verdict over all ``count`` hypotheses: force closure below the threshold goes, where the
+    box's dimensions lie within the model's training data (``in_domain``)."""
+    start = time.perf_counter()
+    verdict = Verdict(np.zeros(count, dtype=bool))
+    if model is None:
+        return {}, verdict, 0.0
+    learned = model.predict(rows, request.chosen_preshape())
+    known = model.in_domain(rows)
+    learned["in_domain"] = known.astype(float)
+    settings = request.filters.quality
+    if settings.enabled:
+        # The model judges only boxes like those it was trained on; elsewhere it would guess.
+        closure = learned["force_closure"]
+        low = (closure < settings.min_force_closure) & known
+        verdict.removed[candidates[low]] = True
+        for i, value in zip(candidates[low], closure[low], strict=True):
+            verdict.codes[int(i)] = "low_force_closure"
+            verdict.reasons[int(i)] = (f"predicted force-closure probability {value:.2f} is "
+                                       f"below {settings.min_force_closure:.2f}")
+    return learned, verdict, (time.perf_counter() - start) * 1e3
 
 
 class _Stopwatch:
@@ -386,6 +440,10 @@ def _explain(h: Hypotheses, verdicts, selection: _Selection, ctx: Context, crite
     elif last == "support":
         hint = ("every remaining approach comes from below the support plane or puts a "
                 "fingertip under it; check `up` and filters.support.height")
+    elif last == "quality":
+        hint = (f"the learned model gives every remaining hypothesis a force-closure "
+                f"probability below {s.quality.min_force_closure:.2f}; lower "
+                "filters.quality.min_force_closure or disable filters.quality")
     elif last == "approach_cone":
         closest = cone_angles(h.approach[seen], ctx).min()
         hint = (f"the closest approach is {closest:.0f}° from the cone axis; the cone allows "

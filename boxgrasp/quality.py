@@ -1,24 +1,38 @@
-"""The learned grasp quality (Huebner & Kragic, IROS 2008, Section III-D): a 228-30-3 network
-from a face's projection-grid features to ``eps``, ``vol`` and the force-closure probability.
+"""The learned grasp quality (Huebner & Kragic, IROS 2008, Section III-D): a 228-30-k network
+from a face's projection-grid features to the teacher's scores.
 
-Weights are a small ``.npz`` (trained offline by :mod:`boxgrasp.teacher.train`); inference is
-the same maths in numpy, batched, with the input normalisation saved beside the weights.
+Two shapes of the same network, told apart by their output names:
+
+* the paper's 228-30-3: ``eps``, ``vol``, ``force_closure`` for any pre-shape;
+* the per-pre-shape variant: ``backup.eps``, ``backup.vol``, ``backup.force_closure``,
+  ``backup.success``, then the same for ``pincher`` — the scores of one face under each hand
+  pre-shape, and the lift-and-shake ``success`` the paper's teacher could not give.
+
+Weights are a small ``.npz`` (trained offline by :mod:`boxgrasp.teacher.train`, shipped as
+``boxgrasp/data/quality.npz``); inference is the same maths in numpy, batched, with the input
+normalisation saved beside the weights. :func:`shipped` loads the packaged model once per
+process.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-OUTPUTS = ("eps", "vol", "force_closure")
+#: The scores of one pre-shape. ``force_closure`` and ``success`` are probabilities (logits in
+#: the network); ``vol`` is trained on ``log1p(vol · vol_scale)``.
+SCORES = ("eps", "vol", "force_closure", "success")
+PROBABILITIES = ("force_closure", "success")
+SHIPPED = Path(__file__).parent / "data" / "quality.npz"
 
 
 @dataclass(frozen=True)
 class QualityModel:
-    """``hidden = tanh((x − mean) / std · W1 + b1)``, ``out = hidden · W2 + b2``; the third
-    output is a logit. ``vol`` was trained on ``log1p(vol · vol_scale)``."""
+    """``hidden = tanh((x − mean) / std · W1 + b1)``, ``out = hidden · W2 + b2``; output ``j``
+    is named ``outputs[j]``, ``"<score>"`` or ``"<preshape>.<score>"``."""
 
     w1: np.ndarray
     b1: np.ndarray
@@ -28,20 +42,69 @@ class QualityModel:
     std: np.ndarray
     vol_scale: float
     version: str
+    outputs: tuple[str, ...] = ("eps", "vol", "force_closure")
+    #: ``(2, 3)``: the least and greatest box dimensions (width, length, depth: the last three
+    #: features) of the training data; None: no bound known.
+    domain: np.ndarray | None = None
 
     @classmethod
     def load(cls, path: str | Path) -> QualityModel:
         with np.load(path) as data:
+            outputs = tuple(str(o) for o in data["outputs"]) if "outputs" in data else (
+                "eps", "vol", "force_closure")
+            domain = data["domain"] if "domain" in data else None
             return cls(data["w1"], data["b1"], data["w2"], data["b2"], data["mean"],
-                       data["std"], float(data["vol_scale"]), str(data["version"]))
+                       data["std"], float(data["vol_scale"]), str(data["version"]), outputs,
+                       domain)
 
     def save(self, path: str | Path) -> None:
+        extra = {} if self.domain is None else {"domain": self.domain}
         np.savez(path, w1=self.w1, b1=self.b1, w2=self.w2, b2=self.b2, mean=self.mean,
-                 std=self.std, vol_scale=self.vol_scale, version=self.version)
+                 std=self.std, vol_scale=self.vol_scale, version=self.version,
+                 outputs=np.array(self.outputs), **extra)
 
-    def predict(self, features: np.ndarray) -> dict[str, np.ndarray]:
-        """Scores ``(N,)`` each for ``features (N, 228)``."""
+    def in_domain(self, features: np.ndarray, margin: float = 0.1) -> np.ndarray:
+        """``(N,)`` bool: whether each row's box dimensions lie within those the model was
+        trained on (widened by ``margin``); outside, its scores are extrapolations."""
+        dims = np.asarray(features, float)[:, -3:]
+        if self.domain is None:
+            return np.ones(len(dims), dtype=bool)
+        low, high = self.domain
+        return ((dims >= low * (1 - margin)) & (dims <= high * (1 + margin))).all(axis=1)
+
+    @property
+    def preshapes(self) -> tuple[str, ...]:
+        """The pre-shapes with their own outputs (empty for the paper's network)."""
+        return tuple(dict.fromkeys(o.split(".")[0] for o in self.outputs if "." in o))
+
+    def raw(self, features: np.ndarray) -> np.ndarray:
+        """The network's outputs ``(N, len(outputs))`` for ``features (N, 228)``."""
         x = (np.asarray(features, float) - self.mean) / self.std
-        out = np.tanh(x @ self.w1 + self.b1) @ self.w2 + self.b2
-        return {"eps": out[:, 0], "vol": np.expm1(np.maximum(out[:, 1], 0)) / self.vol_scale,
-                "force_closure": 1 / (1 + np.exp(-out[:, 2]))}
+        return np.tanh(x @ self.w1 + self.b1) @ self.w2 + self.b2
+
+    def predict(self, features: np.ndarray, preshape: str | None = None
+                ) -> dict[str, np.ndarray]:
+        """Scores ``(N,)`` each for ``features (N, 228)``: those of ``preshape`` for the
+        per-pre-shape variant (required there), the paper's three otherwise."""
+        if self.preshapes and preshape not in self.preshapes:
+            raise ValueError(f"this model scores pre-shapes {', '.join(self.preshapes)}; "
+                             f"got {preshape!r}")
+        out = self.raw(features)
+        prefix = f"{preshape}." if self.preshapes else ""
+        scores = {}
+        for score in SCORES:
+            if prefix + score not in self.outputs:
+                continue
+            value = out[:, self.outputs.index(prefix + score)]
+            if score == "vol":
+                value = np.expm1(np.maximum(value, 0)) / self.vol_scale
+            elif score in PROBABILITIES:
+                value = 1 / (1 + np.exp(-value))
+            scores[score] = value
+        return scores
+
+
+@functools.cache
+def shipped() -> QualityModel | None:
+    """The model packaged with boxgrasp, loaded once per process (None if absent)."""
+    return QualityModel.load(SHIPPED) if SHIPPED.exists() else None

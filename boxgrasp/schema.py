@@ -45,6 +45,7 @@ class Criterion(StrEnum):
     top = "top"
     bottom = "bottom"
     nearest = "nearest"
+    whole = "whole"  # the box around the whole object (see PlanRequest.whole_object)
 
 
 class Preshape(StrEnum):
@@ -78,6 +79,8 @@ class Hand(Model):
     finger_width: float = Field(0.02, gt=0, le=0.1, description="finger size across, m")
     palm_width: float = Field(0.2, gt=0, le=0.5, description="palm size across the fingers, m")
     palm_depth: float = Field(0.06, gt=0, le=0.3, description="palm size along the approach, m")
+    palm_thickness: float = Field(0.065, gt=0, le=0.3, description=(
+        "palm size across both the approach and the closing direction, m"))
 
     @model_validator(mode="after")
     def _openings(self) -> Hand:
@@ -130,6 +133,11 @@ class CollisionFilter(Switch):
     clearance: float = Field(0.002, ge=0, le=0.05, description="margin around the hand, m")
 
 
+class QualityFilter(Switch):
+    min_force_closure: float = Field(0.5, ge=0, le=1, description=(
+        "the learned model's force-closure probability a hypothesis needs (the paper: 0.5)"))
+
+
 class Filters(Model):
     """Per-filter switches and thresholds, applied in this order after the task filter."""
 
@@ -140,6 +148,15 @@ class Filters(Model):
     support: SupportFilter = SupportFilter()
     approach_cone: ApproachCone = ApproachCone()
     collision: CollisionFilter = CollisionFilter()
+    quality: QualityFilter = QualityFilter()
+
+
+class RankKey(StrEnum):
+    vol = "vol"
+    eps = "eps"
+    force_closure = "force_closure"
+    success = "success"
+    geometric = "geometric"
 
 
 class SceneBox(Model):
@@ -226,6 +243,10 @@ class PlanRequest(Model):
     filters: Filters = Filters()
     gain: float = Field(0.93, gt=0, le=1, description="decomposition volume-gain threshold")
     max_results: int = Field(10, ge=1, le=1000)
+    rank_by: RankKey | None = Field(None, description=(
+        "the score the survivors are ranked by, highest first: the learned model's vol (the "
+        "paper; the default), eps, force_closure or dynamic success, or the geometric score "
+        "(the default where no model is loaded)"))
     standoff: float = Field(0.1, ge=0, le=1, description="pre-grasp distance before the target")
     projection_cells: int = Field(15, ge=2, le=64, description="projection grid size per side")
     scene_boxes: list[SceneBox] = Field([], description="other objects, for the collision filter")
@@ -294,7 +315,15 @@ class PlanRequest(Model):
 
 class Scores(Model):
     model_config = ConfigDict(extra="allow")
-    geometric: float = Field(description="the ranking score until the learned model exists")
+    geometric: float = Field(description="the geometric score (view, fit, fill)")
+    eps: float | None = Field(None, description="learned: GraspIt!'s epsilon quality")
+    vol: float | None = Field(None, description="learned: grasp wrench space volume")
+    force_closure: float | None = Field(None, description="learned: force-closure probability")
+    success: float | None = Field(None, description=(
+        "learned: probability the object stays in the hand when lifted and shaken"))
+    in_domain: float | None = Field(None, description=(
+        "1 when the box's dimensions lie within the model's training data, 0 when the learned "
+        "scores are extrapolations (the quality filter then does not judge the hypothesis)"))
 
 
 class Pregrasp(Model):

@@ -2,18 +2,21 @@
 
     boxgrasp-sim run --object block --task pick --via http://127.0.0.1:8000
     boxgrasp-sim run --object duck --via zenoh:tcp/127.0.0.1:7447
-    boxgrasp-sim eval --objects block,cylinder,random/001 --trials 5 --via http://127.0.0.1:8000
+    boxgrasp-sim eval --objects block,can,random/010 --trials 5 --via http://127.0.0.1:8000
 
 A trial builds a table scene with the object dropped at a random pose, renders a depth image
-from an oblique camera, sends it to the service (HTTP multipart or the zenoh queryable) with
-the viewpoint, ``up``, the task and the hand, then executes the returned pre-grasps in rank
-order (up to ``--tries``) with the Panda hand — the teacher's :func:`execute`, the same
-implementation — and reports whether the object was lifted, held and shaken.
-Baselines of ``eval`` ask the same service differently or not at all: ``centroid`` (a
-top-down grasp at the centroid of the segmented object points, closing along their smaller
-horizontal principal axis),
-``root_box`` (no decomposition: ``gain`` so low that no split is accepted) and ``random``
-(a random surviving hypothesis instead of the ranking).
+(millimetres, with a depth sensor's noise) or a textured stereo pair (``--input stereo``) from
+an oblique camera, sends it to the service (HTTP multipart or the zenoh queryable) with the
+viewpoint, ``up``, the task and the hand, then executes the returned pre-grasps in rank
+order (up to ``--tries``) with the Panda hand or the three-finger hand (``--hand``) — the
+teacher's :func:`execute`, the same implementation — and reports whether the object was
+lifted, held and shaken. ``--clutter N`` drops N distractors around the object.
+Methods of ``eval``: ``boxgrasp`` (the service's defaults), ``no_fc_filter`` (the learned
+ranking without the paper's force-closure threshold), and baselines that ask the same service
+differently or not at all: ``centroid`` (a top-down grasp at the centroid of the segmented
+object points, closing along their smaller horizontal principal axis), ``root_box`` (no
+decomposition: the whole object's box, ``box=whole``, and only its grasps) and ``random`` (a
+random surviving hypothesis instead of the ranking).
 """
 
 from __future__ import annotations
@@ -27,11 +30,20 @@ from pathlib import Path
 
 import numpy as np
 
-from boxgrasp.teacher.hands import Outcome, PandaHand, execute
+from boxgrasp.teacher.hands import HANDS, Outcome, execute
 from boxgrasp.teacher.render import TABLE_CAMERA as CAMERA
 from boxgrasp.teacher.render import TABLE_RANGE as RANGE
 from boxgrasp.teacher.render import Scene
 from boxgrasp.teacher.render import drop as build
+
+#: The request options of each planned method (``centroid`` asks no planner).
+METHODS: dict[str, dict] = {
+    "boxgrasp": {},  # the service's defaults: the paper's rule, force closure >= 0.5, by vol
+    "no_fc_filter": {"filters": {"quality": {"enabled": False}}},  # the learned ranking only
+    "root_box": {"box": "whole"},
+    "random": {"filters": {"quality": {"enabled": False}}},
+    "centroid": {},
+}
 
 
 @dataclass
@@ -58,10 +70,9 @@ class Planner:
         else:
             self.client = HttpClient(via)
 
-    def plan(self, depth: np.ndarray, **options):
-        calibration = CAMERA.world_calibration()
-        millimetres = np.round(np.nan_to_num(depth, nan=0.0) * 1000).astype(np.uint16)
-        return self.client.plan_images(calibration, depth=millimetres, up=[0, 0, 1],
+    def plan(self, images: dict[str, np.ndarray], **options):
+        """Plan from ``images``: ``{"depth": uint16 mm}`` or ``{"left": …, "right": …}``."""
+        return self.client.plan_images(CAMERA.world_calibration(), **images, up=[0, 0, 1],
                                        stereo=RANGE, **options)
 
     def close(self) -> None:
@@ -69,9 +80,10 @@ class Planner:
 
 
 def centroid_grasp(depth: np.ndarray) -> dict | None:
-    """The baseline: what the camera sees of the object (depth image → points → the table
-    removed → the largest cluster), grasped top-down at its centroid, closing along the smaller
-    horizontal principal axis of its points, as deep as half its height (at most the finger)."""
+    """The baseline: what the camera sees of the object (depth image in millimetres → points →
+    the table removed → the largest cluster), grasped top-down at its centroid, closing along
+    the smaller horizontal principal axis of its points, as deep as half its height (at most
+    the finger)."""
     from scipy.spatial.transform import Rotation
 
     from boxgrasp.errors import InputError
@@ -79,7 +91,7 @@ def centroid_grasp(depth: np.ndarray) -> dict | None:
     from boxgrasp.stereo import points_from_depth
 
     c = CAMERA.calibration()
-    cloud = points_from_depth(depth, c["fx"], c["fy"], c["cx"], c["cy"],
+    cloud = points_from_depth(depth, c["fx"], c["fy"], c["cx"], c["cy"], depth_scale=0.001,
                               camera_to_world=CAMERA.camera_to_world(), **RANGE)
     try:
         found = segment(cloud.points, up=[0, 0, 1])
@@ -101,24 +113,37 @@ def centroid_grasp(depth: np.ndarray) -> dict | None:
 
 
 def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task: str = "pick",
-          seed: int = 0, tries: int = 3, pictures: list | None = None) -> Trial:
-    """One trial of ``method`` (boxgrasp, centroid, root_box, random) on object ``name``; with
-    ``pictures``, the scene at grasp time (boxes and approach drawn) is appended to it."""
-    scene, body = build(name, seed)
-    hand = PandaHand(scene.client)
+          seed: int = 0, tries: int = 3, pictures: list | None = None,
+          source: str = "depth", clutter: int = 0, hand_kind: str = "panda") -> Trial:
+    """One trial of ``method`` (boxgrasp, centroid, root_box, random) on object ``name`` among
+    ``clutter`` distractors, the service sent the ``source`` (``depth`` or ``stereo``); with
+    ``pictures``, the scene at grasp time (boxes and approach drawn) is appended to it. In
+    clutter, a grasp counts for the object nearest its target (the service chooses which
+    object to plan for). ``hand_kind``: ``panda`` or ``three_finger`` (the service is told
+    the hand's size)."""
+    scene, body = build(name, seed, clutter)
+    hand = HANDS[hand_kind](scene.client)
     try:
-        _, depth, _ = scene.render(CAMERA)
+        depth = scene.depth_image(CAMERA)
+        if source == "stereo":
+            left, right, _, _ = scene.stereo(CAMERA)
+            images = {"left": left, "right": right}
+        else:
+            images = {"depth": depth}
         start = time.perf_counter()
         explanation, boxes = None, []
         if method == "centroid":
             grasps = [g for g in [centroid_grasp(depth)] if g is not None]
         else:
-            options = {"task": task, "max_results": 50 if method == "random" else tries}
-            if method == "root_box":
-                options["gain"] = 1e-6
-            result = planner.plan(depth, **options)
+            options = {"task": task, "max_results": 50 if method == "random" else tries,
+                       **METHODS[method]}
+            if hasattr(hand, "PLANNER"):
+                options["hand"] = hand.PLANNER
+            result = planner.plan(images, **options)
             grasps = list(result.pregrasps)
             explanation, boxes = result.explanation, result.boxes
+            if method == "root_box":  # the whole object's box only, no parts to fall back on
+                grasps = [g for g in grasps if boxes[g.box].whole or len(boxes) == 1]
             if method == "random":
                 grasps = list(np.random.default_rng(seed).permutation(grasps)) if grasps else []
         plan_ms = (time.perf_counter() - start) * 1e3
@@ -126,7 +151,8 @@ def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task:
         outcomes: list[Outcome] = []
         for grasp in grasps[:tries]:
             scene.p.restoreState(state, physicsClientId=scene.client)
-            outcomes.append(execute(hand, body, grasp))
+            target = nearest_object(scene, grasp) if clutter else body
+            outcomes.append(execute(hand, target, grasp))
             if outcomes[-1].success:
                 break
         if pictures is not None:
@@ -138,6 +164,16 @@ def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task:
                      explanation)
     finally:
         scene.close()
+
+
+def nearest_object(scene: Scene, grasp) -> int:
+    """The scene's object whose centre is nearest the grasp's target point."""
+    get = grasp.get if isinstance(grasp, dict) else lambda k: getattr(grasp, k)
+    point = np.asarray(get("target") if get("target") is not None else get("position"))
+    bodies = list(dict.fromkeys(scene.objects.values()))
+    centres = [scene.p.getBasePositionAndOrientation(b, physicsClientId=scene.client)[0]
+               for b in bodies]
+    return bodies[int(np.argmin(np.linalg.norm(np.asarray(centres) - point, axis=1)))]
 
 
 def picture(scene: Scene, grasp=None, boxes=()) -> np.ndarray:
@@ -215,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
     evaluate = commands.add_parser("eval", help="success rates per object and method")
     evaluate.add_argument("--objects", default="block,bar,cube,flat")
     evaluate.add_argument("--trials", type=int, default=5)
-    evaluate.add_argument("--methods", default="boxgrasp,centroid,root_box,random")
+    evaluate.add_argument("--methods", default="boxgrasp,no_fc_filter,centroid,root_box,random",
+                          help=f"comma-separated, of {', '.join(METHODS)}")
     evaluate.add_argument("--json", type=Path)
     evaluate.add_argument("--sheet", type=Path, help="a contact-sheet PNG of every trial")
     for command in (run, evaluate):
@@ -223,6 +260,11 @@ def main(argv: list[str] | None = None) -> int:
                              help="http://host:port or zenoh:tcp/host:port")
         command.add_argument("--task", default="pick")
         command.add_argument("--tries", type=int, default=3)
+        command.add_argument("--input", choices=("depth", "stereo"), default="depth",
+                             help="what the camera sends: a depth image or a stereo pair")
+        command.add_argument("--clutter", type=int, default=0,
+                             help="distractor objects around the target")
+        command.add_argument("--hand", choices=tuple(HANDS), default="panda")
     args = parser.parse_args(argv)
     planner = Planner(args.via)
     try:
@@ -231,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
 
             shots: list = []
             result = trial(args.object, planner, task=args.task, seed=args.seed,
-                           tries=args.tries, pictures=shots)
+                           tries=args.tries, pictures=shots, source=args.input,
+                           clutter=args.clutter, hand_kind=args.hand)
             cv2.imwrite(str(args.png), shots[0])
             print(json.dumps(asdict(result), indent=2))
             print(f"{result.object}: {'lifted' if result.success else 'failed'} after "
@@ -244,7 +287,9 @@ def main(argv: list[str] | None = None) -> int:
             for method in methods:
                 for seed in range(args.trials):
                     trials.append(trial(name, planner, method=method, task=args.task,
-                                        seed=seed, tries=args.tries, pictures=shots))
+                                        seed=seed, tries=args.tries, pictures=shots,
+                                        source=args.input, clutter=args.clutter,
+                                        hand_kind=args.hand))
                     print(f"\r{len(trials)}/{total} trials", end="", file=sys.stderr)
         print(file=sys.stderr)
         rows = _table(trials)

@@ -17,7 +17,7 @@ from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from boxgrasp.errors import InputError
-from boxgrasp.plan import MODEL_VERSION
+from boxgrasp.plan import model_version
 from boxgrasp.schema import Calibration, Plan, PlanRequest
 from boxgrasp.version import __version__
 from service import decoders
@@ -163,7 +163,7 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
         body = {"status": "ready" if pool.ready else "starting", "workers": pool.size,
                 "pids": sorted(w.pid for w in pool.workers), "idle": pool.idle.qsize(),
                 "busy": pool.busy, "waiting": pool.waiting, "restarts": pool.restarts,
-                "model": MODEL_VERSION}
+                "model": model_version()}
         return JSONResponse(body, status_code=200 if pool.ready else 503)
 
     @app.get("/metrics", summary="Prometheus metrics", response_class=Response)

@@ -105,7 +105,9 @@ def _worker_main(conn, warm: bool) -> None:
         os.environ.setdefault(name, "1")
     from boxgrasp.errors import InputError
     from boxgrasp.plan import plan, plan_images
+    from boxgrasp.quality import shipped
 
+    shipped()  # the weights, once per process
     if warm:  # the first plan pays for imports and caches; pay it before the first request
         rng = np.random.default_rng(0)
         plan(rng.uniform(-0.03, 0.03, (500, 3)))

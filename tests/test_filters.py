@@ -91,7 +91,7 @@ def test_support_plane():
     assert "below the support plane" in v["support"].reasons[side_vertical_closing]
     # A power grasp would go in to the block's full depth, fingertips on the table: it is
     # raised along its approach instead, keeping its grip.
-    ctx = context(flat, up=(0, 0, 1), support=0.0)
+    ctx = context(flat, up=(0, 0, 1), support=0.0, viewpoint=(0.3, 0.0, 1.0))  # sees the top
     h = generate(flat, finger_length=ctx.hand.finger_length, preshape="backup")
     deep = h.position[top_down].copy()
     found, _ = run_all(h, ctx)
@@ -128,8 +128,8 @@ def test_collision_with_a_neighbour():
 
 
 def test_a_side_grasp_of_a_low_object_is_lifted_clear_of_the_table():
-    # 3 cm tall: at its middle height the 4 cm thick palm would reach under the table.
-    low = [Box([0, 0, 0.015], EYE, [0.05, 0.05, 0.03])]
+    # 4.5 cm tall: at its middle height the 6.5 cm thick palm would reach under the table.
+    low = [Box([0, 0, 0.0225], EYE, [0.05, 0.05, 0.045])]
     ctx = context(low, up=(0, 0, 1), support=0.0)
     h = generate(low, finger_length=ctx.hand.finger_length, preshape="pincher")
     side = pick(h, 0, 0, 0)  # +x face, closing along y: horizontal
@@ -138,10 +138,16 @@ def test_a_side_grasp_of_a_low_object_is_lifted_clear_of_the_table():
     assert not found["support"].removed[side]
     lifted = h.position[side] - before
     assert lifted[2] > 0.01 and np.allclose(lifted[:2], 0)  # straight up, nothing else
-    # The finger (2 cm wide) still overlaps the 3 cm face by at least MIN_GRIP.
-    assert h.position[side][2] - ctx.hand.finger_width / 2 <= 0.03 - 0.01 + 1e-9
-    # Lifting cannot save a grasp whose lower finger is under the object.
+    assert h.position[side][2] - ctx.hand.palm_thickness / 2 >= 0.005 - 1e-9  # clear
+    # The finger (2 cm wide) still overlaps the 4.5 cm face by at least MIN_GRIP.
+    assert h.position[side][2] - ctx.hand.finger_width / 2 <= 0.045 - 0.01 + 1e-9
+    # Lifting cannot save a grasp whose lower finger is under the object, nor a side grasp
+    # of a block too low for the palm.
     assert found["support"].codes[pick(h, 0, 0, 90)] == "fingers_below_support"
+    flat = [Box([0, 0, 0.015], EYE, [0.05, 0.05, 0.03])]
+    h = generate(flat, finger_length=ctx.hand.finger_length, preshape="pincher")
+    found, _ = run_all(h, context(flat, up=(0, 0, 1), support=0.0))
+    assert found["support"].codes[side] == "fingers_below_support"
 
 
 def test_a_grasp_is_withdrawn_clear_of_a_neighbour_before_it_is_rejected():
@@ -149,7 +155,7 @@ def test_a_grasp_is_withdrawn_clear_of_a_neighbour_before_it_is_rejected():
     # into the block below. Withdrawn, they stop short and keep a grip.
     parts = [Box([0, 0, 0.02], EYE, [0.06, 0.06, 0.04]),
              Box([0, 0, 0.055], EYE, [0.03, 0.03, 0.03])]
-    ctx = context(parts)
+    ctx = context(parts, viewpoint=(0.3, 0.0, 1.0))  # sees the tops
     h = generate(parts, finger_length=ctx.hand.finger_length, preshape="backup")
     top = pick(h, 1, 4, 0)  # top-down on the bump
     before = h.position[top].copy()
@@ -160,7 +166,7 @@ def test_a_grasp_is_withdrawn_clear_of_a_neighbour_before_it_is_rejected():
     # With the whole object's box as a third box, neither the parts nor the whole see the
     # others as obstacles: the whole box's grasps touch the parts by design.
     whole = Box([0, 0, 0.035], EYE, [0.06, 0.06, 0.07])
-    ctx = context([*parts, whole], whole=2)
+    ctx = context([*parts, whole], whole=2, viewpoint=(0.3, 0.0, 1.0))
     assert ctx.ignored().tolist() == [[True, False, True], [False, True, True],
                                       [True, True, True]]
     h = generate([*parts, whole], finger_length=ctx.hand.finger_length)

@@ -1,39 +1,141 @@
 """The smoke version of the learned quality: teacher data from a few simulated scenes, a short
-training that lowers the loss, saved weights that load and rank."""
+training that lowers the loss, saved weights that load and rank; and the shipped model in the
+planner."""
 
 import numpy as np
+import pytest
 
-from boxgrasp.quality import QualityModel
-from boxgrasp.teacher.dataset import generate, is_validation, load
+from boxgrasp import plan
+from boxgrasp.quality import QualityModel, shipped
+from boxgrasp.teacher.clouds import view_cloud
+from boxgrasp.teacher.dataset import PRESHAPES, generate, is_validation, load
+from boxgrasp.teacher.evaluate import evaluate, roc_auc
 from boxgrasp.teacher.train import train
 
+import shapes
 
-def test_generate_train_load_rank(tmp_path):
-    summary = generate(["block", "cube"], [0, 1], tmp_path, workers=1)
-    assert summary["scenes"] == 4 and summary["grasps"] > 0
-    data = load(tmp_path)
+
+@pytest.fixture(scope="module")
+def teacher(tmp_path_factory):
+    out = tmp_path_factory.mktemp("teacher")
+    summary = generate(["block", "L", "can"], [0, 1], out, workers=1)
+    return out, summary
+
+
+def test_generation_writes_well_formed_labels(teacher):
+    out, summary = teacher
+    assert summary["scenes"] == 6 and summary["grasps"] > 20
+    assert 0 < summary["offered_by_default"] < summary["grasps"]
+    data = load(out)
     count = len(data["success"])
     assert data["features"].shape == (count, 228) and np.isfinite(data["features"]).all()
     for label in ("force_closure", "success"):
         assert set(np.unique(data[label])) <= {0.0, 1.0}
     assert (data["vol"] >= 0).all()
     assert np.array_equal(data["force_closure"], (data["eps"] > 0).astype(float))
+    assert set(np.unique(data["preshape"])) == {0, 1}  # both pre-shapes labelled
+    # The teacher sees both outcomes: some grasps hold, some do not.
+    assert 0 < data["success"].mean() < 1 and 0 < data["force_closure"].mean() < 1
     # Resumable: nothing left to do the second time.
-    assert generate(["block", "cube"], [0, 1], tmp_path, workers=1)["new_scenes"] == 0
+    assert generate(["block", "L", "can"], [0, 1], out, workers=1)["new_scenes"] == 0
 
-    model, curve = train(tmp_path, epochs=80, patience=80)
-    assert curve[-1] < 0.5 * curve[0]
+
+@pytest.mark.parametrize("variant", ["paper", "preshape"])
+def test_training_lowers_the_loss_and_the_weights_load_and_rank(teacher, tmp_path, variant):
+    out, _ = teacher
+    model, curve = train(out, variant=variant, epochs=150, patience=150)
+    assert curve[-1] < 0.7 * curve[0]
     path = tmp_path / "quality.npz"
     model.save(path)
     loaded = QualityModel.load(path)
-    scores = loaded.predict(data["features"])
-    assert set(scores) == {"eps", "vol", "force_closure"}
-    assert all(s.shape == (count,) and np.isfinite(s).all() for s in scores.values())
-    assert ((scores["force_closure"] > 0) & (scores["force_closure"] < 1)).all()
-    order = np.argsort(-scores["vol"])
-    assert sorted(order.tolist()) == list(range(count))
+    assert loaded.outputs == model.outputs and loaded.version == model.version
+    data = load(out)
+    expected = {"eps", "vol", "force_closure"} | ({"success"} if variant == "preshape" else set())
+    for preshape in PRESHAPES:
+        scores = loaded.predict(data["features"], preshape)
+        assert set(scores) == expected
+        assert all(s.shape == (len(data["success"]),) and np.isfinite(s).all()
+                   for s in scores.values())
+        assert ((scores["force_closure"] > 0) & (scores["force_closure"] < 1)).all()
+        assert (scores["vol"] >= 0).all()
+    if variant == "preshape":
+        assert loaded.preshapes == PRESHAPES
+        with pytest.raises(ValueError, match="pre-shapes backup, pincher"):
+            loaded.predict(data["features"], None)
+    result = evaluate(out, loaded, validation=None)
+    for preshape in PRESHAPES:
+        row = result[preshape]
+        assert 0 <= row["random"] <= row["oracle"] <= 1
+        assert 0 <= row["top1_vol"] <= row["oracle"]
+
+
+def test_roc_auc():
+    labels = np.array([0, 0, 1, 1])
+    assert roc_auc(np.array([0.1, 0.2, 0.3, 0.4]), labels) == 1.0
+    assert roc_auc(np.array([0.4, 0.3, 0.2, 0.1]), labels) == 0.0
+    assert roc_auc(np.array([0.5, 0.5, 0.5, 0.5]), labels) == 0.5
+    assert np.isnan(roc_auc(np.ones(3), np.ones(3)))
 
 
 def test_validation_split():
     assert is_validation("random/010") and is_validation("random/990")
     assert not is_validation("random/011") and not is_validation("duck")
+
+
+@pytest.fixture(scope="module")
+def duck():
+    return view_cloud("duck", 20_000, camera_position=(0.35, -0.25, 0.35))
+
+
+def test_the_planner_ranks_with_the_shipped_model():
+    model = shipped()
+    assert model is not None, "boxgrasp/data/quality.npz is missing"
+    block = shapes.cloud("box")  # 12 x 7 x 6 cm
+    options = {"viewpoint": [0.5, -0.4, 0.5], "up": [0, 0, 1], "max_results": 50,
+               "hand": {"max_opening": 0.09}}
+    result = plan(block, **options)
+    assert result.versions["model"] == model.version
+    assert result.pregrasps
+    scores = [g.scores for g in result.pregrasps]
+    assert all(s.eps is not None and s.vol is not None and s.success is not None
+               for s in scores)
+    # The paper's rule: force closure >= 0.5, ranked by predicted vol — where the model knows
+    # boxes of that size.
+    known = [s.in_domain == 1 for s in scores]
+    assert any(known)
+    assert all(s.force_closure >= 0.5 for s, k in zip(scores, known, strict=True) if k)
+    vol = [s.vol for s in scores]
+    assert vol == sorted(vol, reverse=True)
+    # The scores are the model's, for the answer's own features and pre-shape.
+    again = model.predict(result._features, result.pregrasps[0].preshape)
+    assert np.allclose(again["vol"], vol)
+    # Another key ranks differently but keeps the same set.
+    by_success = plan(block, rank_by="success", **options)
+    assert [g.scores.success for g in by_success.pregrasps] == sorted(
+        (g.scores.success for g in by_success.pregrasps), reverse=True)
+    assert {g.hypothesis for g in by_success.pregrasps} == {g.hypothesis for g in
+                                                             result.pregrasps}
+    # Hypotheses the model doubts are rejected with the probability that decided it.
+    strict = plan(block, filters={"quality": {"min_force_closure": 1.0}}, **options)
+    assert strict.pregrasps == []
+    doubted = [r for r in strict.rejected if r.filter == "quality"]
+    assert doubted and all(r.code == "low_force_closure" for r in doubted)
+    assert "predicted force-closure probability" in doubted[0].reason
+    assert "filters.quality.min_force_closure" in strict.explanation
+    # Off, and ranked by the geometric score, the model only annotates.
+    loose = plan(block, filters={"quality": {"enabled": False}}, rank_by="geometric", **options)
+    geometric = [g.scores.geometric for g in loose.pregrasps]
+    assert geometric == sorted(geometric, reverse=True)
+    assert len(loose.pregrasps) >= len(result.pregrasps)
+
+
+def test_the_model_does_not_judge_boxes_unlike_its_training_data(duck):
+    """The paper's 14 cm duck with a 15 cm hand: the boxes are wider than any the model saw
+    (the Panda opens 8 cm), so its scores are extrapolations, flagged, and not used to drop."""
+    model = shipped()
+    result = plan(duck, viewpoint=[0.35, -0.25, 0.35], up=[0, 0, 1], task="show",
+                  hand={"max_opening": 0.15}, max_results=50)
+    widest = model.domain[1][0] * 1.1
+    wide = [g for g in result.pregrasps if g.width > widest]
+    assert wide and all(g.scores.in_domain == 0 for g in wide)
+    assert any(g.scores.force_closure < 0.5 for g in wide)  # kept all the same

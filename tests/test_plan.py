@@ -47,7 +47,7 @@ def test_paper_duck_example(duck):
     assert result.pregrasps and all(g.box == 1 for g in result.pregrasps)
     assert all(g.preshape == "pincher" for g in result.pregrasps)
     # Every hypothesis is either a pre-grasp candidate or rejected with a reason.
-    assert len(result.rejected) + counts["collision"][0] == 48
+    assert len(result.rejected) + result.stages[-1].kept == 48
     assert all(r.reason for r in result.rejected)
 
 
@@ -64,7 +64,7 @@ def test_pick_takes_the_largest_box_with_a_power_grasp(duck):
     assert result.pregrasps
     assert {g.box for g in result.pregrasps} == {whole.id}
     assert all(g.preshape == "backup" for g in result.pregrasps)
-    ranks = [g.scores.geometric for g in result.pregrasps]
+    ranks = [g.scores.vol for g in result.pregrasps]  # the learned model's, as in the paper
     assert ranks == sorted(ranks, reverse=True)
 
 

@@ -1,8 +1,8 @@
 """End to end: the simulated-hand client against the real service process (uvicorn + zenoh on
 loopback): a depth image out of a pybullet camera, over the network, a pre-grasp back, the
-Panda hand closes, lifts 15 cm, holds and shakes. Thresholds come from measured rates (block
-5 of 6 seeds, cube 6 of 6 with up to 3 tries) and fail when planning breaks: the same client
-executing random poses instead of plans lifts at most 2 of 6."""
+Panda hand closes, lifts 15 cm, holds and shakes. Thresholds come from measured rates (see
+CASES; 10 of 10, 4 of 4 and 4 of 4 when measured, with up to 3 tries) and fail when planning
+breaks: the same client executing random poses instead of plans lifts at most 2 of 6."""
 
 import tempfile
 from pathlib import Path
@@ -23,24 +23,35 @@ def service():
     stop(running["process"])
 
 
-@pytest.mark.parametrize("transport", ["http", "zenoh"])
-def test_planned_grasps_lift_the_objects(service, transport):
+#: (transport, input, objects, seeds, least lifted): a primitive, a composition, the duck and
+#: two held-out random_urdfs objects over HTTP; the primitives over zenoh and from stereo.
+CASES = {
+    "http-depth": ("http", "depth", ("block", "mug_like", "duck", "random/010", "random/020"),
+                   2, 9),
+    "zenoh-depth": ("zenoh", "depth", ("block", "cube"), 2, 4),
+    "http-stereo": ("http", "stereo", ("block", "can"), 2, 3),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_planned_grasps_lift_the_objects(service, case):
+    transport, source, objects, seeds, least = CASES[case]
     via = service["base"] if transport == "http" else f"zenoh:{service['zenoh']}"
     planner = Planner(via)
     shots: list = []
     try:
-        trials = [trial(name, planner, seed=seed, pictures=shots) for name in ("block", "cube")
-                  for seed in range(2)]
+        trials = [trial(name, planner, seed=seed, pictures=shots, source=source)
+                  for name in objects for seed in range(seeds)]
     finally:
         planner.close()
-    assert len(shots) == 4 and shots[0].shape == (480, 640, 3)
-    if transport == "http":
+    assert len(shots) == len(trials) and shots[0].shape == (480, 640, 3)
+    if case == "http-depth":
         sheet = Path(tempfile.mkdtemp()) / "sheet.png"
         contact_sheet(shots, [t.object for t in trials], sheet, columns=2)
         assert sheet.stat().st_size > 10_000
     lifted = sum(t.success for t in trials)
-    assert lifted >= 3, [(t.object, [o["code"] for o in t.outcomes], t.explanation)
-                         for t in trials]
+    assert lifted >= least, [(t.object, [o["code"] for o in t.outcomes], t.explanation)
+                             for t in trials]
 
 
 def test_random_poses_do_not_lift(service):

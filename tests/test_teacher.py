@@ -80,3 +80,44 @@ def test_a_start_in_collision_is_rejected(block_scene):
     grasp["standoff"] = (np.asarray(grasp["position"]) - [0, 0, 0.08]).tolist()  # in the table
     outcome = execute(hand, block, grasp)
     assert outcome.code == "start_in_collision" and not outcome.success
+
+
+def test_pad_contacts_make_a_parallel_grasp_force_closure(block_scene):
+    world, block, plan, hand, state = block_scene
+    world.p.restoreState(state, physicsClientId=world.client)
+    outcome = execute(hand, block, plan.pregrasps[0], lift=0.0, hold_s=0.0, shake_s=0.0)
+    points, _ = hand.contacts(block)
+    patch, normals = hand.pad_contacts(block)
+    assert len(patch) > len(points) >= 2  # pybullet's one point a finger, and the pads
+    assert np.allclose(np.linalg.norm(normals, axis=1), 1)
+    assert outcome.quality.force_closure and outcome.quality.eps > 0.05
+
+
+def test_the_three_finger_hand_wraps_or_pinches(block_scene):
+    from boxgrasp.teacher.hands import ThreeFingerHand
+
+    world, block, _, panda, state = block_scene
+    world.p.restoreState(state, physicsClientId=world.client)
+    panda.reset([1.0, 1.0, 1.0], [0, 0, 0, 1])  # its anchor too: out of the way
+    hand = ThreeFingerHand(world.client)
+    state = world.p.saveState(physicsClientId=world.client)
+    # The pre-shapes differ in the fingers: power opens them straight and wide, precision
+    # turns the tips in.
+    power, precision = hand.shape("backup"), hand.shape("pincher")
+    assert power[0] < 0 and power[1] == 0 and precision[1] > 0.3
+    camera = StereoCamera(eye=(0.38, -0.3, 0.37))
+    calibration = {**camera.calibration(), "camera_to_world": camera.camera_to_world().tolist()}
+    _, depth, _ = world.render(camera)
+    lifted = {}
+    for preshape in ("backup", "pincher"):
+        plan = plan_images(depth=depth, calibration=calibration, up=[0, 0, 1],
+                           stereo={"near": 0.3, "far": 1.5}, preshape=preshape,
+                           hand=ThreeFingerHand.PLANNER)
+        outcomes = []
+        for grasp in plan.pregrasps[:3]:
+            world.p.restoreState(state, physicsClientId=world.client)
+            outcomes.append(execute(hand, block, grasp))
+        lifted[preshape] = sum(o.success for o in outcomes)
+        # Closing on the block leaves the fingers apart by about its size, not shut.
+        assert any(0.03 < o.width < 0.12 for o in outcomes if o.success) or not lifted[preshape]
+    assert lifted["backup"] >= 2 and lifted["backup"] + lifted["pincher"] >= 3, lifted

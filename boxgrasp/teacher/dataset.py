@@ -1,14 +1,18 @@
 """Teacher data: the planner's hypotheses on simulated scenes, executed with the simulated hand.
 
 For each scene (an object of the catalogue dropped at a seeded random pose on the table), a
-depth image from an oblique camera goes through :func:`boxgrasp.plan.plan_images` with every
-filter on and no limit on the results; every surviving hypothesis is executed from the same
-saved physics state, and its 228 features are stored with the labels: ``eps``, ``vol`` (from
-the contacts after closing), ``force_closure`` (eps > 0) and ``success`` (lifted, held,
-shaken). One ``.npz`` per scene, so a run resumes where it stopped; ``generate`` spreads the
-scenes over processes and prints a summary.
+depth image from an oblique camera, with a depth sensor's noise and millimetre steps, goes
+through :func:`boxgrasp.plan.plan_images`. Every box (the parts and the whole object) is
+planned once per pre-shape with the physical filters only — size, support and collision, with
+the hand moved clear as the planner does — so the labels cover what the hand can reach, not
+only what the heuristics keep; a row is flagged ``pool`` when the default plan's heuristics
+(every filter but the learned one) would offer it. Each row is executed from the same saved
+physics state, and its 228 features are stored with the labels: ``eps``, ``vol`` (from the
+contacts after closing), ``force_closure`` (eps > 0) and ``success`` (lifted, held, shaken).
+One ``.npz`` per scene, so a run resumes where it stopped; ``generate`` spreads the scenes over
+processes and prints a summary.
 
-    python -m boxgrasp.teacher.dataset --seeds 0-4 --out data/teacher   # the whole catalogue
+    python -m boxgrasp.teacher.dataset --seeds 0-5 --out data/teacher   # the whole catalogue
 """
 
 from __future__ import annotations
@@ -25,13 +29,22 @@ import numpy as np
 from boxgrasp.teacher.render import PRIMITIVES, TABLE_CAMERA, TABLE_RANGE
 
 LABELS = ("eps", "vol", "force_closure", "success")
+PRESHAPES = ("backup", "pincher")
+#: The filters a labelled hypothesis passes: what the hand can physically do. Occlusion,
+#: blocking and visibility are the planner's caution about what the camera did not see.
+RELAXED = {"occlusion": {"enabled": False}, "blocking": {"enabled": False},
+           "visibility": {"enabled": False}, "quality": {"enabled": False}}
+#: The default plan's filters, without a learned model's: the pool a model is judged on.
+HEURISTIC = {"quality": {"enabled": False}}
+COLUMNS = ("features", "preshape", "pool", "box", *LABELS)
 
 
-def catalogue(random_objects: int = 30) -> list[str]:
-    """The default objects: the primitives, the first ``random_objects`` random_urdfs (those
-    ending in 0 are the validation split), the duck and the mug."""
+def catalogue(random_objects: int = 100) -> list[str]:
+    """The default objects: the procedural primitives and compositions, the first
+    ``random_objects`` random_urdfs (those ending in 0 are the validation split), the duck, the
+    mug and the teddy."""
     randoms = [f"random/{i:03d}" for i in range(1, random_objects + 1)]
-    return [*PRIMITIVES, *randoms, "duck", "mug"]
+    return [*PRIMITIVES, *randoms, "duck", "mug", "teddy"]
 
 
 def is_validation(name: str) -> bool:
@@ -43,8 +56,16 @@ def scene_file(out: Path, name: str, seed: int) -> Path:
     return out / f"{name.replace('/', '_')}-{seed:04d}.npz"
 
 
+def _empty() -> dict[str, np.ndarray]:
+    return {"features": np.zeros((0, 228)), "preshape": np.zeros(0, np.int8),
+            "pool": np.zeros(0, bool), "box": np.zeros(0, np.int16),
+            **{k: np.zeros(0) for k in LABELS}}
+
+
 def label_scene(name: str, seed: int) -> dict[str, np.ndarray]:
-    """Features ``(H, 228)`` and labels ``(H,)`` of every surviving hypothesis of one scene."""
+    """One row per (hypothesis, pre-shape) the hand can reach in one scene: features
+    ``(R, 228)``, ``preshape`` (index in :data:`PRESHAPES`), ``pool`` (the default plan offers
+    it), ``box`` and the labels ``(R,)``."""
     from boxgrasp.errors import InputError
     from boxgrasp.plan import plan_images
     from boxgrasp.teacher.hands import PandaHand, execute
@@ -52,26 +73,38 @@ def label_scene(name: str, seed: int) -> dict[str, np.ndarray]:
 
     scene, body = drop(name, seed)
     try:
-        _, depth, _ = scene.render(TABLE_CAMERA)
-        empty = {"features": np.zeros((0, 228)), **{k: np.zeros(0) for k in LABELS}}
+        depth = scene.depth_image(TABLE_CAMERA)  # what the service would be sent
+        base = {"depth": depth, "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
+                "stereo": TABLE_RANGE, "max_results": 1000}
         try:
-            plan = plan_images(depth=depth, calibration=TABLE_CAMERA.world_calibration(),
-                               up=[0, 0, 1], stereo=TABLE_RANGE, max_results=1000)
+            plans = {p: plan_images(preshape=p, filters=HEURISTIC, **base) for p in PRESHAPES}
         except InputError:
-            return empty
-        if not plan.pregrasps:
-            return empty
+            return _empty()
         hand = PandaHand(scene.client)
         state = scene.p.saveState(physicsClientId=scene.client)
-        rows = {k: [] for k in LABELS}
-        for grasp in plan.pregrasps:
-            scene.p.restoreState(state, physicsClientId=scene.client)
-            outcome = execute(hand, body, grasp)
-            rows["eps"].append(outcome.quality.eps)
-            rows["vol"].append(outcome.quality.vol)
-            rows["force_closure"].append(float(outcome.quality.force_closure))
-            rows["success"].append(float(outcome.success))
-        return {"features": plan._features, **{k: np.asarray(v) for k, v in rows.items()}}
+        rows = {k: [] for k in COLUMNS}
+        for index, preshape in enumerate(PRESHAPES):
+            offered = {g.hypothesis for g in plans[preshape].pregrasps}
+            for box in range(len(plans[preshape].boxes)):
+                reach = plan_images(preshape=preshape, box=box, filters=RELAXED, **base)
+                for grasp, features in zip(reach.pregrasps, reach._features, strict=True):
+                    if grasp.box != box:  # the task fell back to another box
+                        continue
+                    scene.p.restoreState(state, physicsClientId=scene.client)
+                    outcome = execute(hand, body, grasp)
+                    rows["features"].append(features)
+                    rows["preshape"].append(index)
+                    rows["pool"].append(grasp.hypothesis in offered)
+                    rows["box"].append(box)
+                    rows["eps"].append(outcome.quality.eps)
+                    rows["vol"].append(outcome.quality.vol)
+                    rows["force_closure"].append(float(outcome.quality.force_closure))
+                    rows["success"].append(float(outcome.success))
+        if not rows["success"]:
+            return _empty()
+        empty = _empty()
+        return {k: np.asarray(v, dtype=empty[k].dtype) if k != "features" else np.asarray(v)
+                for k, v in rows.items()}
     finally:
         scene.close()
 
@@ -109,11 +142,15 @@ def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1) 
     elapsed = time.perf_counter() - start
     data = load(out)
     summary = {"scenes": len(list(out.glob("*.npz"))), "new_scenes": len(jobs),
-               "grasps": int(len(data["success"])),
-               "success_rate": float(data["success"].mean()) if len(data["success"]) else 0.0,
-               "force_closure_rate": float(data["force_closure"].mean())
-               if len(data["success"]) else 0.0,
-               "grasps_per_s": grasps / elapsed if elapsed > 0 else 0.0}
+               "new_grasps": grasps, "grasps": int(len(data["success"])),
+               "offered_by_default": int(data["pool"].sum()),
+               "grasps_per_s": round(grasps / elapsed, 2) if elapsed > 0 else 0.0,
+               "wall_s": round(elapsed, 1)}
+    for index, preshape in enumerate(PRESHAPES):  # the label balance
+        rows = data["preshape"] == index
+        for label in ("force_closure", "success"):
+            summary[f"{preshape}_{label}_rate"] = (round(float(data[label][rows].mean()), 3)
+                                                   if rows.any() else 0.0)
     return summary
 
 
@@ -123,16 +160,17 @@ def load(out: Path, *, validation: bool | None = None) -> dict[str, np.ndarray]:
     for index, path in enumerate(sorted(out.glob("*.npz"))):
         if path.name.endswith(".tmp.npz"):
             continue
-        name = path.stem.rsplit("-", 1)[0].replace("_", "/")
+        name = path.stem.rsplit("-", 1)[0]
+        if name.startswith("random_"):
+            name = "random/" + name.removeprefix("random_")
         if validation is not None and is_validation(name) != validation:
             continue
         with np.load(path) as data:
-            part = {k: data[k] for k in ("features", *LABELS)}
+            part = {k: data[k] for k in COLUMNS}
         part["scene"] = np.full(len(part["success"]), index)
         parts.append(part)
     if not parts:
-        return {"features": np.zeros((0, 228)), "scene": np.zeros(0, int),
-                **{k: np.zeros(0) for k in LABELS}}
+        return {**_empty(), "scene": np.zeros(0, int)}
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
@@ -148,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--objects", default="all",
                         help="comma-separated names, or 'all' (see catalogue())")
-    parser.add_argument("--seeds", default="0-9")
+    parser.add_argument("--seeds", default="0-5")
     parser.add_argument("--out", type=Path, default=Path("data/teacher"))
     parser.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
     args = parser.parse_args(argv)

@@ -1,6 +1,9 @@
-"""Evaluate a quality model on the validation scenes (held-out random_urdfs objects, whose
-number ends in 0): force-closure ROC-AUC, and the lift-and-shake success of the hypothesis the
-network ranks first, of a random surviving hypothesis, and of the best one in hindsight.
+"""Evaluate quality models on the validation scenes (held-out random_urdfs objects, whose number
+ends in 0): force-closure and success ROC-AUC over every labelled row, and — per pre-shape,
+among the hypotheses the default plan's heuristics offer in each scene (``offered``), and
+among every hypothesis the hand can reach there (``reachable``) — the lift-and-shake
+success of the one the network ranks first (the paper's rule: drop force closure < 0.5, rank by
+vol; and ranked by predicted success), of a random one, and of the best one in hindsight.
 
     python -m boxgrasp.teacher.evaluate --data data/teacher --model boxgrasp/data/quality.npz
 """
@@ -8,14 +11,16 @@ network ranks first, of a random surviving hypothesis, and of the best one in hi
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import rankdata
 
 from boxgrasp.quality import QualityModel
-from boxgrasp.teacher.dataset import load
+from boxgrasp.teacher.dataset import PRESHAPES, load
 
 
 def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
@@ -24,48 +29,78 @@ def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
     positives, negatives = labels.sum(), (~labels).sum()
     if not positives or not negatives:
         return float("nan")
-    order = np.argsort(scores, kind="stable")
-    ranks = np.empty(len(scores))
-    ranks[order] = np.arange(1, len(scores) + 1)
-    for value in np.unique(scores):  # mean rank for ties
-        tied = scores == value
-        ranks[tied] = ranks[tied].mean()
+    ranks = rankdata(scores)
     return float((ranks[labels].sum() - positives * (positives + 1) / 2) / (positives * negatives))
 
 
+def _scores(model: QualityModel, data: dict) -> dict[str, np.ndarray]:
+    """Each row's scores under its own pre-shape."""
+    out: dict[str, np.ndarray] = {}
+    for index, preshape in enumerate(PRESHAPES):
+        rows = data["preshape"] == index
+        for key, value in model.predict(data["features"][rows], preshape).items():
+            out.setdefault(key, np.zeros(len(rows)))[rows] = value
+    return out
+
+
 def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
-             seed: int = 0) -> dict:
+             seed: int = 0, trials: int = 200) -> dict:
     data = load(data_dir, validation=validation)
     if not len(data["success"]):
         raise ValueError(f"{data_dir} holds no {'validation ' if validation else ''}scenes")
-    scores = model.predict(data["features"])
+    scores = _scores(model, data)
+    result = {"model": model.version, "scenes": int(len(np.unique(data["scene"]))),
+              "grasps": int(len(data["success"])),
+              "fc_roc_auc": roc_auc(scores["force_closure"], data["force_closure"])}
+    if "success" in scores:
+        result["success_roc_auc"] = roc_auc(scores["success"], data["success"])
     rng = np.random.default_rng(seed)
-    top, chance, oracle = [], [], []
-    for scene in np.unique(data["scene"]):
-        rows = np.flatnonzero(data["scene"] == scene)
-        closure = rows[scores["force_closure"][rows] >= 0.5]
-        pool = closure if len(closure) else rows  # the paper: drop fc < 0.5, rank by vol
-        top.append(data["success"][pool[np.argmax(scores["vol"][pool])]])
-        chance.append(data["success"][rng.choice(rows)])
-        oracle.append(data["success"][rows].max())
-    return {"scenes": int(len(top)), "grasps": int(len(data["success"])),
-            "fc_roc_auc": roc_auc(scores["force_closure"], data["force_closure"]),
-            "top1_success": float(np.mean(top)), "random_success": float(np.mean(chance)),
-            "oracle_success": float(np.mean(oracle))}
+    for (index, preshape), among in itertools.product(enumerate(PRESHAPES),
+                                                      ("offered", "reachable")):
+        picks: dict[str, list[float]] = {"top1_vol": [], "random": [], "oracle": []}
+        if "success" in scores:
+            picks["top1_success"] = []
+        offered = data["pool"] if among == "offered" else np.ones(len(data["pool"]), bool)
+        for scene in np.unique(data["scene"]):
+            pool = np.flatnonzero((data["scene"] == scene) & offered
+                                  & (data["preshape"] == index))
+            if not len(pool):
+                continue
+            closure = pool[scores["force_closure"][pool] >= 0.5]
+            kept = closure if len(closure) else pool
+            picks["top1_vol"].append(data["success"][kept[np.argmax(scores["vol"][kept])]])
+            if "success" in scores:
+                picks["top1_success"].append(
+                    data["success"][pool[np.argmax(scores["success"][pool])]])
+            # The expected success of a random pick, estimated over many draws.
+            picks["random"].append(data["success"][rng.choice(pool, trials)].mean())
+            picks["oracle"].append(data["success"][pool].max())
+        key = preshape if among == "offered" else f"{preshape}_reachable"
+        result[key] = {"scenes": len(picks["oracle"]),
+                            **{k: float(np.mean(v)) if v else float("nan")
+                               for k, v in picks.items()}}
+    return result
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=Path("data/teacher"))
-    parser.add_argument("--model", type=Path, default=Path("quality.npz"))
+    parser.add_argument("--model", type=Path, nargs="+", default=[Path("quality.npz")])
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
-    result = evaluate(args.data, QualityModel.load(args.model))
-    for key, value in result.items():
-        print(f"{key:>16}: {value}")
+    results = [evaluate(args.data, QualityModel.load(path)) for path in args.model]
+    print(f"{'model':>28} {'preshape, pool':>17} {'fc AUC':>7} {'succ AUC':>8} {'top1 vol':>8} "
+          f"{'top1 succ':>9} {'random':>7} {'oracle':>7} {'scenes':>6}")
+    for r in results:
+        for preshape in (*PRESHAPES, *(f"{p}_reachable" for p in PRESHAPES)):
+            row = r[preshape]
+            print(f"{r['model']:>28} {preshape:>17} {r['fc_roc_auc']:>7.3f} "
+                  f"{r.get('success_roc_auc', float('nan')):>8.3f} {row['top1_vol']:>8.1%} "
+                  f"{row.get('top1_success', float('nan')):>9.1%} {row['random']:>7.1%} "
+                  f"{row['oracle']:>7.1%} {row['scenes']:>6}")
     if args.json:
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
     return 0
 
 

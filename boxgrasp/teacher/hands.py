@@ -7,6 +7,10 @@ constraint that is moved every step, the fingers coupled by a gear constraint an
 position control with a bounded force. Its frame is the planner's: z = approach, y = closing,
 the tool centre point (TCP) 0.105 m in front of the hand's base, between the fingertips.
 
+:class:`ThreeFingerHand` is the project's own, from primitive shapes: a thumb against two
+fingers of two links each, whose pre-shapes differ in the fingers (a wide power wrap for
+``backup``, turned-in fingertips for ``pincher``). Both are :class:`FloatingHand` s.
+
 :func:`execute` runs one pre-grasp: start at the stand-off pose (a start in collision is
 rejected), approach — ``backup``: until the first contact, then retreat; ``pincher``: to the
 planned TCP — close, measure eps/vol from the contacts, lift 15 cm, hold 1 s, shake, and report
@@ -27,10 +31,12 @@ from boxgrasp.teacher.quality import GraspQuality, grasp_quality
 
 STEP = 1 / 240  # pybullet's default time step (s)
 
+# The hand link's inertial frame is its link frame: pybullet's base pose is the inertial one,
+# and the TCP is measured from the link (an offset inertial origin moved the TCP with it).
 _URDF = """<?xml version="1.0"?>
 <robot name="panda_hand">
   <link name="hand">
-    <inertial><origin xyz="0 0 0.04"/><mass value="0.81"/>
+    <inertial><mass value="0.81"/>
       <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
     <visual><geometry><mesh filename="{meshes}/visual/hand.obj"/></geometry></visual>
     <collision><geometry><mesh filename="{meshes}/collision/hand.obj"/></geometry></collision>
@@ -63,47 +69,92 @@ _URDF = """<?xml version="1.0"?>
 """
 
 
+def _three_finger_urdf(mount: float = 0.045, spread: float = 0.025, proximal: float = 0.05,
+                       distal: float = 0.04, thick: float = 0.012, wide: float = 0.016) -> str:
+    """The project's three-finger hand from primitive shapes: a 9 × 11 × 4 cm palm, a thumb
+    on the −y side and two fingers on the +y side (``spread`` off the middle in x), each two
+    links on revolute joints about x that close towards the palm's middle."""
+    def box(size, z):
+        sx, sy, sz = size
+        return (f'<visual><origin xyz="0 0 {z}"/><geometry><box size="{sx} {sy} {sz}"/>'
+                f'</geometry></visual><collision><origin xyz="0 0 {z}"/><geometry>'
+                f'<box size="{sx} {sy} {sz}"/></geometry></collision>')
+
+    def inertial(mass):
+        return (f'<inertial><mass value="{mass}"/><inertia ixx="1e-5" ixy="0" ixz="0" '
+                f'iyy="1e-5" iyz="0" izz="1e-5"/></inertial>')
+
+    contact = ('<contact><lateral_friction value="1.0"/><spinning_friction value="0.1"/>'
+               '<stiffness value="30000.0"/><damping value="1000.0"/><friction_anchor/>'
+               '</contact>')
+    # The palm's inertial frame is its link frame: pybullet's base pose is the inertial one.
+    links = [f'<link name="palm"><inertial><mass value="0.6"/>'
+             f'<inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>'
+             f'</inertial>{box((0.09, 0.11, 0.04), 0.02)}</link>']
+    joints = []
+    for name, x, y, axis in (("thumb", 0.0, -mount, -1), ("left", -spread, mount, 1),
+                             ("right", spread, mount, 1)):
+        links.append(f'<link name="{name}_proximal">{contact}{inertial(0.03)}'
+                     f'{box((wide, thick, proximal), proximal / 2)}</link>')
+        links.append(f'<link name="{name}_distal">{contact}{inertial(0.02)}'
+                     f'{box((wide, thick, distal), distal / 2)}</link>')
+        joints.append(f'<joint name="{name}_base" type="revolute"><parent link="palm"/>'
+                      f'<child link="{name}_proximal"/><origin xyz="{x} {y} 0.04"/>'
+                      f'<axis xyz="{axis} 0 0"/><limit effort="5" lower="-0.6" upper="1.6" '
+                      f'velocity="2"/></joint>')
+        joints.append(f'<joint name="{name}_tip" type="revolute">'
+                      f'<parent link="{name}_proximal"/><child link="{name}_distal"/>'
+                      f'<origin xyz="0 0 {proximal}"/><axis xyz="{axis} 0 0"/>'
+                      f'<limit effort="5" lower="-0.2" upper="1.6" velocity="2"/></joint>')
+    return ('<?xml version="1.0"?><robot name="three_finger_hand">' + "".join(links)
+            + "".join(joints) + "</robot>")
+
+
 @functools.cache
-def _hand_urdf() -> str:
-    """The hand's URDF, written once per process next to nothing else (it names the meshes
-    in pybullet_data by absolute path)."""
-    path = os.path.join(tempfile.mkdtemp(prefix="boxgrasp-hand-"), "panda_hand.urdf")
+def _urdf(kind: str) -> str:
+    """A hand's URDF, written once per process (the Panda's names the meshes in pybullet_data
+    by absolute path)."""
+    path = os.path.join(tempfile.mkdtemp(prefix="boxgrasp-hand-"), f"{kind}.urdf")
+    text = (_URDF.format(meshes=os.path.join(data_path(), "franka_panda", "meshes"))
+            if kind == "panda_hand" else _three_finger_urdf())
     with open(path, "w") as handle:
-        handle.write(_URDF.format(meshes=os.path.join(data_path(), "franka_panda", "meshes")))
+        handle.write(text)
     return path
 
 
 @dataclass
-class PandaHand:
-    """A floating Panda hand in the pybullet world ``client``."""
+class FloatingHand:
+    """A hand floating in the pybullet world ``client``, held by a fixed constraint that is
+    moved every step. Its frame is the planner's: z = approach, y = closing, the TCP
+    ``tcp_offset`` in front of the base. Subclasses give the URDF, the finger links, the
+    pre-shapes and the closing."""
 
     client: int
-    max_opening: float = 0.08
-    finger_length: float = 0.047
-    tcp_offset: float = 0.105
-    grip_force: float = 40.0
+    kind: str = field(init=False, default="")
+    max_opening: float = field(init=False, default=0.08)
+    finger_length: float = field(init=False, default=0.05)  # palm face to TCP
+    tcp_offset: float = field(init=False, default=0.1)
+    pad: tuple[float, float] = field(init=False, default=(0.016, 0.016))  # finger pad (m)
+    fingers: tuple[int, ...] = field(init=False, default=())
     body: int = field(init=False)
 
     def __post_init__(self) -> None:
         import pybullet as p
 
         self.p = p
-        self.body = p.loadURDF(_hand_urdf(), [0, 0, 1.0], useFixedBase=False,
+        self.body = p.loadURDF(_urdf(self.kind), [0, 0, 1.0], useFixedBase=False,
                                physicsClientId=self.client)
-        self.fingers = (0, 1)
         # Frames by keyword: a positional childFrameOrientation would set the parent's.
         self.anchor = p.createConstraint(
             parentBodyUniqueId=self.body, parentLinkIndex=-1, childBodyUniqueId=-1,
             childLinkIndex=-1, jointType=p.JOINT_FIXED, jointAxis=[0, 0, 0],
             parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 1.0],
             physicsClientId=self.client)
-        gear = p.createConstraint(
-            parentBodyUniqueId=self.body, parentLinkIndex=0, childBodyUniqueId=self.body,
-            childLinkIndex=1, jointType=p.JOINT_GEAR, jointAxis=[0, 1, 0],
-            parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 0],
-            physicsClientId=self.client)
-        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50,
-                           physicsClientId=self.client)
+        self.preshape = "backup"
+        self.setup()
+
+    def setup(self) -> None:
+        """Constraints of the fingers, once after loading."""
 
     # --- poses --------------------------------------------------------------------------------
 
@@ -111,24 +162,27 @@ class PandaHand:
         rotation = np.array(self.p.getMatrixFromQuaternion(quaternion)).reshape(3, 3)
         return np.asarray(tcp, float) - rotation[:, 2] * self.tcp_offset, list(quaternion)
 
-    def tcp(self) -> np.ndarray:
-        position, orientation = self.p.getBasePositionAndOrientation(
-            self.body, physicsClientId=self.client)
-        rotation = np.array(self.p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
-        return np.asarray(position) + rotation[:, 2] * self.tcp_offset
+    def frame(self) -> np.ndarray:
+        _, orientation = self.p.getBasePositionAndOrientation(self.body,
+                                                              physicsClientId=self.client)
+        return np.array(self.p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
 
-    def reset(self, tcp, quaternion, opening: float | None = None) -> None:
-        """Teleport the hand (TCP and orientation ``[x, y, z, w]``), fingers ``opening`` apart."""
+    def tcp(self) -> np.ndarray:
+        position, _ = self.p.getBasePositionAndOrientation(self.body,
+                                                           physicsClientId=self.client)
+        return np.asarray(position) + self.frame()[:, 2] * self.tcp_offset
+
+    def reset(self, tcp, quaternion, preshape: str = "backup") -> None:
+        """Teleport the hand (TCP and orientation ``[x, y, z, w]``), fingers in ``preshape``."""
         base, quaternion = self.base_pose(tcp, quaternion)
         self.quaternion = quaternion
-        p = self.p
-        p.resetBasePositionAndOrientation(self.body, base.tolist(), quaternion,
-                                          physicsClientId=self.client)
-        half = (self.max_opening if opening is None else opening) / 2
-        for joint in self.fingers:
-            p.resetJointState(self.body, joint, half, physicsClientId=self.client)
+        self.preshape = preshape
+        self.p.resetBasePositionAndOrientation(self.body, base.tolist(), quaternion,
+                                               physicsClientId=self.client)
+        for joint, angle in self.shape(preshape).items():
+            self.p.resetJointState(self.body, joint, angle, physicsClientId=self.client)
         self.hold(base)
-        self.open(opening)
+        self.drive(self.shape(preshape), self.holding())
 
     def hold(self, base: np.ndarray) -> None:
         self.p.changeConstraint(self.anchor, jointChildPivot=list(base),
@@ -137,21 +191,27 @@ class PandaHand:
 
     # --- fingers ------------------------------------------------------------------------------
 
-    def open(self, opening: float | None = None) -> None:
-        self._fingers((self.max_opening if opening is None else opening) / 2)
+    def shape(self, preshape: str) -> dict[int, float]:
+        """Joint positions of the open hand in ``preshape``."""
+        raise NotImplementedError
 
-    def close(self) -> None:
-        self._fingers(0.0)
+    def holding(self) -> dict[int, float] | None:
+        """Motor forces that hold the open pre-shape (None: the grip force)."""
+        return None
 
-    def _fingers(self, half: float) -> None:
-        for joint in self.fingers:
+    def drive(self, targets: dict[int, float], forces: dict[int, float] | None = None) -> None:
+        for joint, target in targets.items():
             self.p.setJointMotorControl2(self.body, joint, self.p.POSITION_CONTROL,
-                                         targetPosition=half, force=self.grip_force,
+                                         targetPosition=target,
+                                         force=(forces or {}).get(joint, self.grip_force),
                                          physicsClientId=self.client)
 
+    def close(self) -> None:
+        raise NotImplementedError
+
     def width(self) -> float:
-        return float(sum(self.p.getJointState(self.body, j, physicsClientId=self.client)[0]
-                         for j in self.fingers))
+        """The opening between the fingers now (m)."""
+        raise NotImplementedError
 
     # --- motion -------------------------------------------------------------------------------
 
@@ -186,6 +246,47 @@ class PandaHand:
         normals = np.array([c[7] for c in found])  # from B towards A: into the object is -n
         return points, -normals
 
+    def pad_contacts(self, body: int, tolerance: float = 0.002, samples: int = 3
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """The contact patch of each finger link that touches ``body``: pybullet reports one or
+        a few points per link, and two point contacts never resist a twist about the line
+        between them. A ``samples × samples`` grid of rays across a :attr:`pad` around each
+        touching link's contacts, in the plane of their normal, finds the object's surface
+        within ``tolerance`` of it. Points ``(C, 3)`` and normals into the object ``(C, 3)``,
+        pybullet's own contacts included."""
+        p, client = self.p, self.client
+        points, normals = self.contacts(body)
+        found = p.getContactPoints(self.body, body, physicsClientId=client)
+        across = self.frame()[:, 0]
+        steps = [np.linspace(-size / 2, size / 2, samples) for size in self.pad]
+        starts, ends, centres, outward = [], [], [], []
+        for link in self.fingers:
+            touching = [c for c in found if c[3] == link]
+            if not touching:
+                continue
+            centre = np.mean([c[6] for c in touching], axis=0)
+            n = np.mean([c[7] for c in touching], axis=0)  # out of the object
+            n /= np.linalg.norm(n)
+            u = across - (across @ n) * n
+            u /= max(np.linalg.norm(u), 1e-12)
+            v = np.cross(n, u)
+            grid = (steps[0][:, None, None] * u + steps[1][None, :, None] * v).reshape(-1, 3)
+            starts.append(centre + grid + 0.005 * n)  # from the finger's side
+            ends.append(centre + grid - 0.01 * n)  # into the object
+            centres.append(np.broadcast_to(centre, grid.shape))
+            outward.append(np.broadcast_to(n, grid.shape))
+        if not starts:
+            return points, normals
+        starts, ends = np.concatenate(starts), np.concatenate(ends)
+        centres, outward = np.concatenate(centres), np.concatenate(outward)
+        hits = p.rayTestBatch(starts.tolist(), ends.tolist(), physicsClientId=client)
+        on = [i for i, hit in enumerate(hits) if hit[0] == body
+              and abs((np.asarray(hit[3]) - centres[i]) @ outward[i]) <= tolerance]
+        if on:
+            points = np.concatenate([points, [hits[i][3] for i in on]])
+            normals = np.concatenate([normals, [-np.asarray(hits[i][4]) for i in on]])
+        return points, normals
+
     def colliding(self, margin: float = 0.0) -> bool:
         """Whether the hand touches anything (objects, table) now."""
         p, client = self.p, self.client
@@ -193,6 +294,89 @@ class PandaHand:
                   for i in range(p.getNumBodies(physicsClientId=client)))
         return any(p.getClosestPoints(self.body, other, margin, physicsClientId=client)
                    for other in others if other != self.body)
+
+
+@dataclass
+class PandaHand(FloatingHand):
+    """The Franka Panda hand: two prismatic fingers coupled by a gear constraint, opened to
+    :attr:`max_opening` in both pre-shapes (a parallel jaw differs only in how deep it goes)
+    and closed by position control with a bounded force."""
+
+    grip_force: float = 40.0
+
+    def __post_init__(self) -> None:
+        self.kind, self.max_opening, self.finger_length = "panda_hand", 0.08, 0.047
+        self.tcp_offset, self.pad, self.fingers = 0.105, (0.016, 0.016), (0, 1)
+        super().__post_init__()
+
+    def setup(self) -> None:
+        p = self.p
+        gear = p.createConstraint(
+            parentBodyUniqueId=self.body, parentLinkIndex=0, childBodyUniqueId=self.body,
+            childLinkIndex=1, jointType=p.JOINT_GEAR, jointAxis=[0, 1, 0],
+            parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 0],
+            physicsClientId=self.client)
+        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50,
+                           physicsClientId=self.client)
+
+    def shape(self, preshape: str) -> dict[int, float]:
+        return {joint: self.max_opening / 2 for joint in self.fingers}
+
+    def close(self) -> None:
+        self.drive({joint: 0.0 for joint in self.fingers})
+
+    def width(self) -> float:
+        return float(sum(self.p.getJointState(self.body, j, physicsClientId=self.client)[0]
+                         for j in self.fingers))
+
+
+@dataclass
+class ThreeFingerHand(FloatingHand):
+    """The project's three-finger hand (:func:`_three_finger_urdf`): a thumb against two
+    fingers, each finger two links. The pre-shapes differ in the fingers, not only in depth:
+    ``backup`` (power) opens the fingers outward, straight, and closes both joints so the
+    links wrap the object; ``pincher`` (precision) holds the tips turned in and closes the
+    base joints only, so the fingertips pinch. Joints: thumb, left, right (base, tip) pairs."""
+
+    grip_force: float = 3.0  # N·m at each base joint
+    power: tuple[float, float] = (-0.35, 0.0)  # open (base, tip) angles, rad: 14 cm apart
+    precision: tuple[float, float] = (-0.3, 0.45)  # tips turned in, 9.5 cm apart
+
+    def __post_init__(self) -> None:
+        self.kind, self.max_opening, self.finger_length = "three_finger_hand", 0.14, 0.08
+        self.tcp_offset, self.pad, self.fingers = 0.12, (0.012, 0.012), tuple(range(6))
+        super().__post_init__()
+
+    #: What the planner should be told about this hand (see :class:`boxgrasp.schema.Hand`).
+    PLANNER = {"type": "three_finger", "max_opening": 0.09, "finger_length": 0.08,
+               "finger_width": 0.066, "palm_width": 0.11, "palm_depth": 0.04,
+               "palm_thickness": 0.09}
+
+    def shape(self, preshape: str) -> dict[int, float]:
+        base, tip = self.power if preshape == "backup" else self.precision
+        return {j: base if j % 2 == 0 else tip for j in self.fingers}
+
+    def holding(self) -> dict[int, float]:
+        return {j: 10 * self.grip_force for j in self.fingers}  # the pre-shape stays put
+
+    def close(self) -> None:
+        if self.preshape == "backup":
+            self.drive({j: 1.4 if j % 2 == 0 else 1.2 for j in self.fingers},
+                       {j: self.grip_force if j % 2 == 0 else self.grip_force / 2
+                        for j in self.fingers})
+        else:  # the tips stay turned in, stiffly; the bases close
+            self.drive({j: 1.3 if j % 2 == 0 else self.precision[1] for j in self.fingers},
+                       {j: self.grip_force if j % 2 == 0 else 10 * self.grip_force
+                        for j in self.fingers})
+
+    def width(self) -> float:
+        """Distance along y between the thumb's tip and the middle of the fingers' tips."""
+        tips = [np.asarray(self.p.getLinkState(self.body, j, physicsClientId=self.client)[0])
+                for j in (1, 3, 5)]
+        return float(abs((tips[0] - (tips[1] + tips[2]) / 2) @ self.frame()[:, 1]))
+
+
+HANDS = {"panda": PandaHand, "three_finger": ThreeFingerHand}
 
 
 @dataclass
@@ -207,7 +391,7 @@ class Outcome:
     width: float = 0.0  # finger opening when closed (m)
 
 
-def execute(hand: PandaHand, body: int, pregrasp, *, lift: float = 0.15, hold_s: float = 1.0,
+def execute(hand: FloatingHand, body: int, pregrasp, *, lift: float = 0.15, hold_s: float = 1.0,
             shake_s: float = 1.0, retreat: float = 0.01, friction: float = 0.5) -> Outcome:
     """Run one pre-grasp (a :class:`~boxgrasp.schema.Pregrasp` or a dict with ``position``,
     ``quaternion``, ``approach``, ``standoff``, ``preshape``) on the object ``body``."""
@@ -218,7 +402,7 @@ def execute(hand: PandaHand, body: int, pregrasp, *, lift: float = 0.15, hold_s:
     standoff = np.asarray(get("standoff"), float)
     quaternion = list(get("quaternion"))
     start_z = p.getBasePositionAndOrientation(body, physicsClientId=hand.client)[0][2]
-    hand.reset(standoff, quaternion)
+    hand.reset(standoff, quaternion, get("preshape"))
     hand.step(2)
     if hand.colliding():
         return Outcome(False, "start_in_collision", "the hand collides at the stand-off pose")
@@ -232,7 +416,7 @@ def execute(hand: PandaHand, body: int, pregrasp, *, lift: float = 0.15, hold_s:
         hand.move_tcp(position)
     hand.close()
     hand.step(240)
-    points, normals = hand.contacts(body)
+    points, normals = hand.pad_contacts(body)
     if not len(points):
         return Outcome(False, "no_contact", "the fingers closed on nothing", width=hand.width())
     center, _ = p.getBasePositionAndOrientation(body, physicsClientId=hand.client)

@@ -75,10 +75,36 @@ TABLE_RANGE = {"near": 0.3, "far": 1.5}
 #: :meth:`Scene.add_mesh` or :meth:`Scene.add_urdf` directly.
 SCENE_SCALE = {"random": 2 / 3, "duck": 0.7, "mug": 0.75, "teddy": 0.7, "bunny": 1.0}
 
-PRIMITIVES = {
-    "block": (0.05, 0.04, 0.06), "bar": (0.12, 0.035, 0.035), "cube": (0.045, 0.045, 0.045),
-    "flat": (0.09, 0.06, 0.03), "slab": (0.07, 0.05, 0.02), "post": (0.035, 0.035, 0.09),
+#: Procedural objects, each a list of parts ``(shape, size, offset, tilt)``: ``box`` (full
+#: extents), ``cylinder`` and ``capsule`` (radius, length), ``sphere`` (radius); the offset of
+#: the part's centre from the body's (m) and a tilt about the body's y axis (degrees). A scene
+#: draws each at a seeded scale in :data:`SIZE_RANGE`.
+PRIMITIVES: dict[str, list[tuple]] = {
+    "block": [("box", (0.05, 0.04, 0.06), (0, 0, 0), 0)],
+    "bar": [("box", (0.12, 0.035, 0.035), (0, 0, 0), 0)],
+    "cube": [("box", (0.045, 0.045, 0.045), (0, 0, 0), 0)],
+    "flat": [("box", (0.09, 0.06, 0.03), (0, 0, 0), 0)],
+    "slab": [("box", (0.07, 0.05, 0.02), (0, 0, 0), 0)],
+    "post": [("box", (0.035, 0.035, 0.09), (0, 0, 0), 0)],
+    "can": [("cylinder", (0.026, 0.09), (0, 0, 0), 0)],
+    "puck": [("cylinder", (0.03, 0.03), (0, 0, 0), 0)],
+    "roller": [("cylinder", (0.02, 0.11), (0, 0, 0), 90)],
+    "ball": [("sphere", (0.03,), (0, 0, 0), 0)],
+    "capsule": [("capsule", (0.018, 0.08), (0, 0, 0), 90)],
+    # Compositions (the parts a decomposition should find).
+    "L": [("box", (0.1, 0.035, 0.03), (0, 0, -0.025), 0),
+          ("box", (0.035, 0.035, 0.05), (0.0325, 0, 0.015), 0)],
+    "T": [("box", (0.035, 0.035, 0.06), (0, 0, -0.0175), 0),
+          ("box", (0.1, 0.035, 0.025), (0, 0, 0.025), 0)],
+    "mug_like": [("cylinder", (0.028, 0.08), (0, 0, 0), 0),
+                 ("box", (0.025, 0.012, 0.05), (0.04, 0, 0), 0)],
+    "bottle_like": [("cylinder", (0.03, 0.1), (0, 0, -0.025), 0),
+                    ("cylinder", (0.013, 0.05), (0, 0, 0.05), 0)],
+    "hammer_like": [("box", (0.16, 0.025, 0.022), (-0.02, 0, -0.014), 0),
+                    ("box", (0.03, 0.08, 0.05), (0.075, 0, 0), 0)],
 }
+#: The seeded scale of a procedural object.
+SIZE_RANGE = (0.85, 1.15)
 
 
 def random_dots(path: str, size: int = 512, seed: int = 0) -> str:
@@ -142,19 +168,56 @@ class Scene:
         body = p.createMultiBody(0.1, collision, visual, basePosition=[*position, 0.3],
                                  baseOrientation=orientation, physicsClientId=self.client)
         self._texture(body)
-        self.objects[name] = body
+        self.objects[name if name not in self.objects else f"{name}#{body}"] = body
         return body
 
     def add_box(self, name: str, extents, position=(0.0, 0.0), yaw: float = 0.0) -> int:
+        """Drop a box of full ``extents`` (m)."""
+        return self.add_parts(name, [("box", tuple(extents), (0, 0, 0), 0)], position, yaw)
+
+    def add_parts(self, name: str, parts: list[tuple], position=(0.0, 0.0), yaw: float = 0.0,
+                  scale: float = 1.0) -> int:
+        """Drop one rigid body made of primitive ``parts`` (see :data:`PRIMITIVES`), ``scale``
+        times their size, its lowest point 1 cm above the table."""
         p = self.p
-        half = [e / 2 for e in extents]
-        body = p.createMultiBody(
-            0.1, p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client),
-            p.createVisualShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client),
-            basePosition=[*position, half[2] + 0.01],
-            baseOrientation=p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=self.client)
+        kinds = {"box": p.GEOM_BOX, "cylinder": p.GEOM_CYLINDER, "capsule": p.GEOM_CAPSULE,
+                 "sphere": p.GEOM_SPHERE}
+        shapes = {"shapeTypes": [], "halfExtents": [], "radii": [], "lengths": [],
+                  "collisionFramePositions": [], "collisionFrameOrientations": []}
+        lowest = 0.0
+        for kind, size, offset, tilt in parts:
+            size = [scale * v for v in size]
+            offset = [scale * v for v in offset]
+            shapes["shapeTypes"].append(kinds[kind])
+            shapes["halfExtents"].append([v / 2 for v in size] if kind == "box" else [0, 0, 0])
+            shapes["radii"].append(size[0] if kind != "box" else 0.0)
+            shapes["lengths"].append(size[1] if kind in ("cylinder", "capsule") else 0.0)
+            shapes["collisionFramePositions"].append(offset)
+            shapes["collisionFrameOrientations"].append(
+                p.getQuaternionFromEuler([0, np.radians(tilt), 0]))
+            if kind == "box":
+                half = np.array(size) / 2
+            elif kind == "sphere":
+                half = np.full(3, size[0])
+            else:  # the axis is z before the tilt
+                half = np.array([size[0], size[0], size[1] / 2 + (size[0] if kind == "capsule"
+                                                                   else 0.0)])
+            turn = np.abs(np.array(p.getMatrixFromQuaternion(
+                p.getQuaternionFromEuler([0, np.radians(tilt), 0]))).reshape(3, 3))
+            lowest = min(lowest, offset[2] - float((turn @ half)[2]))
+        collision = p.createCollisionShapeArray(physicsClientId=self.client, **shapes)
+        visual = p.createVisualShapeArray(
+            shapeTypes=shapes["shapeTypes"], halfExtents=shapes["halfExtents"],
+            radii=shapes["radii"], lengths=shapes["lengths"],
+            visualFramePositions=shapes["collisionFramePositions"],
+            visualFrameOrientations=shapes["collisionFrameOrientations"],
+            physicsClientId=self.client)
+        body = p.createMultiBody(0.1, collision, visual,
+                                 basePosition=[*position, 0.01 - lowest],
+                                 baseOrientation=p.getQuaternionFromEuler([0, 0, yaw]),
+                                 physicsClientId=self.client)
         self._texture(body)
-        self.objects[name] = body
+        self.objects[name if name not in self.objects else f"{name}#{body}"] = body
         return body
 
     def add_urdf(self, name: str, path: str, position=(0.0, 0.0), yaw: float = 0.0,
@@ -165,7 +228,7 @@ class Scene:
                           p.getQuaternionFromEuler([0, 0, yaw]), globalScaling=scale,
                           physicsClientId=self.client)
         self._texture(body)
-        self.objects[name] = body
+        self.objects[name if name not in self.objects else f"{name}#{body}"] = body
         return body
 
     def settle(self, steps: int = 480) -> None:
@@ -192,6 +255,18 @@ class Scene:
         segmentation = np.asarray(segmentation).reshape(camera.height, camera.width)
         return rgba[:, :, :3].copy(), metric, segmentation
 
+    def depth_image(self, camera: StereoCamera, *, noise: bool = True) -> np.ndarray:
+        """A depth sensor's image ``(H, W)`` uint16 in millimetres (0: no reading): the
+        rendered depth with, when ``noise``, the axial noise of a structured-light camera,
+        sigma(z) = 1.2 mm + 1.9 mm · (z − 0.4 m)² / m² (Nguyen, Izadi & Lovell 2012), drawn
+        from the scene's seeded generator."""
+        _, depth, _ = self.render(camera)
+        if noise:
+            sigma = 0.0012 + 0.0019 * (depth - 0.4) ** 2
+            depth = depth + self.rng.normal(size=depth.shape) * sigma
+        millimetres = np.round(np.nan_to_num(depth, nan=0.0) * 1000)
+        return np.clip(millimetres, 0, np.iinfo(np.uint16).max).astype(np.uint16)
+
     def stereo(self, camera: StereoCamera):
         """``left, right, depth, segmentation`` of a rectified pair (depth and segmentation
         of the left view)."""
@@ -204,14 +279,17 @@ class Scene:
         a catalogue mesh (``duck``, ``mug``, …), at its :data:`SCENE_SCALE`, with the friction
         of a rubber-padded grip."""
         if name in PRIMITIVES:
-            body = self.add_box(name, PRIMITIVES[name], position, yaw)
+            scale = float(self.rng.uniform(*SIZE_RANGE))
+            body = self.add_parts(name, PRIMITIVES[name], position, yaw, scale)
         elif name.startswith("random/"):
             number = name.split("/")[1]
             body = self.add_urdf(name, f"random_urdfs/{number}/{number}.urdf", position, yaw,
                                  SCENE_SCALE["random"])
         else:
             body = self.add_mesh(name, position, yaw, SCENE_SCALE.get(name, 1.0))
-        self.p.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=self.client)
+        # Rolling friction keeps balls and cans from rolling off the table.
+        self.p.changeDynamics(body, -1, lateralFriction=1.0, rollingFriction=0.001,
+                              spinningFriction=0.001, physicsClientId=self.client)
         return body
 
     def close(self) -> None:
@@ -219,12 +297,24 @@ class Scene:
         shutil.rmtree(self.textures, ignore_errors=True)
 
 
-def drop(name: str, seed: int) -> tuple[Scene, int]:
+#: Distractors of cluttered scenes: training-split random_urdfs objects.
+CLUTTER = ("random/003", "random/007", "random/014", "random/025", "random/036", "random/048")
+
+
+def drop(name: str, seed: int, clutter: int = 0) -> tuple[Scene, int]:
     """A settled scene with object ``name`` dropped at a seeded random pose (within 3 cm of the
-    table centre, any yaw); returns the scene and the object's body id."""
+    table centre, any yaw) and ``clutter`` distractors (:data:`CLUTTER`) around it, 11–14 cm
+    away; returns the scene and the object's body id."""
     scene = Scene(seed=seed)
     rng = np.random.default_rng(seed)
     position, yaw = tuple(rng.uniform(-0.03, 0.03, 2)), float(rng.uniform(0, np.pi))
     body = scene.add_object(name, position, yaw)
+    start = rng.uniform(0, 2 * np.pi)
+    for k in range(clutter):
+        angle = start + 2 * np.pi * k / max(clutter, 1) + rng.uniform(-0.3, 0.3)
+        where = np.asarray(position) + rng.uniform(0.11, 0.14) * np.array([np.cos(angle),
+                                                                            np.sin(angle)])
+        scene.add_object(CLUTTER[int(rng.integers(len(CLUTTER)))], tuple(where),
+                         float(rng.uniform(0, np.pi)))
     scene.settle()
     return scene, body
