@@ -273,16 +273,12 @@ def _collides(centers, half, rotations, boxes: list[Box], clearance: float,
     oc = np.array([b.center for b in boxes])
     oh = np.array([b.half_extents for b in boxes]) + clearance
     orot = np.array([b.rotation for b in boxes])
-    # Only the (pose, part, box) triples not ignored whose bounding spheres meet get the
-    # separating-axis test; the spheres are tested on those triples alone.
-    pose, other = np.nonzero(~ignore)
-    parts = centers.shape[1]
-    pose, other = np.repeat(pose, parts), np.repeat(other, parts)
-    part = np.tile(np.arange(parts), len(pose) // parts)
-    gap = centers[pose, part] - oc[other]
-    reach = np.linalg.norm(half[pose, part], axis=1) + np.linalg.norm(oh, axis=1)[other]
-    near = np.einsum("ij,ij->i", gap, gap) <= reach * reach
-    pose, part, other = pose[near], part[near], other[near]
+    # Bounding spheres first: only pairs not ignored that may touch get the separating-axis
+    # test.
+    reach = np.linalg.norm(half, axis=2)[:, :, None] + np.linalg.norm(oh, axis=1)[None, None]
+    near = np.linalg.norm(centers[:, :, None] - oc[None, None], axis=3) <= reach
+    near &= ~ignore[:, None, :]
+    pose, part, other = np.nonzero(near)
     hit[pose, part, other] = _obb_overlap(centers[pose, part], half[pose, part],
                                           rotations[pose, part], oc[other], oh[other],
                                           orot[other])
@@ -452,21 +448,25 @@ def _obb_overlap(ca, ha, ra, cb, hb, rb) -> np.ndarray:
     return ~sep
 
 
-def collision(h: Hypotheses, ctx: Context) -> Verdict:
+def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> Verdict:
     """The hand at the grasp (palm and fingers as boxes, fingers opened past the width) must not
     intersect the object's other boxes or other objects' boxes — after :func:`clear_hand` has
-    tried shorter and higher poses."""
+    tried shorter and higher poses. ``which (H,)`` bool: the hypotheses to test (default all;
+    :func:`run_all` tests those the pose-free filters keep)."""
     removed = np.zeros(len(h), dtype=bool)
     verdict = Verdict(removed)
     others = ctx.boxes + ctx.obstacles
     if not others or not len(h):
         return verdict
-    hit = _collides(*ctx.hand_parts(h), others, ctx.settings.collision.clearance,
-                    ctx.ignored()[h.box])
+    rows = np.arange(len(h)) if which is None else np.flatnonzero(which)
+    centers, half, rotations = ctx.hand_parts(h)
+    hit = _collides(centers[rows], half[rows], rotations[rows], others,
+                    ctx.settings.collision.clearance, ctx.ignored()[h.box[rows]])
     names = ("palm", "a finger", "a finger")
-    removed = hit.any(axis=(1, 2))
-    for i in np.flatnonzero(removed):
-        p, k = np.argwhere(hit[i])[0]
+    removed[rows] = hit.any(axis=(1, 2))
+    for j in np.flatnonzero(hit.any(axis=(1, 2))):
+        i = rows[j]
+        p, k = np.argwhere(hit[j])[0]
         what = f"box {k}" if k < len(ctx.boxes) else f"scene box {k - len(ctx.boxes)}"
         verdict.codes[i] = "hand_collision"
         verdict.reasons[i] = (f"{names[p]} would intersect {what} at the grasp pose, even "
@@ -478,9 +478,9 @@ def collision(h: Hypotheses, ctx: Context) -> Verdict:
 def run_all(h: Hypotheses, ctx: Context) -> tuple[dict[str, Verdict], dict[str, float]]:
     """Every filter but the task filter, on all hypotheses (a disabled one removes nothing).
     The filters that do not depend on where the hand is run first; :func:`clear_hand` then
-    moves the hypotheses they keep (a removed one stays where it was planned, and the support
-    and collision verdicts listed for it are those of that pose). Returns the verdicts and
-    each filter's time in ms."""
+    moves the hypotheses they keep, and collision tests only those (a removed one stays where
+    it was planned: the support verdict listed for it is that of that pose, and collision is
+    not listed). Returns the verdicts and each filter's time in ms."""
     s = ctx.settings
     cover = _face_cover(ctx) if (s.occlusion.enabled or s.blocking.enabled) else None
     filters = {
@@ -490,8 +490,9 @@ def run_all(h: Hypotheses, ctx: Context) -> tuple[dict[str, Verdict], dict[str, 
         "visibility": (s.visibility.enabled, lambda: visibility(h, ctx)),
         "approach_cone": (s.approach_cone.enabled, lambda: approach_cone(h, ctx)),
         "support": (s.support.enabled, lambda: support(h, ctx)),
-        "collision": (s.collision.enabled, lambda: collision(h, ctx)),
+        "collision": (s.collision.enabled, lambda: collision(h, ctx, kept)),
     }
+    kept = np.ones(len(h), dtype=bool)
     verdicts, ms = {}, {}
     for name, (enabled, run) in filters.items():
         start = time.perf_counter()

@@ -261,16 +261,33 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     verdicts, filter_ms = run_all(hypotheses, context)
     lap("filters")
 
-    # Grids, features and the learned scores of every hypothesis the heuristics keep (any box:
-    # the task falls back to the next box when the quality filter empties the first).
-    candidates = np.flatnonzero(~np.logical_or.reduce([v.removed for v in verdicts.values()]))
-    grids = {int(b): face_grids(boxes[b], points[parts[b].indices], request.projection_cells)
-             for b in np.unique(hypotheses.box[candidates])}
-    rows = features(hypotheses, candidates, grids, boxes)
-    lap("projection")
+    # Grids, features and the learned scores of the hypotheses the heuristics keep, box by box
+    # in the task's order until one keeps a hypothesis past the quality filter too (the task
+    # falls back to the next box when that filter empties the first; later boxes are not
+    # needed).
+    kept = ~np.logical_or.reduce([v.removed for v in verdicts.values()])
     model = shipped() if request.projection_cells == CELLS else None
-    learned, verdicts["quality"], filter_ms["quality"] = _learned(model, rows, candidates,
-                                                                  len(hypotheses), request)
+    grids, blocks, quality_ms = {}, [], 0.0
+    verdicts["quality"] = Verdict(np.zeros(len(hypotheses), dtype=bool))
+    for b in order:
+        which = np.flatnonzero(kept & (hypotheses.box == b))
+        if not len(which):
+            continue
+        grids[b] = face_grids(boxes[b], points[parts[b].indices], request.projection_cells)
+        rows = features(hypotheses, which, grids, boxes)
+        learned, quality_ms = _learned(model, rows, which, verdicts["quality"], request,
+                                       quality_ms)
+        blocks.append((which, rows, learned))
+        if not verdicts["quality"].removed[which].all():
+            break
+    filter_ms["quality"] = quality_ms
+    if not blocks:  # nothing to score: the model's scores, of nothing
+        empty = np.zeros((0, request.projection_cells ** 2 + 3))
+        blocks.append((np.zeros(0, int), empty,
+                       _learned(model, empty, np.zeros(0, int), verdicts["quality"], request,
+                                0.0)[0]))
+    candidates, rows, learned = _gather(blocks)
+    lap("projection")
     selection = _select(hypotheses, verdicts, order, criterion, request.task)
     survivors = np.flatnonzero(selection.kept)
     at = np.searchsorted(candidates, survivors)  # survivors are candidates
@@ -322,15 +339,16 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     return answer
 
 
-def _learned(model: QualityModel | None, rows: np.ndarray, candidates: np.ndarray, count: int,
-             request: PlanRequest) -> tuple[dict[str, np.ndarray], Verdict, float]:
-    """The model's scores of the ``candidates`` (feature ``rows``) and the quality filter's
-    verdict over all ``count`` hypotheses: force closure below the threshold goes, where the
-    box's dimensions lie within the model's training data (``in_domain``)."""
+def _learned(model: QualityModel | None, rows: np.ndarray, which: np.ndarray,
+             verdict: Verdict, request: PlanRequest, ms: float
+             ) -> tuple[dict[str, np.ndarray], float]:
+    """The model's scores of the hypotheses ``which`` (feature ``rows``); the quality filter's
+    ``verdict`` marks those whose force closure is below the threshold, where the box's
+    dimensions lie within the model's training data (``in_domain``). Returns the scores and
+    ``ms`` plus the time this took."""
     start = time.perf_counter()
-    verdict = Verdict(np.zeros(count, dtype=bool))
     if model is None:
-        return {}, verdict, 0.0
+        return {}, ms
     learned = model.predict(rows, request.chosen_preshape())
     known = model.in_domain(rows)
     learned["in_domain"] = known.astype(float)
@@ -339,12 +357,22 @@ def _learned(model: QualityModel | None, rows: np.ndarray, candidates: np.ndarra
         # The model judges only boxes like those it was trained on; elsewhere it would guess.
         closure = learned["force_closure"]
         low = (closure < settings.min_force_closure) & known
-        verdict.removed[candidates[low]] = True
-        for i, value in zip(candidates[low], closure[low], strict=True):
+        verdict.removed[which[low]] = True
+        for i, value in zip(which[low], closure[low], strict=True):
             verdict.codes[int(i)] = "low_force_closure"
             verdict.reasons[int(i)] = (f"predicted force-closure probability {value:.2f} is "
                                        f"below {settings.min_force_closure:.2f}")
-    return learned, verdict, (time.perf_counter() - start) * 1e3
+    return learned, ms + (time.perf_counter() - start) * 1e3
+
+
+def _gather(blocks: list) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """The scored hypotheses of several boxes in index order: indices, feature rows and each
+    learned score."""
+    which = np.concatenate([b[0] for b in blocks])
+    order = np.argsort(which, kind="stable")
+    rows = np.concatenate([b[1] for b in blocks])[order]
+    learned = {k: np.concatenate([b[2][k] for b in blocks])[order] for k in blocks[0][2]}
+    return which[order], rows, learned
 
 
 class _Stopwatch:

@@ -223,21 +223,30 @@ def contact_sheet(images: list[np.ndarray], labels: list[str], path: Path,
     cv2.imwrite(str(path), cv2.vconcat([cv2.hconcat(row) for row in rows]))
 
 
-def _table(trials: list[Trial]) -> list[dict]:
+def table(trials: list[Trial]) -> list[dict]:
+    """Rows per (object, method), then one per method over all objects (``object`` "all")."""
     rows = {}
     for t in trials:
-        row = rows.setdefault((t.object, t.method), {"object": t.object, "method": t.method,
-                                                      "trials": 0, "success": 0, "tries": 0,
-                                                      "plan_ms": []})
-        row["trials"] += 1
-        row["success"] += int(t.success)
-        row["tries"] += t.tries
-        row["plan_ms"].append(t.plan_ms)
+        for name in (t.object, "all"):
+            row = rows.setdefault((name, t.method), {"object": name, "method": t.method,
+                                                     "trials": 0, "success": 0, "tries": 0,
+                                                     "plan_ms": []})
+            row["trials"] += 1
+            row["success"] += int(t.success)
+            row["tries"] += t.tries
+            row["plan_ms"].append(t.plan_ms)
     for row in rows.values():
         row["success_rate"] = row["success"] / row["trials"]
         row["mean_tries"] = row["tries"] / row["trials"]
         row["plan_ms"] = float(np.median(row["plan_ms"]))
-    return list(rows.values())
+    return sorted(rows.values(), key=lambda r: r["object"] == "all")
+
+
+def print_table(rows: list[dict], out=sys.stdout) -> None:
+    print(f"{'object':>14} {'method':>12} {'success':>8} {'tries':>6} {'plan ms':>8}", file=out)
+    for row in rows:
+        print(f"{row['object']:>14} {row['method']:>12} {row['success_rate']:>8.1%} "
+              f"{row['mean_tries']:>6.2f} {row['plan_ms']:>8.1f}", file=out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -292,11 +301,8 @@ def main(argv: list[str] | None = None) -> int:
                                         hand_kind=args.hand))
                     print(f"\r{len(trials)}/{total} trials", end="", file=sys.stderr)
         print(file=sys.stderr)
-        rows = _table(trials)
-        print(f"{'object':>14} {'method':>10} {'success':>8} {'tries':>6} {'plan ms':>8}")
-        for row in rows:
-            print(f"{row['object']:>14} {row['method']:>10} {row['success_rate']:>8.0%} "
-                  f"{row['mean_tries']:>6.2f} {row['plan_ms']:>8.1f}")
+        rows = table(trials)
+        print_table(rows)
         if args.json:
             args.json.write_text(json.dumps({"rows": rows, "trials": [asdict(t) for t in
                                                                       trials]}, indent=2))

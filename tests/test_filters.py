@@ -115,14 +115,15 @@ def test_approach_cone():
 def test_collision_with_a_neighbour():
     near = [Box([0, 0, 0.03], EYE, [0.04, 0.04, 0.06]),
             Box([0.045, 0, 0.03], EYE, [0.02, 0.2, 0.06])]
-    h, v = verdicts(near)
+    above = (0.3, 0.0, 1.0)  # sees the tops: collision tests what the other filters keep
+    h, v = verdicts(near, viewpoint=above)
     squeezed = pick(h, 0, 4, 0)  # top-down, closing along x: a finger lands in the neighbour
     free = pick(h, 0, 4, 90)  # closing along y
     assert v["collision"].removed[squeezed]
     assert "would intersect box 1" in v["collision"].reasons[squeezed]
     assert not v["collision"].removed[free]
     # A scene box of another object counts the same way.
-    h, v = verdicts(near[:1], obstacles=[near[1]])
+    h, v = verdicts(near[:1], obstacles=[near[1]], viewpoint=above)
     assert v["collision"].removed[squeezed]
     assert "scene box 0" in v["collision"].reasons[squeezed]
 
