@@ -12,6 +12,10 @@ from scipy.spatial import cKDTree
 
 from boxgrasp.errors import InputError
 
+#: Coordinates beyond this (m) are not a robot's workspace but overflow waiting to happen:
+#: points, and every vector of the wire schema, are refused past it.
+MAX_COORDINATE = 1e4
+
 #: The fewest points a box can be fitted to (a tetrahedron's worth).
 MIN_POINTS = 4
 
@@ -152,6 +156,10 @@ def preprocess(
     """
     array, nonfinite = drop_nonfinite(points, field=field)
     n_input = len(array) + nonfinite
+    if len(array) and float(np.abs(array).max()) > MAX_COORDINATE:
+        raise InputError(f"{field} has coordinates beyond ±{MAX_COORDINATE:g} m (the largest is "
+                         f"{float(np.abs(array).max()):.3g} m)", field=field,
+                         code="out_of_range")
     if len(array) < min_points:
         detail = f" after dropping {nonfinite} non-finite points" if nonfinite else ""
         raise InputError(

@@ -22,7 +22,13 @@ from pydantic import (
     model_validator,
 )
 
-Vector = Annotated[list[float], Field(min_length=3, max_length=3)]
+from boxgrasp.points import MAX_COORDINATE
+
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE,
+                                    allow_inf_nan=False)]
+Vector = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
+Extents = Annotated[list[Annotated[float, Field(gt=0, le=MAX_COORDINATE)]],
+                    Field(min_length=3, max_length=3)]
 
 
 class Model(BaseModel):
@@ -164,7 +170,7 @@ class SceneBox(Model):
 
     center: Vector
     rotation: Annotated[list[Vector], Field(min_length=3, max_length=3)]
-    extents: Vector
+    extents: Extents
 
 
 Matrix3 = Annotated[list[Vector], Field(min_length=3, max_length=3)]

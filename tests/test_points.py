@@ -120,3 +120,11 @@ def test_fill_behind_with_up_fills_an_upright_box_down_to_the_support():
     parts = decompose(filled).boxes
     assert len(parts) == 1
     assert abs(parts[0].box.rotation[:, np.argmin(parts[0].box.extents)] @ [0, 0, 1]) > 0.99
+
+
+def test_coordinates_past_the_limit_are_refused_with_the_limit():
+    points = np.random.default_rng(0).uniform(-0.1, 0.1, (100, 3))
+    points[5] = [1.7e308, 0.0, 0.0]  # finite, but it would overflow every product
+    with pytest.raises(InputError, match="beyond ±10000 m") as caught:
+        preprocess(points)
+    assert caught.value.field == "points" and caught.value.code == "out_of_range"
