@@ -370,7 +370,8 @@ class ThreeFingerHand(FloatingHand):
                         for j in self.fingers})
 
     def width(self) -> float:
-        """Distance along y between the thumb's tip and the middle of the fingers' tips."""
+        """Distance along y between the thumb's distal link and the middle of the fingers'
+        (their link frames: the tip joints)."""
         tips = [np.asarray(self.p.getLinkState(self.body, j, physicsClientId=self.client)[0])
                 for j in (1, 3, 5)]
         return float(abs((tips[0] - (tips[1] + tips[2]) / 2) @ self.frame()[:, 1]))
