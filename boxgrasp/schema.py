@@ -24,6 +24,8 @@ from pydantic import (
 
 from boxgrasp.points import MAX_COORDINATE
 
+#: The least time budget a request may set (ms).
+MIN_DEADLINE_MS = 100.0
 Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE,
                                     allow_inf_nan=False)]
 Vector = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
@@ -265,7 +267,9 @@ class PlanRequest(Model):
         "the decomposition (default: yes for images, no for point clouds)"))
     stereo: StereoOptions = StereoOptions()
     segmentation: SegmentationOptions = SegmentationOptions()
-    deadline_ms: float | None = Field(None, gt=0, description="the service's time budget")
+    deadline_ms: float | None = Field(None, ge=MIN_DEADLINE_MS, description=(
+        f"the service's time budget, at least {MIN_DEADLINE_MS:g} ms (no plan finishes sooner;"
+        " past it the answer is 504)"))
 
     model_config = ConfigDict(
         extra="forbid",

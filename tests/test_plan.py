@@ -149,3 +149,13 @@ def test_empty_approach_cone_explains_the_closest_approach():
     closest = float(result.explanation.split("the closest approach is ")[1].split("°")[0])
     assert closest > 1
     assert "the cone allows 1°" in result.explanation
+
+
+def test_a_deadline_under_the_least_budget_is_refused():
+    from boxgrasp.errors import InputError
+    from boxgrasp.plan import parse_request
+
+    with pytest.raises(InputError) as caught:
+        parse_request(deadline_ms=5)
+    assert caught.value.field == "deadline_ms" and "100" in caught.value.message
+    assert parse_request(deadline_ms=100).deadline_ms == 100

@@ -153,7 +153,7 @@ def test_a_killed_worker_fails_its_request_and_the_pool_heals(server, small, slo
 def test_deadline_is_504_and_the_worker_is_reclaimed(server, small, slow):
     base = server["base"]
     before = wait_ready(base)
-    response = httpx.post(f"{base}/plan?deadline_ms=50", content=slow.tobytes(), headers=BINARY,
+    response = httpx.post(f"{base}/plan?deadline_ms=100", content=slow.tobytes(), headers=BINARY,
                           timeout=60)
     assert response.status_code == 504
     assert response.json()["error"]["code"] == "deadline_exceeded"
