@@ -250,11 +250,11 @@ def _finger_boxes(h: Hypotheses, hand: Hand, clearance: float) -> tuple[np.ndarr
 MIN_GRIP = 0.01
 
 
-def _lowest_point(h: Hypotheses, ctx: Context) -> np.ndarray:
-    """The lowest point along ``up`` of the palm and fingers of each hypothesis ``(H,)``."""
-    centers, half, rotations = ctx.hand_parts(h)
-    radius = np.einsum("hpj,hpj->hp", np.abs(np.einsum("hpij,i->hpj", rotations, ctx.up)), half)
-    return (np.einsum("hpi,i->hp", centers, ctx.up) - radius).min(axis=1)
+def _lowest(centers, half, rotations, up: np.ndarray) -> np.ndarray:
+    """The lowest point along ``up`` ``(P,)`` of each hand pose's palm and fingers (parts as
+    from :func:`_finger_boxes`)."""
+    radius = np.einsum("hpj,hpj->hp", np.abs(np.einsum("hpij,i->hpj", rotations, up)), half)
+    return (np.einsum("hpi,i->hp", centers, up) - radius).min(axis=1)
 
 
 #: Withdrawals (along the approach) and lifts (side grasps, along ``up``) tried per hypothesis,
@@ -304,20 +304,18 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
     centers, half, rotations = ctx.hand_parts(h)
     ignore = ctx.ignored()[h.box]  # (H, K); grown below for each hypothesis to move
 
-    def blocked(c) -> np.ndarray:  # (P,) for centres (P, 3, 3)
-        bad = np.zeros(len(c), dtype=bool)
+    def blocked(rows: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """(P,): hypotheses ``rows`` with their hand parts centred at ``c (P, 3, 3)``."""
+        bad = np.zeros(len(rows), dtype=bool)
         if floor is not None:
-            radius = np.einsum("hpj,hpj->hp",
-                               np.abs(np.einsum("hpij,i->hpj", rotations[rows], ctx.up)),
-                               half[rows])
-            bad |= (np.einsum("hpi,i->hp", c, ctx.up) - radius).min(axis=1) < floor
+            bad |= _lowest(c, half[rows], rotations[rows], ctx.up) < floor
         if others:
             bad |= _collides(c, half[rows], rotations[rows], others,
                              s.collision.clearance, ignore[rows]).any(axis=(1, 2))
         return bad
 
-    rows = np.flatnonzero(np.ones(len(h), dtype=bool) if which is None else which)
-    stuck = rows[blocked(centers[rows])]
+    rows = np.arange(len(h)) if which is None else np.flatnonzero(which)
+    stuck = rows[blocked(rows, centers[rows])]
     if not len(stuck):
         return 0
     # The shifts each stuck hypothesis may take: back by up to reach - MIN_GRIP; up (side
@@ -357,8 +355,7 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
              + lift_dir[:, None] * (lift[:, None] * fl)[:, :, None])  # (C, S, 3)
     cost = back[:, None] * fb + lift[:, None] * fl  # (C, S)
     rows = np.repeat(stuck, len(fb))
-    moved = centers[rows] + shift.reshape(-1, 1, 3)
-    clear = ~blocked(moved).reshape(len(stuck), len(fb))
+    clear = ~blocked(rows, centers[rows] + shift.reshape(-1, 1, 3)).reshape(len(stuck), len(fb))
     cost = np.where(clear, cost, np.inf)
     best = np.argmin(cost, axis=1)
     fixed = np.isfinite(cost[np.arange(len(stuck)), best])
@@ -380,7 +377,7 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
     settings = ctx.settings.support
     upward = h.approach @ ctx.up
     below = upward > settings.max_upward_cos + 1e-9  # a level approach is not from below
-    lowest = _lowest_point(h, ctx)
+    lowest = _lowest(*ctx.hand_parts(h), ctx.up)
     floor = ctx.support_height + settings.clearance
     deep = lowest < floor
     degrees = np.degrees(np.arcsin(np.clip(upward, -1, 1)))
@@ -483,22 +480,27 @@ def run_all(h: Hypotheses, ctx: Context) -> tuple[dict[str, Verdict], dict[str, 
     not listed). Returns the verdicts and each filter's time in ms."""
     s = ctx.settings
     cover = _face_cover(ctx) if (s.occlusion.enabled or s.blocking.enabled) else None
-    filters = {
+    pose_free = {
         "size": (s.size.enabled, lambda: size(h, ctx)),
         "occlusion": (s.occlusion.enabled, lambda: occlusion(h, ctx, cover)),
         "blocking": (s.blocking.enabled, lambda: blocking(h, ctx, cover)),
         "visibility": (s.visibility.enabled, lambda: visibility(h, ctx)),
         "approach_cone": (s.approach_cone.enabled, lambda: approach_cone(h, ctx)),
-        "support": (s.support.enabled, lambda: support(h, ctx)),
-        "collision": (s.collision.enabled, lambda: collision(h, ctx, kept)),
     }
-    kept = np.ones(len(h), dtype=bool)
     verdicts, ms = {}, {}
-    for name, (enabled, run) in filters.items():
+
+    def run(name: str, enabled: bool, filter_) -> None:
         start = time.perf_counter()
-        if name == "support":
-            kept = ~np.logical_or.reduce([v.removed for v in verdicts.values()])
-            clear_hand(h, ctx, kept)
-        verdicts[name] = run() if enabled else Verdict(np.zeros(len(h), dtype=bool))
+        verdicts[name] = filter_() if enabled else Verdict(np.zeros(len(h), dtype=bool))
         ms[name] = (time.perf_counter() - start) * 1e3
+
+    for name, (enabled, filter_) in pose_free.items():
+        run(name, enabled, filter_)
+    kept = ~np.logical_or.reduce([v.removed for v in verdicts.values()])
+    start = time.perf_counter()
+    clear_hand(h, ctx, kept)
+    moving_ms = (time.perf_counter() - start) * 1e3
+    run("support", s.support.enabled, lambda: support(h, ctx))
+    ms["support"] += moving_ms  # the support stage's time includes moving hands clear
+    run("collision", s.collision.enabled, lambda: collision(h, ctx, kept))
     return {name: verdicts[name] for name in ORDER if name in verdicts}, ms

@@ -44,7 +44,10 @@ _REJECTIONS = TypeAdapter(list[Rejection])
 
 def model_version() -> str:
     """The version of the ranking model a plan uses by default."""
-    model = shipped()
+    return _version(shipped())
+
+
+def _version(model: QualityModel | None) -> str:
     return model.version if model is not None else GEOMETRIC_VERSION
 
 
@@ -267,30 +270,31 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     # needed).
     kept = ~np.logical_or.reduce([v.removed for v in verdicts.values()])
     model = shipped() if request.projection_cells == CELLS else None
-    grids, blocks, quality_ms = {}, [], 0.0
     verdicts["quality"] = Verdict(np.zeros(len(hypotheses), dtype=bool))
+    candidates = np.zeros(0, int)
+    rows = np.zeros((0, request.projection_cells ** 2 + 3))
+    learned = _learned(model, rows, candidates, verdicts["quality"], request)
+    grids, quality_ms = {}, 0.0
     for b in order:
         which = np.flatnonzero(kept & (hypotheses.box == b))
         if not len(which):
             continue
         grids[b] = face_grids(boxes[b], points[parts[b].indices], request.projection_cells)
-        rows = features(hypotheses, which, grids, boxes)
-        learned, quality_ms = _learned(model, rows, which, verdicts["quality"], request,
-                                       quality_ms)
-        blocks.append((which, rows, learned))
+        block = features(hypotheses, which, grids, boxes)
+        start = time.perf_counter()
+        scores = _learned(model, block, which, verdicts["quality"], request)
+        quality_ms += (time.perf_counter() - start) * 1e3
+        candidates, rows = np.concatenate([candidates, which]), np.concatenate([rows, block])
+        learned = {k: np.concatenate([v, scores[k]]) for k, v in learned.items()}
         if not verdicts["quality"].removed[which].all():
             break
     filter_ms["quality"] = quality_ms
-    if not blocks:  # nothing to score: the model's scores, of nothing
-        empty = np.zeros((0, request.projection_cells ** 2 + 3))
-        blocks.append((np.zeros(0, int), empty,
-                       _learned(model, empty, np.zeros(0, int), verdicts["quality"], request,
-                                0.0)[0]))
-    candidates, rows, learned = _gather(blocks)
+    position = np.full(len(hypotheses), -1)
+    position[candidates] = np.arange(len(candidates))
     lap("projection")
     selection = _select(hypotheses, verdicts, order, criterion, request.task)
     survivors = np.flatnonzero(selection.kept)
-    at = np.searchsorted(candidates, survivors)  # survivors are candidates
+    at = position[survivors]  # survivors are candidates
     scores = geometric_scores(hypotheses, survivors, grids, context)
     scores.update({k: v[at] for k, v in learned.items()})
     key = str(request.rank_by) if request.rank_by else ("vol" if model else "geometric")
@@ -330,7 +334,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         points=counts,
         timings=timings,
         versions={"boxgrasp": __version__,
-                  "model": model.version if model is not None else GEOMETRIC_VERSION},
+                  "model": _version(model)},
     )
     answer._features = rows[at[best]]
     lap("answer")
@@ -340,15 +344,12 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
 
 
 def _learned(model: QualityModel | None, rows: np.ndarray, which: np.ndarray,
-             verdict: Verdict, request: PlanRequest, ms: float
-             ) -> tuple[dict[str, np.ndarray], float]:
+             verdict: Verdict, request: PlanRequest) -> dict[str, np.ndarray]:
     """The model's scores of the hypotheses ``which`` (feature ``rows``); the quality filter's
     ``verdict`` marks those whose force closure is below the threshold, where the box's
-    dimensions lie within the model's training data (``in_domain``). Returns the scores and
-    ``ms`` plus the time this took."""
-    start = time.perf_counter()
+    dimensions lie within the model's training data (``in_domain``)."""
     if model is None:
-        return {}, ms
+        return {}
     learned = model.predict(rows, request.chosen_preshape())
     known = model.in_domain(rows)
     learned["in_domain"] = known.astype(float)
@@ -362,17 +363,7 @@ def _learned(model: QualityModel | None, rows: np.ndarray, which: np.ndarray,
             verdict.codes[int(i)] = "low_force_closure"
             verdict.reasons[int(i)] = (f"predicted force-closure probability {value:.2f} is "
                                        f"below {settings.min_force_closure:.2f}")
-    return learned, ms + (time.perf_counter() - start) * 1e3
-
-
-def _gather(blocks: list) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """The scored hypotheses of several boxes in index order: indices, feature rows and each
-    learned score."""
-    which = np.concatenate([b[0] for b in blocks])
-    order = np.argsort(which, kind="stable")
-    rows = np.concatenate([b[1] for b in blocks])[order]
-    learned = {k: np.concatenate([b[2][k] for b in blocks])[order] for k in blocks[0][2]}
-    return which[order], rows, learned
+    return learned
 
 
 class _Stopwatch:
