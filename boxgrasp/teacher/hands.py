@@ -31,42 +31,39 @@ from boxgrasp.teacher.quality import GraspQuality, grasp_quality
 
 STEP = 1 / 240  # pybullet's default time step (s)
 
+#: The contact of a rubber-padded finger, shared by both hands' finger links.
+_CONTACT = ('<contact><lateral_friction value="1.0"/><spinning_friction value="0.1"/>'
+            '<stiffness value="30000.0"/><damping value="1000.0"/><friction_anchor/></contact>')
+
 # The hand link's inertial frame is its link frame: pybullet's base pose is the inertial one,
 # and the TCP is measured from the link (an offset inertial origin moved the TCP with it).
-_URDF = """<?xml version="1.0"?>
-<robot name="panda_hand">
-  <link name="hand">
+_PANDA_HAND = """<link name="hand">
     <inertial><mass value="0.81"/>
       <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
     <visual><geometry><mesh filename="{meshes}/visual/hand.obj"/></geometry></visual>
     <collision><geometry><mesh filename="{meshes}/collision/hand.obj"/></geometry></collision>
-  </link>
-  <link name="left">
-    <contact><lateral_friction value="1.0"/><spinning_friction value="0.1"/>
-      <stiffness value="30000.0"/><damping value="1000.0"/><friction_anchor/></contact>
-    <inertial><origin xyz="0 0.01 0.02"/><mass value="0.1"/>
+  </link>"""
+# One finger; the right one is the left turned half a turn about z, sliding the other way.
+_PANDA_FINGER = """<link name="{name}">{contact}
+    <inertial><origin xyz="0 {side:.2f} 0.02"/><mass value="0.1"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
-    <visual><geometry><mesh filename="{meshes}/visual/finger.obj"/></geometry></visual>
-    <collision><geometry><mesh filename="{meshes}/collision/finger.obj"/></geometry></collision>
-  </link>
-  <link name="right">
-    <contact><lateral_friction value="1.0"/><spinning_friction value="0.1"/>
-      <stiffness value="30000.0"/><damping value="1000.0"/><friction_anchor/></contact>
-    <inertial><origin xyz="0 -0.01 0.02"/><mass value="0.1"/>
-      <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
-    <visual><origin rpy="0 0 3.14159265359"/>
+    <visual><origin rpy="0 0 {yaw}"/>
       <geometry><mesh filename="{meshes}/visual/finger.obj"/></geometry></visual>
-    <collision><origin rpy="0 0 3.14159265359"/>
+    <collision><origin rpy="0 0 {yaw}"/>
       <geometry><mesh filename="{meshes}/collision/finger.obj"/></geometry></collision>
   </link>
-  <joint name="left_joint" type="prismatic"><parent link="hand"/><child link="left"/>
-    <origin xyz="0 0 0.0584"/><axis xyz="0 1 0"/>
-    <limit effort="40" lower="0.0" upper="0.04" velocity="0.2"/></joint>
-  <joint name="right_joint" type="prismatic"><parent link="hand"/><child link="right"/>
-    <origin xyz="0 0 0.0584"/><axis xyz="0 -1 0"/>
-    <limit effort="40" lower="0.0" upper="0.04" velocity="0.2"/></joint>
-</robot>
-"""
+  <joint name="{name}_joint" type="prismatic"><parent link="hand"/><child link="{name}"/>
+    <origin xyz="0 0 0.0584"/><axis xyz="0 {sign} 0"/>
+    <limit effort="40" lower="0.0" upper="0.04" velocity="0.2"/></joint>"""
+
+
+def _panda_urdf(meshes: str) -> str:
+    """The Panda hand: the hand mesh and two prismatic fingers (pybullet_data's meshes)."""
+    fingers = [_PANDA_FINGER.format(name=name, side=0.01 * sign, yaw=yaw, sign=sign,
+                                    meshes=meshes, contact=_CONTACT)
+               for name, sign, yaw in (("left", 1, 0), ("right", -1, 3.14159265359))]
+    return ('<?xml version="1.0"?>\n<robot name="panda_hand">\n  '
+            + _PANDA_HAND.format(meshes=meshes) + "\n  " + "\n  ".join(fingers) + "\n</robot>\n")
 
 
 def _three_finger_urdf(mount: float = 0.045, spread: float = 0.025, proximal: float = 0.05,
@@ -84,9 +81,6 @@ def _three_finger_urdf(mount: float = 0.045, spread: float = 0.025, proximal: fl
         return (f'<inertial><mass value="{mass}"/><inertia ixx="1e-5" ixy="0" ixz="0" '
                 f'iyy="1e-5" iyz="0" izz="1e-5"/></inertial>')
 
-    contact = ('<contact><lateral_friction value="1.0"/><spinning_friction value="0.1"/>'
-               '<stiffness value="30000.0"/><damping value="1000.0"/><friction_anchor/>'
-               '</contact>')
     # The palm's inertial frame is its link frame: pybullet's base pose is the inertial one.
     links = [f'<link name="palm"><inertial><mass value="0.6"/>'
              f'<inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>'
@@ -94,9 +88,9 @@ def _three_finger_urdf(mount: float = 0.045, spread: float = 0.025, proximal: fl
     joints = []
     for name, x, y, axis in (("thumb", 0.0, -mount, -1), ("left", -spread, mount, 1),
                              ("right", spread, mount, 1)):
-        links.append(f'<link name="{name}_proximal">{contact}{inertial(0.03)}'
+        links.append(f'<link name="{name}_proximal">{_CONTACT}{inertial(0.03)}'
                      f'{box((wide, thick, proximal), proximal / 2)}</link>')
-        links.append(f'<link name="{name}_distal">{contact}{inertial(0.02)}'
+        links.append(f'<link name="{name}_distal">{_CONTACT}{inertial(0.02)}'
                      f'{box((wide, thick, distal), distal / 2)}</link>')
         joints.append(f'<joint name="{name}_base" type="revolute"><parent link="palm"/>'
                       f'<child link="{name}_proximal"/><origin xyz="{x} {y} 0.04"/>'
@@ -115,7 +109,7 @@ def _urdf(kind: str) -> str:
     """A hand's URDF, written once per process (the Panda's names the meshes in pybullet_data
     by absolute path)."""
     path = os.path.join(tempfile.mkdtemp(prefix="boxgrasp-hand-"), f"{kind}.urdf")
-    text = (_URDF.format(meshes=os.path.join(data_path(), "franka_panda", "meshes"))
+    text = (_panda_urdf(os.path.join(data_path(), "franka_panda", "meshes"))
             if kind == "panda_hand" else _three_finger_urdf())
     with open(path, "w") as handle:
         handle.write(text)
