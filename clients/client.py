@@ -69,7 +69,25 @@ def _float32(points) -> bytes:
     return array.tobytes()
 
 
-class HttpClient:
+def _pngs(**images) -> dict[str, bytes]:
+    """PNG bytes of each image given (``left``, ``right``, ``depth``; None ones skipped)."""
+    return {name: _png(image) for name, image in images.items() if image is not None}
+
+
+class _Client:
+    """A connection to the service, closed on leaving a ``with`` block."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+
+class HttpClient(_Client):
     """``POST /plan`` over HTTP. :meth:`plan` sends float32 xyz with the options as query
     parameters (the fast path); :meth:`plan_json` sends a whole :class:`PlanRequest`."""
 
@@ -77,12 +95,6 @@ class HttpClient:
         import httpx
 
         self.http = httpx.Client(base_url=base_url, timeout=timeout)
-
-    def __enter__(self) -> HttpClient:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def close(self) -> None:
         self.http.close()
@@ -106,9 +118,8 @@ class HttpClient:
         """Send a stereo pair (``left``, ``right``) or a ``depth`` image (arrays, encoded here
         as PNG) with their calibration; ``options`` as for :meth:`plan`."""
         PlanRequest.model_validate(options)
-        files = {name: (f"{name}.png", _png(image), "image/png")
-                 for name, image in (("left", left), ("right", right), ("depth", depth))
-                 if image is not None}
+        files = {name: (f"{name}.png", png, "image/png")
+                 for name, png in _pngs(left=left, right=right, depth=depth).items()}
         data = {"calibration": json.dumps(calibration), "request": json.dumps(options)}
         return self._answer(self.http.post("/plan", files=files, data=data))
 
@@ -121,7 +132,7 @@ class HttpClient:
         return self.http.get("/readyz").status_code == 200
 
 
-class ZenohClient:
+class ZenohClient(_Client):
     """The ``<prefix>/plan`` queryable over zenoh (peer mode; ``connect`` endpoints such as
     ``tcp/127.0.0.1:7447``, or scouting when none are given)."""
 
@@ -140,12 +151,6 @@ class ZenohClient:
         self.prefix = prefix
         self.timeout = timeout
 
-    def __enter__(self) -> ZenohClient:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
     def close(self) -> None:
         self.session.close()
 
@@ -155,9 +160,8 @@ class ZenohClient:
         import base64
 
         PlanRequest.model_validate(options)
-        images = {name: base64.b64encode(_png(image)).decode()
-                  for name, image in (("left", left), ("right", right), ("depth", depth))
-                  if image is not None}
+        images = {name: base64.b64encode(png).decode()
+                  for name, png in _pngs(left=left, right=right, depth=depth).items()}
         payload = json.dumps({"images": images, "calibration": calibration,
                               "request": options}).encode()
         return self._get(f"{self.prefix}/plan", payload, "application/json")
