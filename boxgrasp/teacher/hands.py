@@ -281,6 +281,13 @@ class FloatingHand:
             normals = np.concatenate([normals, [-np.asarray(hits[i][4]) for i in on]])
         return points, normals
 
+    def friction_with(self, body: int) -> float:
+        """The friction coefficient of the fingers on ``body`` as Bullet combines it: the
+        product of the two lateral frictions (``btManifoldResult``'s default)."""
+        p, client = self.p, self.client
+        return (p.getDynamicsInfo(body, -1, physicsClientId=client)[1]
+                * p.getDynamicsInfo(self.body, self.fingers[0], physicsClientId=client)[1])
+
     def colliding(self, margin: float = 0.0) -> bool:
         """Whether the hand touches anything (objects, table) now."""
         p, client = self.p, self.client
@@ -386,10 +393,39 @@ class Outcome:
     width: float = 0.0  # finger opening when closed (m)
 
 
+def object_radius(p, body: int, client: int) -> float:
+    """The largest distance of the object's collision geometry from its centre of mass (m):
+    the torque scale of GraspIt!'s quality measures. Meshes by their vertices, primitives
+    (box, sphere, cylinder, capsule parts) by their extreme points, in the frames pybullet
+    reports them: relative to the base's inertial frame, the centre of mass."""
+    reach = 0.0
+    for shape in p.getCollisionShapeData(body, -1, physicsClientId=client):
+        kind, size = shape[2], np.asarray(shape[3], float)
+        offset = np.asarray(shape[5])
+        turn = np.array(p.getMatrixFromQuaternion(shape[6])).reshape(3, 3)
+        if kind == p.GEOM_MESH:
+            vertices = np.asarray(p.getMeshData(body, -1, physicsClientId=client)[1], float)
+            points, pad = vertices, 0.0
+        elif kind == p.GEOM_BOX:
+            corners = np.array(np.meshgrid(*[[-0.5, 0.5]] * 3)).reshape(3, -1).T * size
+            points, pad = offset + corners @ turn.T, 0.0
+        elif kind == p.GEOM_SPHERE:
+            points, pad = offset[None], size[0]
+        else:  # cylinder, capsule: (length, radius) along the part's z
+            ends = np.array([[0, 0, -size[0] / 2], [0, 0, size[0] / 2]])
+            points, pad = offset + ends @ turn.T, size[1]
+        if len(points):
+            reach = max(reach, float(np.linalg.norm(points, axis=1).max()) + pad)
+    return max(reach, 1e-3)
+
+
 def execute(hand: FloatingHand, body: int, pregrasp, *, lift: float = 0.15, hold_s: float = 1.0,
-            shake_s: float = 1.0, retreat: float = 0.01, friction: float = 0.5) -> Outcome:
+            shake_s: float = 1.0, retreat: float = 0.01,
+            friction: float | None = None) -> Outcome:
     """Run one pre-grasp (a :class:`~boxgrasp.schema.Pregrasp` or a dict with ``position``,
-    ``quaternion``, ``approach``, ``standoff``, ``preshape``) on the object ``body``."""
+    ``quaternion``, ``approach``, ``standoff``, ``preshape``) on the object ``body``. The
+    quality measures use the simulation's own finger-object friction unless ``friction`` is
+    given, and the object's :func:`object_radius`."""
     p = hand.p
     get = pregrasp.get if isinstance(pregrasp, dict) else lambda k: getattr(pregrasp, k)
     position = np.asarray(get("position"), float)
@@ -414,11 +450,10 @@ def execute(hand: FloatingHand, body: int, pregrasp, *, lift: float = 0.15, hold
     points, normals = hand.pad_contacts(body)
     if not len(points):
         return Outcome(False, "no_contact", "the fingers closed on nothing", width=hand.width())
-    center, _ = p.getBasePositionAndOrientation(body, physicsClientId=hand.client)
-    mass_center = np.asarray(p.getDynamicsInfo(body, -1, physicsClientId=hand.client)[3])
-    center = np.asarray(center) + mass_center
-    radius = max(float(np.linalg.norm(points - center, axis=1).max()), 1e-3)
-    quality = grasp_quality(points, normals, center, radius, friction=friction)
+    center, _ = p.getBasePositionAndOrientation(body, physicsClientId=hand.client)  # the COM
+    quality = grasp_quality(points, normals, np.asarray(center), object_radius(p, body,
+                                                                               hand.client),
+                            friction=hand.friction_with(body) if friction is None else friction)
     width = hand.width()
     top = hand.tcp() + np.array([0.0, 0.0, lift])
     hand.move_tcp(top, speed=0.15)

@@ -8,6 +8,7 @@ stereo matcher has something to match. Camera frame as OpenCV's: x right, y down
 
 from __future__ import annotations
 
+import functools
 import os
 import shutil
 import tempfile
@@ -73,6 +74,9 @@ TABLE_RANGE = {"near": 0.3, "far": 1.5}
 #: 6 cm wide) and the mug 8 cm wide (0.75: a 6 cm cup). The meshes keep their own sizes in the
 #: decomposition tests (:mod:`boxgrasp.teacher.clouds`) and when added by
 #: :meth:`Scene.add_mesh` or :meth:`Scene.add_urdf` directly.
+#: Lateral friction of every object: with the finger pads' 1.0, mu = 0.5 between finger and
+#: object (Bullet multiplies the two), the value the quality labels use.
+OBJECT_FRICTION = 0.5
 SCENE_SCALE = {"random": 2 / 3, "duck": 0.7, "mug": 0.75, "teddy": 0.7, "bunny": 1.0}
 
 #: Procedural objects, each a list of parts ``(shape, size, offset, tilt)``: ``box`` (full
@@ -121,6 +125,14 @@ def random_dots(path: str, size: int = 512, seed: int = 0) -> str:
     return path
 
 
+@functools.lru_cache(maxsize=16)
+def _mesh_vertices(path: str) -> np.ndarray:
+    """A mesh file's vertices ``(V, 3)`` in its own coordinates."""
+    import trimesh
+
+    return np.asarray(trimesh.load(path, force="mesh", process=False).vertices, float)
+
+
 @dataclass
 class Scene:
     """A pybullet world (DIRECT) with a table top at z = 0 and objects on it."""
@@ -165,8 +177,17 @@ class Scene:
                                      physicsClientId=self.client)
         collision = p.createCollisionShape(p.GEOM_MESH, fileName=path, meshScale=[scale] * 3,
                                            physicsClientId=self.client)
-        body = p.createMultiBody(0.1, collision, visual, basePosition=[*position, 0.3],
-                                 baseOrientation=orientation, physicsClientId=self.client)
+        # The centre of mass at the middle of the mesh, not at its file's origin (the duck's
+        # and the mug's lie at their bottom, the teddy's below its feet); the lowest point
+        # 1 cm above the table, so that it settles where it is put.
+        vertices = _mesh_vertices(path) * scale
+        centre = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
+        turn = np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+        lowest = float((vertices @ turn.T)[:, 2].min())
+        body = p.createMultiBody(0.1, collision, visual, basePosition=[*position, 0.01 - lowest],
+                                 baseOrientation=orientation,
+                                 baseInertialFramePosition=centre.tolist(),
+                                 physicsClientId=self.client)
         self._texture(body)
         self.objects[name if name not in self.objects else f"{name}#{body}"] = body
         return body
@@ -277,7 +298,7 @@ class Scene:
     def add_object(self, name: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
         """A primitive (:data:`PRIMITIVES`), ``random/NNN`` (pybullet_data's random_urdfs) or
         a catalogue mesh (``duck``, ``mug``, …), at its :data:`SCENE_SCALE`, with the friction
-        of a rubber-padded grip."""
+        of :data:`OBJECT_FRICTION`."""
         if name in PRIMITIVES:
             scale = float(self.rng.uniform(*SIZE_RANGE))
             body = self.add_parts(name, PRIMITIVES[name], position, yaw, scale)
@@ -288,7 +309,7 @@ class Scene:
         else:
             body = self.add_mesh(name, position, yaw, SCENE_SCALE.get(name, 1.0))
         # Rolling friction keeps balls and cans from rolling off the table.
-        self.p.changeDynamics(body, -1, lateralFriction=1.0, rollingFriction=0.001,
+        self.p.changeDynamics(body, -1, lateralFriction=OBJECT_FRICTION, rollingFriction=0.001,
                               spinningFriction=0.001, physicsClientId=self.client)
         return body
 
