@@ -133,9 +133,13 @@ def test_the_model_does_not_judge_boxes_unlike_its_training_data(duck):
     """The paper's 14 cm duck with a 15 cm hand: the boxes are wider than any the model saw
     (the Panda opens 8 cm), so its scores are extrapolations, flagged, and not used to drop."""
     model = shipped()
+    # A threshold no prediction reaches: only what the model may not judge survives it.
     result = plan(duck, viewpoint=[0.35, -0.25, 0.35], up=[0, 0, 1], task="show",
-                  hand={"max_opening": 0.15}, max_results=50)
+                  hand={"max_opening": 0.15}, max_results=50,
+                  filters={"quality": {"min_force_closure": 1.0}})
     widest = model.domain[1][0] * 1.1
     wide = [g for g in result.pregrasps if g.width > widest]
     assert wide and all(g.scores.in_domain == 0 for g in wide)
-    assert any(g.scores.force_closure < 0.5 for g in wide)  # kept all the same
+    assert all(g.scores.force_closure < 1.0 for g in wide)  # kept all the same
+    doubted = [r for r in result.rejected if r.filter == "quality"]
+    assert doubted and all(r.code == "low_force_closure" for r in doubted)

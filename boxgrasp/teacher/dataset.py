@@ -39,12 +39,15 @@ HEURISTIC = {"quality": {"enabled": False}}
 COLUMNS = ("features", "preshape", "pool", "box", *LABELS)
 
 
-def catalogue(random_objects: int = 100) -> list[str]:
+def catalogue(random_objects: int = 100, validation_to: int = 200) -> list[str]:
     """The default objects: the procedural primitives and compositions, the first
-    ``random_objects`` random_urdfs (those ending in 0 are the validation split), the duck, the
-    mug and the teddy."""
+    ``random_objects`` random_urdfs (those ending in 0 are the validation split, which goes on
+    to ``validation_to``: the simulated-hand client's validation objects), the duck, the mug
+    and the teddy."""
     randoms = [f"random/{i:03d}" for i in range(1, random_objects + 1)]
-    return [*PRIMITIVES, *randoms, "duck", "mug", "teddy"]
+    more = [f"random/{i:03d}" for i in range(random_objects + 10 - random_objects % 10,
+                                            validation_to + 1, 10)]
+    return [*PRIMITIVES, *randoms, *more, "duck", "mug", "teddy"]
 
 
 def is_validation(name: str) -> bool:

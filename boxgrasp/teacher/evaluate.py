@@ -3,7 +3,9 @@ ends in 0): force-closure and success ROC-AUC over every labelled row, and — p
 among the hypotheses the default plan's heuristics offer in each scene (``offered``), and
 among every hypothesis the hand can reach there (``reachable``) — the lift-and-shake
 success of the one the network ranks first (the paper's rule: drop force closure < 0.5, rank by
-vol; and ranked by predicted success), of a random one, and of the best one in hindsight.
+vol; and ranked by predicted success), of a random one, and of the best one in hindsight; the
+first choice's gain over random per scene with a 95 % bootstrap interval, and the share of the
+oracle's gain it captures.
 
     python -m boxgrasp.teacher.evaluate --data data/teacher --model boxgrasp/data/quality.npz
 """
@@ -77,9 +79,26 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
             picks["oracle"].append(data["success"][pool].max())
         key = preshape if among == "offered" else f"{preshape}_reachable"
         result[key] = {"scenes": len(picks["oracle"]),
-                            **{k: float(np.mean(v)) if v else float("nan")
-                               for k, v in picks.items()}}
+                       **{k: float(np.mean(v)) if v else float("nan")
+                          for k, v in picks.items()},
+                       **_margin(np.array(picks["top1_vol"]), np.array(picks["random"]),
+                                 np.array(picks["oracle"]), rng)}
     return result
+
+
+def _margin(top1: np.ndarray, random: np.ndarray, oracle: np.ndarray, rng,
+            resamples: int = 2000) -> dict[str, float]:
+    """How much the first choice beats a random one, per scene: the mean gain with a 95 %
+    bootstrap interval over scenes (``gain_low`` > 0: clearly better), and the share of the
+    oracle's gain over random that it captures."""
+    if not len(top1):
+        return {}
+    gain = top1 - random
+    means = gain[rng.integers(0, len(gain), (resamples, len(gain)))].mean(axis=1)
+    possible = float((oracle - random).mean())
+    return {"gain": float(gain.mean()), "gain_low": float(np.percentile(means, 2.5)),
+            "gain_high": float(np.percentile(means, 97.5)),
+            "gain_captured": float(gain.mean() / possible) if possible > 0 else float("nan")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,15 +109,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     results = [evaluate(args.data, QualityModel.load(path)) for path in args.model]
-    print(f"{'model':>28} {'preshape, pool':>17} {'fc AUC':>7} {'succ AUC':>8} {'top1 vol':>8} "
-          f"{'top1 succ':>9} {'random':>7} {'oracle':>7} {'scenes':>6}")
+    print(f"{'model':>20} {'preshape, pool':>17} {'fc AUC':>7} {'succ AUC':>8} {'top1 vol':>8} "
+          f"{'top1 succ':>9} {'random':>7} {'oracle':>7} {'gain (95 % CI)':>21} "
+          f"{'captured':>8} {'scenes':>6}")
     for r in results:
         for preshape in (*PRESHAPES, *(f"{p}_reachable" for p in PRESHAPES)):
             row = r[preshape]
-            print(f"{r['model']:>28} {preshape:>17} {r['fc_roc_auc']:>7.3f} "
+            interval = (f"{row['gain']:+.1%} ({row['gain_low']:+.1%}, {row['gain_high']:+.1%})"
+                        if "gain" in row else "")
+            print(f"{r['model']:>20} {preshape:>17} {r['fc_roc_auc']:>7.3f} "
                   f"{r.get('success_roc_auc', float('nan')):>8.3f} {row['top1_vol']:>8.1%} "
                   f"{row.get('top1_success', float('nan')):>9.1%} {row['random']:>7.1%} "
-                  f"{row['oracle']:>7.1%} {row['scenes']:>6}")
+                  f"{row['oracle']:>7.1%} {interval:>21} "
+                  f"{row.get('gain_captured', float('nan')):>8.0%} {row['scenes']:>6}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     return 0
