@@ -275,9 +275,12 @@ def _collides(centers, half, rotations, boxes: list[Box], clearance: float,
     orot = np.array([b.rotation for b in boxes])
     # Bounding spheres first: only pairs not ignored that may touch get the separating-axis
     # test.
-    reach = np.linalg.norm(half, axis=2)[:, :, None] + np.linalg.norm(oh, axis=1)[None, None]
-    near = np.linalg.norm(centers[:, :, None] - oc[None, None], axis=3) <= reach
-    near &= ~ignore[:, None, :]
+    flat = centers.reshape(-1, 3)
+    squared = (np.einsum("ij,ij->i", flat, flat)[:, None] + np.einsum("ij,ij->i", oc, oc)[None]
+               - 2 * flat @ oc.T)  # (P · parts, K) squared centre distances
+    reach = np.sqrt(np.einsum("ij,ij->i", half.reshape(-1, 3), half.reshape(-1, 3)))[:, None] \
+        + np.sqrt(np.einsum("ij,ij->i", oh, oh))[None]
+    near = (squared <= reach ** 2).reshape(hit.shape) & ~ignore[:, None, :]
     pose, part, other = np.nonzero(near)
     hit[pose, part, other] = _obb_overlap(centers[pose, part], half[pose, part],
                                           rotations[pose, part], oc[other], oh[other],

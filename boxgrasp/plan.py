@@ -411,18 +411,21 @@ def _select(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], crite
         f" (boxes {', '.join(map(str, order[:order.index(chosen)]))} come first but keep no "
         "hypothesis)")
     rejected = []
-    degrees = h.orientation_deg
-    for i in np.flatnonzero(blame != ""):
+    # Python lists, not numpy scalars, in the per-rejection loop.
+    later = ORDER[1:]
+    flags = np.array([verdicts[n].removed for n in later]).T.tolist()  # (H, filters)
+    boxes, degrees = h.box.tolist(), h.orientation_deg.astype(int).tolist()
+    for i in np.flatnonzero(blame != "").tolist():
         name = blame[i]
-        also = [n for n in ORDER[1:] if verdicts[n].removed[i] and n != name]
+        also = [n for n, f in zip(later, flags[i], strict=True) if f and n != name]
         if name == "task":
             code = "not_task_box"
-            reason = (f"box {h.box[i]} is not the task's box: {task} uses {what}, "
+            reason = (f"box {boxes[i]} is not the task's box: {task} uses {what}, "
                       f"box {chosen}{fallback}")
         else:
             code, reason = verdicts[name].codes[i], verdicts[name].reasons[i]
-        rejected.append({"hypothesis": int(i), "box": int(h.box[i]), "face": h.face_name(i),
-                         "orientation_deg": int(degrees[i]), "filter": name, "code": code,
+        rejected.append({"hypothesis": i, "box": boxes[i], "face": h.face_name(i),
+                         "orientation_deg": degrees[i], "filter": name, "code": code,
                          "reason": reason, "also": also})
     # One validation call for the whole list: pydantic-core loops in Rust.
     return _Selection(current, chosen, stages, _REJECTIONS.validate_python(rejected),
