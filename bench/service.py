@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 
 from boxgrasp import plan  # noqa: E402
 from boxgrasp.teacher.clouds import view_cloud  # noqa: E402
-from clients.client import ZenohClient  # noqa: E402
+from clients.client import HttpClient, ZenohClient  # noqa: E402
 
 from _timing import interleaved  # noqa: E402  (one BLAS thread, as in the workers)
 
@@ -43,6 +43,17 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def zenoh_bytes(client: ZenohClient, body: bytes) -> bytes:
+    """The queryable's JSON answer to a float32 cloud, as raw bytes (the zenoh twin of the
+    ``http_binary`` row, which does not parse the answer either)."""
+    replies = list(client.session.get(f"{client.prefix}/plan?{QUERY.replace('&', ';')}",
+                                      payload=body, encoding="application/octet-stream",
+                                      timeout=60))
+    if not replies or replies[0].ok is None:
+        raise RuntimeError("the zenoh query failed")
+    return replies[0].ok.payload.to_bytes()
 
 
 def start(workers: int):
@@ -77,6 +88,7 @@ def main() -> None:
     process, base, endpoint = start(workers=1)
     try:
         http = httpx.Client(base_url=base, timeout=60)
+        http_client = HttpClient(base, timeout=60)
         zenoh_client = ZenohClient([endpoint])
         time.sleep(0.5)
         for n, cloud in clouds.items():
@@ -88,7 +100,11 @@ def main() -> None:
                     headers={"content-type": "application/octet-stream"}).raise_for_status(),
                 "http_json": lambda p=listed: http.post(
                     "/plan", json={"points": p, **OPTIONS}).raise_for_status(),
-                "zenoh": lambda c=cloud: zenoh_client.plan(c, **OPTIONS),
+                "zenoh": lambda b=body: zenoh_bytes(zenoh_client, b),
+                # The typed clients: the same, plus building the request and parsing the
+                # answer into the shared models.
+                "http_client": lambda c=cloud: http_client.plan(c, **OPTIONS),
+                "zenoh_client": lambda c=cloud: zenoh_client.plan(c, **OPTIONS),
             }
             measured = {name: {"p50": float(np.percentile(t, 50)),
                                "p99": float(np.percentile(t, 99))}
@@ -100,6 +116,7 @@ def main() -> None:
                 print(f"{n:>6} points {name:>12}: p50 {row['p50']:7.2f} ms  p99 {row['p99']:7.2f}"
                       f" ms  (+{extra:6.2f} ms, {100 * extra / base:+5.1f} % over in-process)")
         zenoh_client.close()
+        http_client.close()
         http.close()
     finally:
         process.terminate()

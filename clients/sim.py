@@ -229,24 +229,28 @@ def table(trials: list[Trial]) -> list[dict]:
     for t in trials:
         for name in (t.object, "all"):
             row = rows.setdefault((name, t.method), {"object": name, "method": t.method,
-                                                     "trials": 0, "success": 0, "tries": 0,
-                                                     "plan_ms": []})
+                                                     "trials": 0, "success": 0, "first": 0,
+                                                     "tries": 0, "plan_ms": []})
             row["trials"] += 1
             row["success"] += int(t.success)
+            row["first"] += int(t.success and t.tries == 1)
             row["tries"] += t.tries
             row["plan_ms"].append(t.plan_ms)
     for row in rows.values():
         row["success_rate"] = row["success"] / row["trials"]
+        row["first_try_rate"] = row["first"] / row["trials"]  # the top-ranked grasp lifted
         row["mean_tries"] = row["tries"] / row["trials"]
         row["plan_ms"] = float(np.median(row["plan_ms"]))
     return sorted(rows.values(), key=lambda r: r["object"] == "all")
 
 
 def print_table(rows: list[dict], out=sys.stdout) -> None:
-    print(f"{'object':>14} {'method':>12} {'success':>8} {'tries':>6} {'plan ms':>8}", file=out)
+    print(f"{'object':>14} {'method':>12} {'success':>8} {'1st try':>8} {'tries':>6} "
+          f"{'plan ms':>8}", file=out)
     for row in rows:
         print(f"{row['object']:>14} {row['method']:>12} {row['success_rate']:>8.1%} "
-              f"{row['mean_tries']:>6.2f} {row['plan_ms']:>8.1f}", file=out)
+              f"{row['first_try_rate']:>8.1%} {row['mean_tries']:>6.2f} {row['plan_ms']:>8.1f}",
+              file=out)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -73,3 +73,18 @@ def test_random_poses_do_not_lift(service):
         lifted += execute(hand, body, grasp).success
         scene.close()
     assert lifted <= 2, lifted
+
+
+def test_the_table_counts_successes_and_first_tries():
+    from clients.sim import Trial, table
+
+    trials = [Trial("duck", "boxgrasp", True, 1, 90.0), Trial("duck", "boxgrasp", True, 3, 80.0),
+              Trial("duck", "boxgrasp", False, 3, 70.0), Trial("mug", "random", True, 2, 60.0)]
+    rows = {(r["object"], r["method"]): r for r in table(trials)}
+    duck = rows["duck", "boxgrasp"]
+    assert (duck["trials"], duck["success"], duck["first"]) == (3, 2, 1)
+    assert duck["success_rate"] == pytest.approx(2 / 3)
+    assert duck["first_try_rate"] == pytest.approx(1 / 3)
+    assert duck["mean_tries"] == pytest.approx(7 / 3) and duck["plan_ms"] == 80.0
+    assert rows["all", "random"]["first_try_rate"] == 0.0
+    assert list(rows)[-1][0] == "all"  # the totals come last
