@@ -55,6 +55,7 @@ class Trial:
     plan_ms: float
     outcomes: list[dict] = field(default_factory=list)
     explanation: str | None = None
+    seed: int = 0  # the scene's: trials of two methods with the same object and seed pair up
 
 
 class Planner:
@@ -161,7 +162,7 @@ def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task:
         success = bool(outcomes and outcomes[-1].success)
         return Trial(name, method, success, len(outcomes), plan_ms,
                      [asdict(o) | {"quality": asdict(o.quality)} for o in outcomes],
-                     explanation)
+                     explanation, seed)
     finally:
         scene.close()
 
@@ -244,6 +245,39 @@ def table(trials: list[Trial]) -> list[dict]:
     return sorted(rows.values(), key=lambda r: r["object"] == "all")
 
 
+def compare(trials: list[Trial], against: str = "boxgrasp", *, resamples: int = 2000,
+            seed: int = 0) -> list[dict]:
+    """``against`` minus each other method, over the trials they share (same object and
+    seed): the mean difference of success and of first-try success, in points, with 95 %
+    bootstrap intervals over those pairs. An interval above 0 says "clearly better"."""
+    runs = {(t.method, t.object, t.seed): t for t in trials}
+    rng = np.random.default_rng(seed)
+    out = []
+    for method in dict.fromkeys(t.method for t in trials):
+        keys = [(o, s) for m, o, s in runs if m == method and (against, o, s) in runs]
+        if method == against or not keys:
+            continue
+        row = {"method": method, "pairs": len(keys)}
+        for name, value in (("success", lambda t: t.success),
+                            ("first_try", lambda t: t.success and t.tries == 1)):
+            diff = np.array([float(value(runs[against, *k])) - float(value(runs[method, *k]))
+                             for k in keys])
+            means = diff[rng.integers(0, len(diff), (resamples, len(diff)))].mean(axis=1)
+            row[f"{name}_gain"] = float(diff.mean())
+            row[f"{name}_low"], row[f"{name}_high"] = (float(np.percentile(means, q))
+                                                       for q in (2.5, 97.5))
+        out.append(row)
+    return out
+
+
+def print_comparison(rows: list[dict], against: str = "boxgrasp", out=sys.stdout) -> None:
+    for r in rows:
+        print(f"{against} - {r['method']} over {r['pairs']} paired trials: success "
+              f"{r['success_gain']:+.1%} (95 % CI {r['success_low']:+.1%}, "
+              f"{r['success_high']:+.1%}); first try {r['first_try_gain']:+.1%} "
+              f"({r['first_try_low']:+.1%}, {r['first_try_high']:+.1%})", file=out)
+
+
 def print_table(rows: list[dict], out=sys.stdout) -> None:
     print(f"{'object':>14} {'method':>12} {'success':>8} {'1st try':>8} {'tries':>6} "
           f"{'plan ms':>8}", file=out)
@@ -305,11 +339,12 @@ def main(argv: list[str] | None = None) -> int:
                                         hand_kind=args.hand))
                     print(f"\r{len(trials)}/{total} trials", end="", file=sys.stderr)
         print(file=sys.stderr)
-        rows = table(trials)
+        rows, versus = table(trials), compare(trials)
         print_table(rows)
+        print_comparison(versus)
         if args.json:
-            args.json.write_text(json.dumps({"rows": rows, "trials": [asdict(t) for t in
-                                                                      trials]}, indent=2))
+            args.json.write_text(json.dumps({"rows": rows, "comparison": versus,
+                                             "trials": [asdict(t) for t in trials]}, indent=2))
         if args.sheet:
             contact_sheet(shots, [f"{t.object} {t.method} {'ok' if t.success else 'fail'}"
                                   for t in trials], args.sheet)

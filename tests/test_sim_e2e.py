@@ -1,8 +1,8 @@
 """End to end: the simulated-hand client against the real service process (uvicorn + zenoh on
 loopback): a depth image out of a pybullet camera, over the network, a pre-grasp back, the
 Panda hand closes, lifts 15 cm, holds and shakes. Thresholds (CASES) are one trial under a
-full score, up to 3 tries each (the validation run in bench/results/sim_eval.txt lifts 89-97 %
-of its objects); they fail when planning breaks: the same client executing random poses
+full score, up to 3 tries each (the validation run in bench/results/sim_eval.txt lifts 93 % of
+its objects); they fail when planning breaks: the same client executing random poses
 instead of plans lifts at most 2 of 6."""
 
 import tempfile
@@ -88,3 +88,18 @@ def test_the_table_counts_successes_and_first_tries():
     assert duck["mean_tries"] == pytest.approx(7 / 3) and duck["plan_ms"] == 80.0
     assert rows["all", "random"]["first_try_rate"] == 0.0
     assert list(rows)[-1][0] == "all"  # the totals come last
+
+
+def test_the_comparison_pairs_trials_by_object_and_seed():
+    from clients.sim import Trial, compare
+
+    trials = [Trial("duck", "boxgrasp", True, 1, 0, seed=0),
+              Trial("duck", "boxgrasp", True, 2, 0, seed=1),
+              Trial("duck", "random", False, 3, 0, seed=0),
+              Trial("duck", "random", True, 1, 0, seed=1),
+              Trial("mug", "random", True, 1, 0, seed=0)]  # no boxgrasp twin: left out
+    (row,) = compare(trials)
+    assert row["method"] == "random" and row["pairs"] == 2
+    assert row["success_gain"] == pytest.approx(0.5)  # (1 - 0 + 1 - 1) / 2
+    assert row["first_try_gain"] == pytest.approx(0.0)  # (1 - 0 + 0 - 1) / 2
+    assert row["success_low"] <= row["success_gain"] <= row["success_high"]
