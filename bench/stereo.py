@@ -18,7 +18,12 @@ import numpy as np  # noqa: E402
 from boxgrasp.decompose import decompose  # noqa: E402
 from boxgrasp.plan import plan_images  # noqa: E402
 from boxgrasp.segment import segment  # noqa: E402
-from boxgrasp.stereo import disparity, matcher_parameters, points_from_disparity  # noqa: E402
+from boxgrasp.stereo import (  # noqa: E402
+    disparity,
+    matcher_parameters,
+    points_from_disparity,
+    trim_edges,
+)
 from boxgrasp.teacher.render import Scene, StereoCamera  # noqa: E402
 
 from _timing import median_ms, report  # noqa: E402  (sets one thread first)
@@ -41,7 +46,7 @@ def main() -> None:
     parameters = matcher_parameters(640, c["fx"], c["baseline"], **RANGE)
 
     def object_cloud() -> np.ndarray:
-        disp = disparity(left, right, parameters)
+        disp = trim_edges(disparity(left, right, parameters))  # as plan_images does
         cloud = points_from_disparity(disp, c["fx"], c["fy"], c["cx"], c["cy"], c["baseline"],
                                       camera_to_world=pose, **RANGE)
         threshold = np.maximum(0.004, 3 * cloud.depth_sigma(c["fx"], c["baseline"]))
@@ -49,9 +54,11 @@ def main() -> None:
         return cloud.points[found.objects[0]]
 
     points = object_cloud()
+    raw = disparity(left, right, parameters)
     calibration = {**c, "camera_to_world": pose.tolist()}
     rows = {
         "disparity_ms": median_ms(lambda: disparity(left, right, parameters)),
+        "trim_edges_ms": median_ms(lambda: trim_edges(raw)),
         "pair_to_object_cloud_ms": median_ms(object_cloud),
         "decompose_object_ms": median_ms(lambda: decompose(points)),
         "pair_to_plan_ms": median_ms(lambda: plan_images(

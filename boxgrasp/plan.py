@@ -109,6 +109,7 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
         points_from_depth,
         points_from_disparity,
         rectify,
+        trim_edges,
     )
 
     lap = _Stopwatch()
@@ -152,12 +153,13 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
             if baseline is None:
                 raise InputError("calibration.baseline is needed for a rectified stereo pair",
                                  field="calibration.baseline", code="missing")
-        extra = stereo.model_dump(exclude={"near", "far"})
+        extra = stereo.model_dump(exclude={"near", "far", "edge_radius", "edge_jump"})
         parameters = matcher_parameters(left.shape[1], fx, baseline, near=stereo.near,
                                         far=stereo.far, **extra)
-        cloud = points_from_disparity(disparity(left, right, parameters), fx, fy, cx, cy,
-                                      baseline, near=stereo.near, far=stereo.far,
-                                      camera_to_world=pose)
+        disp = trim_edges(disparity(left, right, parameters), stereo.edge_radius,
+                          stereo.edge_jump)
+        cloud = points_from_disparity(disp, fx, fy, cx, cy, baseline, near=stereo.near,
+                                      far=stereo.far, camera_to_world=pose)
         threshold = np.maximum(request.segmentation.plane_threshold,
                                3 * cloud.depth_sigma(fx, baseline))
         lap("stereo")

@@ -222,6 +222,11 @@ class StereoOptions(Model):
     model_config = ConfigDict(extra="allow")
     near: float = Field(0.2, gt=0, description="nearest depth of interest, m")
     far: float = Field(2.0, gt=0, description="farthest depth of interest, m")
+    edge_radius: int = Field(2, ge=0, le=10, description=(
+        "drop disparities within this many pixels of a depth edge (where block matching "
+        "smears the nearer surface over the farther one); 0 keeps them"))
+    edge_jump: float = Field(1.0, gt=0, description=(
+        "a depth edge: disparities within edge_radius spanning more than this many pixels"))
 
 
 class SegmentationOptions(Model):

@@ -100,6 +100,23 @@ def disparity(left: np.ndarray, right: np.ndarray, parameters: dict) -> np.ndarr
     return np.where(valid, raw.astype(np.float32) / 16.0, np.nan)
 
 
+def trim_edges(disp: np.ndarray, radius: int = 2, jump: float = 1.0) -> np.ndarray:
+    """``disp`` with NaN wherever the valid disparities within ``radius`` pixels span more than
+    ``jump`` pixels: the band along depth edges where block matching smears the nearer
+    surface over the farther one (by about half a block), which would make an object's boxes
+    a few millimetres too wide on every side it is seen against the table."""
+    if radius <= 0:
+        return disp
+    import cv2
+
+    kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    invalid = np.isnan(disp)
+    # Invalid pixels take no part: the lowest value for the maximum, the highest for the minimum.
+    high = cv2.dilate(np.where(invalid, np.float32(-1e6), disp).astype(np.float32), kernel)
+    low = cv2.erode(np.where(invalid, np.float32(1e6), disp).astype(np.float32), kernel)
+    return np.where(high - low > jump, np.nan, disp).astype(np.float32)
+
+
 def points_from_disparity(disp: np.ndarray, fx: float, fy: float, cx: float, cy: float,
                           baseline: float, *, near: float = NEAR, far: float = FAR,
                           camera_to_world: np.ndarray | None = None) -> Cloud:

@@ -7,7 +7,7 @@ import pytest
 from boxgrasp import InputError
 from boxgrasp.plan import plan_images
 from boxgrasp.segment import cluster, fit_plane, segment
-from boxgrasp.stereo import disparity, matcher_parameters, points_from_disparity
+from boxgrasp.stereo import disparity, matcher_parameters, points_from_disparity, trim_edges
 from boxgrasp.teacher.render import Scene, StereoCamera
 
 #: About 0.6 m from the duck, looking down at 40°.
@@ -84,6 +84,39 @@ def test_segmented_object_matches_the_render_mask(scene):
     assert iou(found, truth) >= 0.85  # holes included
     assert result.plane_points > 0.5 * len(cloud.points)
     assert abs(result.plane.normal @ [0, 0, 1]) > 0.99 and abs(result.plane.offset) < 0.005
+
+
+def test_trim_edges_drops_the_band_along_a_depth_step():
+    disp = np.full((20, 30), 10.0, np.float32)
+    disp[:, 15:] = 14.0  # a nearer surface from column 15 on
+    disp[0, 0] = np.nan
+    trimmed = trim_edges(disp, radius=2, jump=1.0)
+    assert np.isnan(trimmed[:, 13:17]).all()  # two pixels either side of the step
+    assert np.isfinite(trimmed[1:, :13]).all() and np.isfinite(trimmed[:, 17:]).all()
+    assert np.isnan(trimmed[0, 0])  # a hole stays a hole and marks no edge around it
+    gentle = np.tile(np.linspace(10, 13, 30, dtype=np.float32), (20, 1))  # 0.1 px per pixel
+    assert np.isfinite(trim_edges(gentle)).all()  # an oblique table is no edge
+    assert trim_edges(disp, radius=0) is disp
+
+
+def test_trimmed_edges_keep_the_object_inside_its_silhouette(scene):
+    """Block matching smears the duck over the table behind it; trimming the edge band takes
+    most of that off, and keeps most of the duck."""
+    c = CAMERA.calibration()
+    raw = disparity(scene["left"], scene["right"],
+                    matcher_parameters(640, c["fx"], c["baseline"], **RANGE))
+    truth = scene["mask"].ravel() == scene["duck"]
+    found = {}
+    for name, disp in (("raw", raw), ("trimmed", trim_edges(raw))):
+        cloud = points_from_disparity(disp, c["fx"], c["fy"], c["cx"], c["cy"], c["baseline"],
+                                      camera_to_world=CAMERA.camera_to_world(), **RANGE)
+        threshold = np.maximum(0.004, 3 * cloud.depth_sigma(c["fx"], c["baseline"]))
+        result = segment(cloud.points, up=[0, 0, 1], plane_threshold=threshold)
+        found[name] = np.zeros(truth.size, bool)
+        found[name][cloud.pixels[result.objects[0]]] = True
+    outside = {name: int((f & ~truth).sum()) for name, f in found.items()}
+    assert outside["trimmed"] < 0.5 * outside["raw"], outside
+    assert (found["trimmed"] & truth).sum() >= 0.7 * truth.sum()
 
 
 def test_stereo_to_plan_for_the_duck(scene):
