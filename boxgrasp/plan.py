@@ -42,9 +42,9 @@ GEOMETRIC_VERSION = "geometric-1"
 _REJECTIONS = TypeAdapter(list[Rejection])
 
 
-def model_version() -> str:
-    """The version of the ranking model a plan uses by default."""
-    return _version(shipped())
+def model_version(hand: str = "parallel_jaw") -> str:
+    """The version of the ranking model a plan for ``hand`` (a hand type) uses by default."""
+    return _version(shipped(hand))
 
 
 def _version(model: QualityModel | None) -> str:
@@ -271,7 +271,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     # falls back to the next box when that filter empties the first; later boxes are not
     # needed).
     kept = ~np.logical_or.reduce([v.removed for v in verdicts.values()])
-    model = shipped() if request.projection_cells == CELLS else None
+    model = shipped(request.hand.type) if request.projection_cells == CELLS else None
     verdicts["quality"] = Verdict(np.zeros(len(hypotheses), dtype=bool))
     candidates = np.zeros(0, int)
     rows = np.zeros((0, request.projection_cells ** 2 + 3))

@@ -10,8 +10,8 @@ Two shapes of the same network, told apart by their output names:
 
 Weights are a small ``.npz`` (trained offline by :mod:`boxgrasp.teacher.train`, shipped as
 ``boxgrasp/data/quality.npz``); inference is the same maths in numpy, batched, with the input
-normalisation saved beside the weights. :func:`shipped` loads the packaged model once per
-process.
+normalisation saved beside the weights. :func:`shipped` loads the packaged model of a hand
+type (``quality.npz`` for the parallel jaw, ``quality_three_finger.npz``) once per process.
 """
 
 from __future__ import annotations
@@ -27,6 +27,11 @@ import numpy as np
 SCORES = ("eps", "vol", "force_closure", "success")
 PROBABILITIES = ("force_closure", "success")
 SHIPPED = Path(__file__).parent / "data" / "quality.npz"
+#: The packaged model of each hand type (taught by that hand in simulation); a type without
+#: its own uses the parallel jaw's, whose trained range of box sizes then says how far to
+#: trust it (:attr:`QualityModel.domain`).
+SHIPPED_BY_HAND = {"parallel_jaw": SHIPPED,
+                   "three_finger": SHIPPED.with_name("quality_three_finger.npz")}
 
 
 @dataclass(frozen=True)
@@ -105,6 +110,10 @@ class QualityModel:
 
 
 @functools.cache
-def shipped() -> QualityModel | None:
-    """The model packaged with boxgrasp, loaded once per process (None if absent)."""
-    return QualityModel.load(SHIPPED) if SHIPPED.exists() else None
+def shipped(hand: str = "parallel_jaw") -> QualityModel | None:
+    """The model packaged for ``hand`` (a :class:`~boxgrasp.schema.HandType`), loaded once per
+    process; the parallel jaw's where the type has none (None if that is absent too)."""
+    path = SHIPPED_BY_HAND.get(str(hand), SHIPPED)
+    if not path.exists():
+        path = SHIPPED
+    return QualityModel.load(path) if path.exists() else None

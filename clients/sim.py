@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from boxgrasp.teacher.evaluate import mean_interval
 from boxgrasp.teacher.hands import HANDS, Outcome, execute
 from boxgrasp.teacher.render import TABLE_CAMERA as CAMERA
 from boxgrasp.teacher.render import TABLE_RANGE as RANGE
@@ -260,12 +261,10 @@ def compare(trials: list[Trial], against: str = "boxgrasp", *, resamples: int = 
         row = {"method": method, "pairs": len(keys)}
         for name, value in (("success", lambda t: t.success),
                             ("first_try", lambda t: t.success and t.tries == 1)):
-            diff = np.array([float(value(runs[against, *k])) - float(value(runs[method, *k]))
-                             for k in keys])
-            means = diff[rng.integers(0, len(diff), (resamples, len(diff)))].mean(axis=1)
-            row[f"{name}_gain"] = float(diff.mean())
-            row[f"{name}_low"], row[f"{name}_high"] = (float(np.percentile(means, q))
-                                                       for q in (2.5, 97.5))
+            diff = [float(value(runs[against, *k])) - float(value(runs[method, *k]))
+                    for k in keys]
+            row[f"{name}_gain"], row[f"{name}_low"], row[f"{name}_high"] = mean_interval(
+                diff, rng, resamples)
         out.append(row)
     return out
 

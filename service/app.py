@@ -18,7 +18,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from boxgrasp.errors import InputError
 from boxgrasp.plan import model_version
-from boxgrasp.schema import Calibration, Plan, PlanRequest
+from boxgrasp.schema import Calibration, HandType, Plan, PlanRequest
 from boxgrasp.version import __version__
 from service import decoders
 from service.core import Service, ServiceError, new_request_id
@@ -163,7 +163,8 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
         body = {"status": "ready" if pool.ready else "starting", "workers": pool.size,
                 "pids": sorted(w.pid for w in pool.workers), "idle": pool.idle.qsize(),
                 "busy": pool.busy, "waiting": pool.waiting, "restarts": pool.restarts,
-                "model": model_version()}
+                "model": model_version(),
+                "models": {str(hand): model_version(hand) for hand in HandType}}
         return JSONResponse(body, status_code=200 if pool.ready else 503)
 
     @app.get("/metrics", summary="Prometheus metrics", response_class=Response)

@@ -106,8 +106,10 @@ def _worker_main(conn, warm: bool) -> None:
     from boxgrasp.errors import InputError
     from boxgrasp.plan import plan, plan_images
     from boxgrasp.quality import shipped
+    from boxgrasp.schema import HandType
 
-    shipped()  # the weights, once per process
+    for hand in HandType:  # the weights, once per process
+        shipped(hand)
     if warm:  # the first plan pays for imports and caches; pay it before the first request
         rng = np.random.default_rng(0)
         plan(rng.uniform(-0.03, 0.03, (500, 3)))

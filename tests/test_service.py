@@ -149,6 +149,9 @@ def test_operations_endpoints(client):
     ready = client.get("/readyz")
     assert ready.status_code == 200 and ready.json()["status"] == "ready"
     assert len(ready.json()["pids"]) == 1
+    models = ready.json()["models"]
+    assert ready.json()["model"] == models["parallel_jaw"] and set(models) == {
+        "parallel_jaw", "three_finger", "five_finger"}
     metrics = client.get("/metrics").text
     assert 'boxgrasp_requests_total{route="http",status="200"}' in metrics
     assert "boxgrasp_stage_seconds_bucket" in metrics

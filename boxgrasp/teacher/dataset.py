@@ -13,6 +13,7 @@ One ``.npz`` per scene, so a run resumes where it stopped; ``generate`` spreads 
 processes and prints a summary.
 
     python -m boxgrasp.teacher.dataset --seeds 0-5 --out data/teacher   # the whole catalogue
+    python -m boxgrasp.teacher.dataset --hand three_finger --seeds 0-2 --out data/teacher3f
 """
 
 from __future__ import annotations
@@ -65,25 +66,29 @@ def _empty() -> dict[str, np.ndarray]:
             **{k: np.zeros(0) for k in LABELS}}
 
 
-def label_scene(name: str, seed: int) -> dict[str, np.ndarray]:
-    """One row per (hypothesis, pre-shape) the hand can reach in one scene: features
-    ``(R, 228)``, ``preshape`` (index in :data:`PRESHAPES`), ``pool`` (the default plan offers
-    it), ``box`` and the labels ``(R,)``."""
+def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarray]:
+    """One row per (hypothesis, pre-shape) the hand (``panda`` or ``three_finger``, see
+    :data:`~boxgrasp.teacher.hands.HANDS`) can reach in one scene: features ``(R, 228)``,
+    ``preshape`` (index in :data:`PRESHAPES`), ``pool`` (the default plan offers it), ``box``
+    and the labels ``(R,)``."""
     from boxgrasp.errors import InputError
     from boxgrasp.plan import plan_images
-    from boxgrasp.teacher.hands import PandaHand, execute
+    from boxgrasp.teacher.hands import HANDS, execute
     from boxgrasp.teacher.render import drop
 
+    kind = HANDS[hand]
     scene, body = drop(name, seed)
     try:
         depth = scene.depth_image(TABLE_CAMERA)  # what the service would be sent
         base = {"depth": depth, "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
                 "stereo": TABLE_RANGE, "max_results": 1000}
+        if hasattr(kind, "PLANNER"):  # the planner's defaults are the Panda's
+            base["hand"] = kind.PLANNER
         try:
             plans = {p: plan_images(preshape=p, filters=HEURISTIC, **base) for p in PRESHAPES}
         except InputError:
             return _empty()
-        hand = PandaHand(scene.client)
+        hand = kind(scene.client)
         state = scene.p.saveState(physicsClientId=scene.client)
         rows = {k: [] for k in COLUMNS}
         for index, preshape in enumerate(PRESHAPES):
@@ -112,20 +117,26 @@ def label_scene(name: str, seed: int) -> dict[str, np.ndarray]:
         scene.close()
 
 
-def _work(job: tuple[str, int, str]) -> tuple[str, int, int]:
-    name, seed, out = job
+def _work(job: tuple[str, int, str, str]) -> tuple[str, int, int]:
+    name, seed, out, hand = job
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    data = label_scene(name, seed)
+    data = label_scene(name, seed, hand)
     path = scene_file(Path(out), name, seed)
     np.savez_compressed(path.with_suffix(".tmp.npz"), **data)
     os.replace(path.with_suffix(".tmp.npz"), path)  # a file is whole or absent
     return name, seed, len(data["success"])
 
 
-def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1) -> dict:
-    """Label every (object, seed) scene not yet in ``out``; returns the summary."""
+def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1,
+             hand: str = "panda") -> dict:
+    """Label every (object, seed) scene not yet in ``out`` with ``hand``; returns the
+    summary. One directory holds one hand's data (``hand.txt`` says which)."""
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(n, s, str(out)) for n in objects for s in seeds
+    marker = out / "hand.txt"
+    if marker.exists() and marker.read_text().strip() != hand:
+        raise SystemExit(f"{out} holds {marker.read_text().strip()} data, not {hand}")
+    marker.write_text(hand + "\n")
+    jobs = [(n, s, str(out), hand) for n in objects for s in seeds
             if not scene_file(out, n, s).exists()]
     start, done = time.perf_counter(), 0
     grasps = 0
@@ -192,9 +203,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", default="0-5")
     parser.add_argument("--out", type=Path, default=Path("data/teacher"))
     parser.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
+    parser.add_argument("--hand", default="panda", choices=("panda", "three_finger"),
+                        help="the simulated hand (and the planner's hand parameters)")
     args = parser.parse_args(argv)
     objects = catalogue() if args.objects == "all" else args.objects.split(",")
-    summary = generate(objects, _seeds(args.seeds), args.out, args.workers)
+    summary = generate(objects, _seeds(args.seeds), args.out, args.workers, args.hand)
     for key, value in summary.items():
         print(f"{key:>20}: {value}")
     return 0

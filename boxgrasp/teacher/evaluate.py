@@ -86,19 +86,26 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
     return result
 
 
-def _margin(top1: np.ndarray, random: np.ndarray, oracle: np.ndarray, rng,
-            resamples: int = 2000) -> dict[str, float]:
+def mean_interval(values: np.ndarray, rng: np.random.Generator, resamples: int = 2000
+                  ) -> tuple[float, float, float]:
+    """The mean of ``values (n,)`` and its 95 % bootstrap interval (percentiles of the means
+    of ``resamples`` resamplings with replacement)."""
+    values = np.asarray(values, float)
+    means = values[rng.integers(0, len(values), (resamples, len(values)))].mean(axis=1)
+    low, high = np.percentile(means, [2.5, 97.5])
+    return float(values.mean()), float(low), float(high)
+
+
+def _margin(top1: np.ndarray, random: np.ndarray, oracle: np.ndarray, rng) -> dict[str, float]:
     """How much the first choice beats a random one, per scene: the mean gain with a 95 %
     bootstrap interval over scenes (``gain_low`` > 0: clearly better), and the share of the
     oracle's gain over random that it captures."""
     if not len(top1):
         return {}
-    gain = top1 - random
-    means = gain[rng.integers(0, len(gain), (resamples, len(gain)))].mean(axis=1)
+    gain, low, high = mean_interval(top1 - random, rng)
     possible = float((oracle - random).mean())
-    return {"gain": float(gain.mean()), "gain_low": float(np.percentile(means, 2.5)),
-            "gain_high": float(np.percentile(means, 97.5)),
-            "gain_captured": float(gain.mean() / possible) if possible > 0 else float("nan")}
+    return {"gain": gain, "gain_low": low, "gain_high": high,
+            "gain_captured": gain / possible if possible > 0 else float("nan")}
 
 
 def main(argv: list[str] | None = None) -> int:
