@@ -129,6 +129,36 @@ def test_the_planner_ranks_with_the_shipped_model():
     assert len(loose.pregrasps) >= len(result.pregrasps)
 
 
+def test_each_hand_type_is_ranked_by_its_own_model(tmp_path, monkeypatch):
+    """A model shipped for a hand type ranks that type's plans; a type without one is ranked
+    by the parallel jaw's."""
+    from boxgrasp import quality
+    from boxgrasp.teacher.hands import ThreeFingerHand
+
+    with np.load(quality.SHIPPED) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["version"] = np.array("three-finger-test")
+    arrays["w2"] = -arrays["w2"]  # other weights, other scores
+    np.savez(tmp_path / "three.npz", **arrays)
+    monkeypatch.setitem(quality.SHIPPED_BY_HAND, "three_finger", tmp_path / "three.npz")
+    quality.shipped.cache_clear()
+    try:
+        jaw, three = shipped("parallel_jaw"), shipped("three_finger")
+        assert three.version == "three-finger-test" and jaw.version != three.version
+        assert shipped("five_finger").version == jaw.version
+        block = shapes.cloud("box")  # 12 x 7 x 6 cm
+        options = {"viewpoint": [0.5, -0.4, 0.5], "up": [0, 0, 1], "max_results": 50,
+                   "filters": {"quality": {"enabled": False}}}
+        result = plan(block, hand=ThreeFingerHand.PLANNER, **options)
+        assert result.versions["model"] == three.version and result.pregrasps
+        again = three.predict(result._features, result.pregrasps[0].preshape)
+        assert np.allclose(again["vol"], [g.scores.vol for g in result.pregrasps])
+        other = plan(block, hand={"type": "five_finger"}, **options)
+        assert other.versions["model"] == jaw.version
+    finally:
+        quality.shipped.cache_clear()
+
+
 def test_the_model_does_not_judge_boxes_unlike_its_training_data(duck):
     """The paper's 14 cm duck with a 15 cm hand: the boxes are wider than any the model saw
     (the Panda opens 8 cm), so its scores are extrapolations, flagged, and not used to drop."""
