@@ -85,13 +85,22 @@ def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -
         raise InputError("the request carries no points (points or points_b64)", field="points",
                          code="missing")
     clean, report = preprocess(cloud)
+    upright = None
     if request.fill_behind:
-        clean = fill_behind(clean, request.viewpoint, up=request.up,
-                            floor=request.filters.support.height)
+        clean, upright = _filled(clean, request.viewpoint, request.up,
+                                 request.filters.support.height)
     lap("clean")
     decomposition = decompose(clean, request.gain)
     lap("decompose")
-    return select(clean, decomposition, request, report=report, timings=lap.timings)
+    return select(clean, decomposition, request, report=report, timings=lap.timings,
+                  whole_box=upright)
+
+
+def _filled(points: np.ndarray, viewpoint, up, floor) -> tuple[np.ndarray, Box | None]:
+    """One camera's view filled behind (:func:`~boxgrasp.points.fill_behind`), and — with
+    ``up`` — the upright box it was filled in, which is then the whole object's box."""
+    box = None if up is None else upright_box(points, up, floor)
+    return fill_behind(points, viewpoint, up=up, floor=floor, box=box), box
 
 
 def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = None,
@@ -197,12 +206,14 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
             one.filters.support.height = float(foot @ up / np.linalg.norm(up))
         timings = dict(lap.timings) if not plans else {}
         clean, report = preprocess(objects[index])
+        upright = None
         if one.fill_behind is not False:  # one camera's view: the default for images
-            clean = fill_behind(clean, camera, up=up, floor=one.filters.support.height)
+            clean, upright = _filled(clean, camera, up, one.filters.support.height)
         start = time.perf_counter()
         decomposition = decompose(clean, request.gain)
         timings["decompose"] = (time.perf_counter() - start) * 1e3
-        result = select(clean, decomposition, one, report=report, timings=timings)
+        result = select(clean, decomposition, one, report=report, timings=timings,
+                        whole_box=upright)
         result.scene = {**segmentation.report(), "pixels": int(np.prod(cloud.shape)),
                         "valid_points": len(cloud.points), "object": index,
                         "object_pixels": cloud.pixels[segmentation.objects[index]].size}
@@ -233,21 +244,23 @@ def _intrinsics(calibration: Calibration) -> tuple[float, float, float, float]:
 
 
 def select(points: np.ndarray, decomposition: Decomposition, request: PlanRequest, *,
-           report=None, timings: dict[str, float] | None = None) -> Plan:
+           report=None, timings: dict[str, float] | None = None,
+           whole_box: Box | None = None) -> Plan:
     """Steps 3–7 on a finished decomposition of the cleaned ``points (N, 3)``: hypotheses,
     filters, projection grids, ranking, the answer. ``timings`` (ms per stage so far) is
-    extended and returned in the plan."""
+    extended and returned in the plan. ``whole_box``: the whole object's box (default: the
+    decomposition's root box)."""
     lap = _Stopwatch(timings)
     timings = lap.timings
     parts = list(decomposition.boxes)
     whole = None
     if request.whole_object and len(parts) > 1 and decomposition.root is not None:
         root = decomposition.root
-        if request.up is not None:
-            # An object at rest stands on its support: its whole box stands upright too, so
-            # that its top face takes top-down grasps and its sides level ones (the root
-            # MVBB of a noisy single view leans: 92.0 -> 96.6 % lifted in the sim client).
-            root = Part(root.node, upright_box(points[root.indices], request.up), root.indices)
+        if whole_box is not None:
+            # A single view filled behind with `up` known: the object at rest stands on its
+            # support, so its whole box is the upright one it was filled in — its top takes
+            # top-down grasps, its sides level ones (the root MVBB of a noisy view leans).
+            root = Part(root.node, whole_box, root.indices)
         parts.append(root)
         whole = len(parts) - 1
     boxes = [part.box for part in parts]

@@ -189,7 +189,7 @@ def preprocess(
 
 
 def fill_behind(points: np.ndarray, viewpoint, layers: int = 2, max_seeds: int = 8192, *,
-                up=None, floor: float | None = None) -> np.ndarray:
+                up=None, floor: float | None = None, box=None) -> np.ndarray:
     """A single view's points ``(N, 3)`` and ``layers`` copies of (an even stride of at most
     ``max_seeds`` of) them, pushed along their view rays (from ``viewpoint``) evenly up to the
     far side of a box around the cloud: its minimum-volume box, or — with ``up`` known — the
@@ -201,13 +201,14 @@ def fill_behind(points: np.ndarray, viewpoint, layers: int = 2, max_seeds: int =
     filled cloud stands for the volume the camera could not see, bounded by the box the points
     already span, so the boxes approximate the solid. From an oblique camera the minimum-volume
     box of a surface leans along the view; an object at rest stands on its support, so with
-    ``up`` the box it is filled in stands too.
+    ``up`` the box it is filled in stands too. ``box``: that box, when the caller has it.
     """
     from boxgrasp.mvbb import mvbb, upright_box
 
     if layers < 1:
         return points
-    box = mvbb(points) if up is None else upright_box(points, up, floor)
+    if box is None:
+        box = mvbb(points) if up is None else upright_box(points, up, floor)
     local = box.to_local(points[:: max(1, len(points) // max_seeds)])
     eye = box.to_local(np.asarray(viewpoint, float)[None])[0]
     rays = local - eye

@@ -266,8 +266,9 @@ class PlanRequest(Model):
     whole_object: bool = Field(True, description=(
         "also take hypotheses from the box around the whole object: a hand that fits around it "
         "grasps it whole, the parts serve where it does not (the task's criterion orders it "
-        "with the parts: it is the largest box). With `up`, that box stands upright (one axis "
-        "along up), as an object at rest does; without, it is the decomposition's root box"))
+        "with the parts: it is the largest box). For a single view filled behind with `up`, "
+        "that box stands upright (one axis along up), as an object at rest does; otherwise "
+        "it is the decomposition's root box"))
     fill_behind: bool | None = Field(None, description=(
         "treat the points as one camera's view: fill the volume behind the surface before "
         "the decomposition (default: yes for images, no for point clouds)"))
@@ -387,8 +388,8 @@ class BoxOut(Model):
     volume: float
     points: int
     whole: bool = Field(False, description=(
-        "the box around the whole object (upright with `up`, else the decomposition's root "
-        "box), not one of its parts"))
+        "the box around the whole object (upright for a single view filled behind with `up`, "
+        "else the decomposition's root box), not one of its parts"))
 
 
 class StepOut(Model):

@@ -162,14 +162,18 @@ def test_a_deadline_under_the_least_budget_is_refused():
 
 
 def test_the_whole_object_box_stands_upright_given_up(duck):
-    """An object at rest: with `up`, the whole-object box has an axis along it; without, it is
-    the decomposition's root box (the minimum volume, which may lean)."""
+    """An object at rest seen once: filled behind with `up`, the whole-object box is the
+    upright box it was filled in; without `up`, the decomposition's root box (the minimum
+    volume, which may lean)."""
     up = np.array([0.0, 0.0, 1.0])
     tilt = Rotation.from_euler("x", 20, degrees=True).as_matrix()  # a leaning view
-    upright = plan(duck, viewpoint=CAMERA, up=up, max_results=1)
-    leaning = plan(duck @ tilt.T, viewpoint=tilt @ np.asarray(CAMERA), max_results=1)
+    upright = plan(duck, viewpoint=CAMERA, up=up, fill_behind=True, max_results=1)
+    leaning = plan(duck @ tilt.T, viewpoint=tilt @ np.asarray(CAMERA), fill_behind=True,
+                   max_results=1)
     (whole,) = [b for b in upright.boxes if b.whole]
-    assert np.abs(np.asarray(whole.rotation).T @ up).max() > 0.9999
+    axis = int(np.argmax(np.abs(np.asarray(whole.rotation).T @ up)))
+    assert abs(np.asarray(whole.rotation)[:, axis] @ up) > 0.9999
+    bottom = np.asarray(whole.center) @ up - whole.extents[axis] / 2
+    assert bottom == pytest.approx((duck @ up).min(), abs=1e-3)  # it stands where the duck does
     (root,) = [b for b in leaning.boxes if b.whole]
-    assert np.prod(root.extents) <= 1.01 * np.prod(whole.extents)  # the MVBB is no larger
     assert np.abs(np.asarray(root.rotation).T @ (tilt @ up)).max() < 0.9999
