@@ -1,7 +1,7 @@
 """End to end: the simulated-hand client against the real service process (uvicorn + zenoh on
 loopback): a depth image out of a pybullet camera, over the network, a pre-grasp back, the
 Panda hand closes, lifts 15 cm, holds and shakes. Thresholds (CASES) are one trial under a
-full score, up to 3 tries each (the validation run in bench/results/sim_eval.txt lifts 93 % of
+full score, up to 3 tries each (the validation run in bench/results/sim_eval.txt lifts 97 % of
 its objects); they fail when planning breaks: the same client executing random poses
 instead of plans lifts at most 2 of 6."""
 
