@@ -11,7 +11,8 @@ Two shapes of the same network, told apart by their output names:
 Weights are a small ``.npz`` (trained offline by :mod:`boxgrasp.teacher.train`, shipped as
 ``boxgrasp/data/quality.npz``); inference is the same maths in numpy, batched, with the input
 normalisation saved beside the weights. :func:`shipped` loads the packaged model of a hand
-type (``quality.npz`` for the parallel jaw, ``quality_three_finger.npz``) once per process.
+type once per process: ``quality.npz`` (the parallel jaw's, and every type's without its own),
+``quality_three_finger.npz`` when one is shipped (none is: see the README).
 """
 
 from __future__ import annotations

@@ -74,10 +74,10 @@ TABLE_RANGE = {"near": 0.3, "far": 1.5}
 #: 6 cm wide) and the mug 8 cm wide (0.75: a 6 cm cup). The meshes keep their own sizes in the
 #: decomposition tests (:mod:`boxgrasp.teacher.clouds`) and when added by
 #: :meth:`Scene.add_mesh` or :meth:`Scene.add_urdf` directly.
+SCENE_SCALE = {"random": 2 / 3, "duck": 0.7, "mug": 0.75, "teddy": 0.7, "bunny": 1.0}
 #: Lateral friction of every object: with the finger pads' 1.0, mu = 0.5 between finger and
 #: object (Bullet multiplies the two), the value the quality labels use.
 OBJECT_FRICTION = 0.5
-SCENE_SCALE = {"random": 2 / 3, "duck": 0.7, "mug": 0.75, "teddy": 0.7, "bunny": 1.0}
 
 #: Procedural objects, each a list of parts ``(shape, size, offset, tilt)``: ``box`` (full
 #: extents), ``cylinder`` and ``capsule`` (radius, length), ``sphere`` (radius); the offset of
