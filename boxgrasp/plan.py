@@ -21,7 +21,7 @@ from boxgrasp.decompose import Decomposition, Part, decompose
 from boxgrasp.errors import InputError
 from boxgrasp.filters import ORDER, Context, Verdict, cone_angles, order_boxes, run_all
 from boxgrasp.hypotheses import Hypotheses, generate
-from boxgrasp.mvbb import upright_box
+from boxgrasp.mvbb import mvbb, upright_box
 from boxgrasp.points import fill_behind, preprocess
 from boxgrasp.projection import CELLS, EMPTY, face_grids, features
 from boxgrasp.quality import QualityModel, shipped
@@ -111,7 +111,6 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
     segmentation (support plane, clusters, the object), then :func:`plan` on the object.
     The camera position is the default viewpoint. See :mod:`boxgrasp.stereo` and
     :mod:`boxgrasp.segment`."""
-    from boxgrasp.mvbb import mvbb
     from boxgrasp.segment import choose, segment
     from boxgrasp.stereo import (
         disparity,
@@ -163,7 +162,7 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
             if baseline is None:
                 raise InputError("calibration.baseline is needed for a rectified stereo pair",
                                  field="calibration.baseline", code="missing")
-        extra = stereo.model_dump(exclude={"near", "far", "edge_radius", "edge_jump"})
+        extra = stereo.model_extra or {}  # the StereoSGBM overrides
         parameters = matcher_parameters(left.shape[1], fx, baseline, near=stereo.near,
                                         far=stereo.far, **extra)
         disp = trim_edges(disparity(left, right, parameters), stereo.edge_radius,

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from boxgrasp.teacher.evaluate import mean_interval
-from boxgrasp.teacher.hands import HANDS, Outcome, execute
+from boxgrasp.teacher.hands import HANDS, Outcome, execute, pregrasp_field
 from boxgrasp.teacher.render import TABLE_CAMERA as CAMERA
 from boxgrasp.teacher.render import TABLE_RANGE as RANGE
 from boxgrasp.teacher.render import Scene
@@ -57,6 +57,11 @@ class Trial:
     outcomes: list[dict] = field(default_factory=list)
     explanation: str | None = None
     seed: int = 0  # the scene's: trials of two methods with the same object and seed pair up
+
+    @property
+    def first_try(self) -> bool:
+        """The top-ranked grasp lifted the object."""
+        return self.success and self.tries == 1
 
 
 class Planner:
@@ -170,8 +175,8 @@ def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task:
 
 def nearest_object(scene: Scene, grasp) -> int:
     """The scene's object whose centre is nearest the grasp's target point."""
-    get = grasp.get if isinstance(grasp, dict) else lambda k: getattr(grasp, k)
-    point = np.asarray(get("target") if get("target") is not None else get("position"))
+    target = pregrasp_field(grasp, "target")
+    point = np.asarray(target if target is not None else pregrasp_field(grasp, "position"))
     bodies = list(dict.fromkeys(scene.objects.values()))
     centres = [scene.p.getBasePositionAndOrientation(b, physicsClientId=scene.client)[0]
                for b in bodies]
@@ -203,8 +208,8 @@ def picture(scene: Scene, grasp=None, boxes=()) -> np.ndarray:
                 if j != i:
                     cv2.line(image, corners[i], corners[j], (0, 200, 0), 1)
     if grasp is not None:
-        get = grasp.get if isinstance(grasp, dict) else lambda k: getattr(grasp, k)
-        cv2.arrowedLine(image, pixel(get("standoff")), pixel(get("position")), (0, 0, 255), 2)
+        cv2.arrowedLine(image, pixel(pregrasp_field(grasp, "standoff")),
+                        pixel(pregrasp_field(grasp, "position")), (0, 0, 255), 2)
     return image
 
 
@@ -235,7 +240,7 @@ def table(trials: list[Trial]) -> list[dict]:
                                                      "tries": 0, "plan_ms": []})
             row["trials"] += 1
             row["success"] += int(t.success)
-            row["first"] += int(t.success and t.tries == 1)
+            row["first"] += int(t.first_try)
             row["tries"] += t.tries
             row["plan_ms"].append(t.plan_ms)
     for row in rows.values():
@@ -259,9 +264,9 @@ def compare(trials: list[Trial], against: str = "boxgrasp", *, resamples: int = 
         if method == against or not keys:
             continue
         row = {"method": method, "pairs": len(keys)}
-        for name, value in (("success", lambda t: t.success),
-                            ("first_try", lambda t: t.success and t.tries == 1)):
-            diff = [float(value(runs[against, *k])) - float(value(runs[method, *k]))
+        for name in ("success", "first_try"):
+            diff = [float(getattr(runs[against, *k], name)) - float(getattr(runs[method, *k],
+                                                                             name))
                     for k in keys]
             row[f"{name}_gain"], row[f"{name}_low"], row[f"{name}_high"] = mean_interval(
                 diff, rng, resamples)

@@ -419,6 +419,11 @@ def object_radius(p, body: int, client: int) -> float:
     return max(reach, 1e-3)
 
 
+def pregrasp_field(pregrasp, key: str):
+    """A field of a pre-grasp given as a :class:`~boxgrasp.schema.Pregrasp` or as a dict."""
+    return pregrasp.get(key) if isinstance(pregrasp, dict) else getattr(pregrasp, key)
+
+
 def execute(hand: FloatingHand, body: int, pregrasp, *, lift: float = 0.15, hold_s: float = 1.0,
             shake_s: float = 1.0, retreat: float = 0.01,
             friction: float | None = None) -> Outcome:
@@ -427,7 +432,9 @@ def execute(hand: FloatingHand, body: int, pregrasp, *, lift: float = 0.15, hold
     quality measures use the simulation's own finger-object friction unless ``friction`` is
     given, and the object's :func:`object_radius`."""
     p = hand.p
-    get = pregrasp.get if isinstance(pregrasp, dict) else lambda k: getattr(pregrasp, k)
+    def get(key):
+        return pregrasp_field(pregrasp, key)
+
     position = np.asarray(get("position"), float)
     approach = np.asarray(get("approach"), float)
     standoff = np.asarray(get("standoff"), float)
