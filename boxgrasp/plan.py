@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 from pydantic import TypeAdapter, ValidationError
@@ -111,6 +112,51 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
     segmentation (support plane, clusters, the object), then :func:`plan` on the object.
     The camera position is the default viewpoint. See :mod:`boxgrasp.stereo` and
     :mod:`boxgrasp.segment`."""
+    plans = [prepared.select() for prepared in prepare_images(
+        left=left, right=right, depth=depth, calibration=calibration, request=request,
+        **options)]
+    first = plans[0]
+    if len(plans) > 1:
+        first.objects = plans[1:]
+    return first
+
+
+@dataclass
+class Prepared:
+    """One chosen object of an image, up to its decomposition: what :func:`select` needs, so
+    that several selections (pre-shapes, boxes, filters) can share one decomposition."""
+
+    points: np.ndarray
+    decomposition: Decomposition
+    request: PlanRequest
+    report: object
+    whole_box: Box | None
+    timings: dict[str, float]
+    scene: dict
+
+    def select(self, **changes) -> Plan:
+        """:func:`select` with the request's ``changes`` (e.g. ``preshape``, ``box``,
+        ``filters`` as a dict of filter settings to change)."""
+        request = self.request
+        if changes:
+            data = request.model_dump()
+            for key, value in changes.items():
+                if key == "filters":
+                    for name, settings in value.items():
+                        data["filters"][name].update(settings)
+                else:
+                    data[key] = value
+            request = parse_request(data)
+        result = select(self.points, self.decomposition, request, report=self.report,
+                        timings=dict(self.timings), whole_box=self.whole_box)
+        result.scene = dict(self.scene)
+        return result
+
+
+def prepare_images(*, left: np.ndarray | None = None, right: np.ndarray | None = None,
+                   depth: np.ndarray | None = None, calibration: Calibration | Mapping,
+                   request: PlanRequest | Mapping | None = None, **options) -> list[Prepared]:
+    """The steps of :func:`plan_images` before the selection, for each chosen object."""
     from boxgrasp.segment import choose, segment
     from boxgrasp.stereo import (
         disparity,
@@ -191,7 +237,7 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
     # another chosen object's obstacle are fitted).
     others = {i: mvbb(points) for i, points in enumerate(objects)
               if any(i != c for c in chosen)}
-    plans = []
+    prepared = []
     for index in chosen:
         scene = [SceneBox(center=b.center.tolist(), rotation=b.rotation.tolist(),
                           extents=b.extents.tolist()) for i, b in others.items() if i != index]
@@ -203,7 +249,7 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
             center = objects[index].mean(axis=0)
             foot = center - (plane.normal @ center - plane.offset) * plane.normal
             one.filters.support.height = float(foot @ up / np.linalg.norm(up))
-        timings = dict(lap.timings) if not plans else {}
+        timings = dict(lap.timings) if not prepared else {}
         clean, report = preprocess(objects[index])
         upright = None
         if one.fill_behind is not False:  # one camera's view: the default for images
@@ -211,16 +257,12 @@ def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = No
         start = time.perf_counter()
         decomposition = decompose(clean, request.gain)
         timings["decompose"] = (time.perf_counter() - start) * 1e3
-        result = select(clean, decomposition, one, report=report, timings=timings,
-                        whole_box=upright)
-        result.scene = {**segmentation.report(), "pixels": int(np.prod(cloud.shape)),
-                        "valid_points": len(cloud.points), "object": index,
-                        "object_pixels": cloud.pixels[segmentation.objects[index]].size}
-        plans.append(result)
-    first = plans[0]
-    if len(plans) > 1:
-        first.objects = plans[1:]
-    return first
+        prepared.append(Prepared(
+            clean, decomposition, one, report, upright, timings,
+            {**segmentation.report(), "pixels": int(np.prod(cloud.shape)),
+             "valid_points": len(cloud.points), "object": index,
+             "object_pixels": cloud.pixels[segmentation.objects[index]].size}))
+    return prepared
 
 
 def _check_size(name: str, image: np.ndarray, calibration: Calibration) -> None:

@@ -2,7 +2,8 @@
 
 For each scene (an object of the catalogue dropped at a seeded random pose on the table), a
 depth image from an oblique camera, with a depth sensor's noise and millimetre steps, goes
-through :func:`boxgrasp.plan.plan_images`. Every box (the parts and the whole object) is
+through the steps of :func:`boxgrasp.plan.plan_images` once
+(:func:`~boxgrasp.plan.prepare_images`: points, segmentation, decomposition); every box (the parts and the whole object) is
 planned once per pre-shape with the physical filters only — size, support and collision, with
 the hand moved clear as the planner does — so the labels cover what the hand can reach, not
 only what the heuristics keep; a row is flagged ``pool`` when the default plan's heuristics
@@ -72,7 +73,7 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
     ``preshape`` (index in :data:`PRESHAPES`), ``pool`` (the default plan offers it), ``box``
     and the labels ``(R,)``."""
     from boxgrasp.errors import InputError
-    from boxgrasp.plan import plan_images
+    from boxgrasp.plan import prepare_images
     from boxgrasp.teacher.hands import HANDS, execute
     from boxgrasp.teacher.render import drop
 
@@ -84,8 +85,9 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
                 "stereo": TABLE_RANGE, "max_results": 1000}
         if hasattr(kind, "PLANNER"):  # the planner's defaults are the Panda's
             base["hand"] = kind.PLANNER
-        try:
-            plans = {p: plan_images(preshape=p, filters=HEURISTIC, **base) for p in PRESHAPES}
+        try:  # one segmentation and decomposition, many selections
+            (prepared, *_) = prepare_images(**base)
+            plans = {p: prepared.select(preshape=p, filters=HEURISTIC) for p in PRESHAPES}
         except InputError:
             return _empty()
         hand = kind(scene.client)
@@ -94,7 +96,7 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
         for index, preshape in enumerate(PRESHAPES):
             offered = {g.hypothesis for g in plans[preshape].pregrasps}
             for box in range(len(plans[preshape].boxes)):
-                reach = plan_images(preshape=preshape, box=box, filters=RELAXED, **base)
+                reach = prepared.select(preshape=preshape, box=box, filters=RELAXED)
                 for grasp, features in zip(reach.pregrasps, reach._features, strict=True):
                     if grasp.box != box:  # the task fell back to another box
                         continue
