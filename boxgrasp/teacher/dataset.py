@@ -3,9 +3,10 @@
 For each scene (an object of the catalogue dropped at a seeded random pose on the table), a
 depth image from an oblique camera, with a depth sensor's noise and millimetre steps, goes
 through the steps of :func:`boxgrasp.plan.plan_images` once
-(:func:`~boxgrasp.plan.prepare_images`: points, segmentation, decomposition); every box (the parts and the whole object) is
-planned once per pre-shape with the physical filters only — size, support and collision, with
-the hand moved clear as the planner does — so the labels cover what the hand can reach, not
+(:func:`~boxgrasp.plan.prepare_images`: points, segmentation, decomposition); every box (the
+parts and the whole object) is then selected from once per pre-shape with the physical
+filters only — size, support and collision, with the hand moved clear as the planner does —
+so the labels cover what the hand can reach, not
 only what the heuristics keep; a row is flagged ``pool`` when the default plan's heuristics
 (every filter but the learned one) would offer it. Each row is executed from the same saved
 physics state, and its 228 features are stored with the labels: ``eps``, ``vol`` (from the
