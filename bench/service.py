@@ -7,7 +7,9 @@ clouds. Starts `python -m service` on loopback (HTTP and a zenoh peer), then mea
 
     python bench/service.py [--requests 40] [--json PATH]
 
-Targets (issue 5): binary HTTP adds <= 10 % + 3 ms over in-process; zenoh no more than HTTP;
+Targets (issue 5): binary HTTP adds <= 10 % + 3 ms over in-process (printed on each row, with
+the paired median: each request's time minus the in-process plan of the same round); zenoh
+no more than HTTP;
 2 workers >= 1.8x the throughput of one. On this 2-core machine the benchmark itself shares
 the cores with the workers, which flatters nothing.
 """
@@ -106,15 +108,21 @@ def main() -> None:
                 "http_client": lambda c=cloud: http_client.plan(c, **OPTIONS),
                 "zenoh_client": lambda c=cloud: zenoh_client.plan(c, **OPTIONS),
             }
+            times = interleaved(rows, args.requests)
+            # "paired": the median over rounds of each request's time minus the in-process
+            # plan() of the same round, less swayed by the machine's drift than a difference
+            # of medians.
             measured = {name: {"p50": float(np.percentile(t, 50)),
-                               "p99": float(np.percentile(t, 99))}
-                        for name, t in interleaved(rows, args.requests).items()}
+                               "p99": float(np.percentile(t, 99)),
+                               "paired": float(np.median(t - times["in_process"]))}
+                        for name, t in times.items()}
             results["latency_ms"][n] = measured
             base = measured["in_process"]["p50"]
             for name, row in measured.items():
                 extra = row["p50"] - base
                 print(f"{n:>6} points {name:>12}: p50 {row['p50']:7.2f} ms  p99 {row['p99']:7.2f}"
-                      f" ms  (+{extra:6.2f} ms, {100 * extra / base:+5.1f} % over in-process)")
+                      f" ms  (+{extra:6.2f} ms, {100 * extra / base:+5.1f} % over in-process;"
+                      f" paired +{row['paired']:6.2f} ms)  target +{0.1 * base + 3:5.2f} ms")
         zenoh_client.close()
         http_client.close()
         http.close()

@@ -1,9 +1,10 @@
 """A pool of warm worker processes that run ``boxgrasp.plan``, behind a bounded queue.
 
 The event loop never plans: it hands a job (points + options) to an idle worker over a pipe
-and waits for the reply without blocking (``loop.add_reader`` on the pipe). Each worker loads
-the planner once at start and plans one request at a time; the pool is stateless between
-requests, so any worker can take any job.
+and waits for the reply without blocking (``loop.add_reader`` on the pipe); a big cloud goes
+through a shared-memory block kept per worker instead, so that nothing is made, faulted in and
+unlinked per request. Each worker loads the planner once at start and plans one request at a
+time; the pool is stateless between requests, so any worker can take any job.
 
 Failure handling, each answered at once with a clear error:
 
@@ -24,6 +25,7 @@ import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass
+from multiprocessing import resource_tracker
 from multiprocessing.shared_memory import SharedMemory
 
 import numpy as np
@@ -69,22 +71,38 @@ class Job:
 
 @dataclass(frozen=True)
 class _SharedArray:
-    """A job's points left in a shared-memory block by the parent."""
+    """A job's points left in the worker's shared-memory block (``name``) by the parent."""
 
     name: str
     shape: tuple
     dtype: str
 
-    def load(self) -> np.ndarray:
-        block = SharedMemory(name=self.name)
-        try:
-            return np.array(np.ndarray(self.shape, np.dtype(self.dtype), buffer=block.buf))
-        finally:
-            block.close()
+
+class _Blocks:
+    """The worker's side of its shared-memory block: opened once, kept mapped while the
+    parent keeps sending the same one (it sends a new name when a cloud outgrows it)."""
+
+    def __init__(self) -> None:
+        self.block: SharedMemory | None = None
+
+    def load(self, shared: _SharedArray) -> np.ndarray:
+        if self.block is None or self.block.name != shared.name:
+            if self.block is not None:
+                self.block.close()
+            self.block = SharedMemory(name=shared.name)
+            # The parent owns the block and unlinks it; without this, Python 3.11's resource
+            # tracker would count the worker's mapping as a leak of its own.
+            resource_tracker.unregister(self.block._name, "shared_memory")  # noqa: SLF001
+        dtype = np.dtype(shared.dtype)
+        count = int(np.prod(shared.shape))
+        # A copy: the parent writes the next job into the same pages.
+        return np.frombuffer(self.block.buf, dtype, count).reshape(shared.shape).copy()
 
 
-#: Clouds larger than this (bytes) go to the worker through shared memory.
+#: Clouds larger than this (bytes) go to the worker through its shared-memory block.
 SHARED_MEMORY_BYTES = 256 * 1024
+#: A worker's block grows in steps of this many bytes (a 1M-point float32 cloud: 12 steps).
+SHARED_MEMORY_STEP = 1 << 20
 
 
 @dataclass
@@ -114,6 +132,7 @@ def _worker_main(conn, warm: bool) -> None:
         rng = np.random.default_rng(0)
         plan(rng.uniform(-0.03, 0.03, (500, 3)))
     conn.send(("ready", os.getpid()))
+    blocks = _Blocks()
     while True:
         try:
             job = conn.recv()
@@ -129,7 +148,8 @@ def _worker_main(conn, warm: bool) -> None:
                 result = plan_images(**images, calibration=job.calibration,
                                      request=job.options)
             else:
-                points = job.points.load() if isinstance(job.points, _SharedArray) else job.points
+                points = (blocks.load(job.points) if isinstance(job.points, _SharedArray)
+                          else job.points)
                 result = plan(points, job.options)
             result.request_id = job.request_id
             reply = Reply("ok", result.model_dump_json().encode(), timings=result.timings)
@@ -153,6 +173,9 @@ class Worker:
         self.process.start()
         child.close()
         self.pid = self.process.pid
+        #: Big clouds reach this worker through one block, made at the first and kept (the
+        #: pages stay mapped on both sides: no block to make, fault in and unlink per job).
+        self.block: SharedMemory | None = None
 
     async def _receive(self, timeout: float | None):
         loop = asyncio.get_running_loop()
@@ -179,24 +202,31 @@ class Worker:
         if not (isinstance(message, tuple) and message[0] == "ready"):
             raise WorkerDied(f"worker {self.pid} sent {message!r} instead of ready")
 
+    def _share(self, points: np.ndarray) -> _SharedArray:
+        """Copy ``points`` into this worker's block (grown when too small)."""
+        if self.block is None or self.block.size < points.nbytes:
+            self._free_block()
+            size = -(-points.nbytes // SHARED_MEMORY_STEP) * SHARED_MEMORY_STEP
+            self.block = SharedMemory(create=True, size=size)
+        np.ndarray(points.shape, points.dtype, buffer=self.block.buf)[:] = points
+        return _SharedArray(self.block.name, points.shape, points.dtype.str)
+
+    def _free_block(self) -> None:
+        if self.block is not None:
+            with contextlib.suppress(Exception):
+                self.block.close()
+                self.block.unlink()
+            self.block = None
+
     async def call(self, job: Job, timeout: float) -> Reply:
-        shared = None
         if job.points is not None and job.points.nbytes > SHARED_MEMORY_BYTES:
             # Big clouds travel through shared memory, not through the pipe's small buffer.
-            shared = SharedMemory(create=True, size=job.points.nbytes)
-            np.ndarray(job.points.shape, job.points.dtype, buffer=shared.buf)[:] = job.points
-            job = dataclasses.replace(job, points=_SharedArray(shared.name, job.points.shape,
-                                                               job.points.dtype.str))
+            job = dataclasses.replace(job, points=self._share(job.points))
         try:
-            try:
-                self.conn.send(job)
-            except (BrokenPipeError, OSError) as error:
-                raise WorkerDied(f"worker {self.pid} is gone: {error!r}") from None
-            return await self._receive(timeout)
-        finally:
-            if shared is not None:
-                shared.close()
-                shared.unlink()
+            self.conn.send(job)
+        except (BrokenPipeError, OSError) as error:
+            raise WorkerDied(f"worker {self.pid} is gone: {error!r}") from None
+        return await self._receive(timeout)
 
     def alive(self) -> bool:
         return self.process.is_alive()
@@ -207,6 +237,7 @@ class Worker:
         self.process.join(timeout=5)
         with contextlib.suppress(Exception):
             self.conn.close()
+        self._free_block()
 
     def stop(self, timeout: float = 5.0) -> None:
         with contextlib.suppress(Exception):
@@ -214,6 +245,7 @@ class Worker:
         self.process.join(timeout=timeout)
         if self.process.is_alive():
             self.kill()
+        self._free_block()
 
 
 class Pool:

@@ -220,3 +220,45 @@ def test_stereo_pair_and_depth_image_over_multipart(client, rendered):
     assert response.status_code == 422 and response.json()["error"]["field"] == "left"
     response = client.post("/plan", files=files, data={"request": js.dumps(request)})
     assert response.status_code == 422 and response.json()["error"]["field"] == "calibration"
+
+
+def test_big_clouds_reach_the_worker_through_one_block_that_grows():
+    import asyncio
+    import json
+    import time
+    from multiprocessing.shared_memory import SharedMemory
+
+    from boxgrasp import plan
+    from service.pool import SHARED_MEMORY_BYTES, SHARED_MEMORY_STEP, Job, Pool
+
+    clouds = [shapes.cloud("T", n=n, seed=seed).astype(np.float32)  # 360 kB, then 1.44 MB
+              for n, seed in ((30_000, 1), (120_000, 2), (30_000, 3))]  # (the block grows)
+    assert all(c.nbytes > SHARED_MEMORY_BYTES for c in clouds)
+
+    async def run():
+        pool = Pool(1, 1, warm=False)
+        await pool.start()
+        worker = next(iter(pool.workers))
+        names, bodies = [], []
+        try:
+            for index, points in enumerate(clouds):
+                reply = await pool.submit(Job(str(index), points, {"up": [0, 0, 1]}),
+                                          time.monotonic() + 60)
+                assert reply.kind == "ok", reply.error
+                names.append(worker.block.name)
+                bodies.append(json.loads(reply.body))
+            assert worker.block.size % SHARED_MEMORY_STEP == 0
+            assert worker.block.size >= clouds[1].nbytes
+        finally:
+            await pool.close()
+        return names, bodies
+
+    names, bodies = asyncio.run(run())
+    assert names[0] != names[1] == names[2]  # grown once, then kept
+    for points, body in zip(clouds, bodies, strict=True):  # each job planned on its own points
+        expected = json.loads(plan(points, up=[0, 0, 1]).model_dump_json())
+        assert body["boxes"] == expected["boxes"]
+        assert body["points"]["input"] == len(points)
+    for name in set(names):  # the pool unlinked its blocks when it stopped
+        with pytest.raises(FileNotFoundError):
+            SharedMemory(name=name)
