@@ -8,6 +8,10 @@ Two shapes of the same network, told apart by their output names:
   ``backup.success``, then the same for ``pincher`` — the scores of one face under each hand
   pre-shape, and the lift-and-shake ``success`` the paper's teacher could not give.
 
+An ensemble of such networks (``train --members K``: each early-stopped on its own fold of
+the training objects) is stored as one network with their hidden layers side by side (228-30K-k)
+and a last layer that averages them: the same class and the same maths.
+
 Weights are a small ``.npz`` (trained offline by :mod:`boxgrasp.teacher.train`, shipped as
 ``boxgrasp/data/quality.npz``); inference is the same maths in numpy, batched, with the input
 normalisation saved beside the weights. :func:`shipped` loads the packaged model of a hand

@@ -10,7 +10,7 @@ from boxgrasp.quality import QualityModel, shipped
 from boxgrasp.teacher.clouds import view_cloud
 from boxgrasp.teacher.dataset import PRESHAPES, generate, is_validation, load
 from boxgrasp.teacher.evaluate import evaluate, roc_auc
-from boxgrasp.teacher.train import train
+from boxgrasp.teacher.train import HIDDEN, folds, train
 
 import shapes
 
@@ -67,6 +67,35 @@ def test_training_lowers_the_loss_and_the_weights_load_and_rank(teacher, tmp_pat
         row = result[preshape]
         assert 0 <= row["random"] <= row["oracle"] <= 1
         assert 0 <= row["top1_vol"] <= row["oracle"]
+
+
+def test_early_stopping_holds_back_whole_training_objects(teacher):
+    out, _ = teacher
+    data = load(out)
+    masks = folds(data, 5, seed=0)
+    assert len(masks) == 3  # three objects: a fold each, two left empty
+    assert np.array_equal(np.sum(masks, axis=0), np.ones(len(data["success"])))  # a partition
+    for mask in masks:  # every row of an object in the same fold
+        assert len(np.unique(data["object"][mask])) == 1
+        assert not np.isin(data["object"][~mask], data["object"][mask]).any()
+
+
+def test_an_ensemble_is_one_network_averaging_its_members(teacher):
+    out, _ = teacher
+    one, _ = train(out, epochs=40, patience=40)
+    two, _ = train(out, epochs=40, patience=40, members=2)
+    assert two.w1.shape == (228, 2 * HIDDEN) and two.w2.shape == (2 * HIDDEN, len(two.outputs))
+    # Member 0 is the single network (same fold, same seed), member 1 another.
+    assert np.allclose(two.w1[:, :HIDDEN], one.w1)
+    assert not np.allclose(two.w1[:, HIDDEN:], one.w1)
+    x = (load(out)["features"] - two.mean) / two.std
+    hidden = np.tanh(x @ two.w1 + two.b1)
+    members = [hidden[:, i * HIDDEN:(i + 1) * HIDDEN] @ (2 * two.w2[i * HIDDEN:(i + 1) * HIDDEN])
+               for i in range(2)]
+    assert np.allclose(np.mean(members, axis=0) + two.b2, two.raw(load(out)["features"]))
+    assert np.allclose(2 * two.w2[:HIDDEN], one.w2) and np.allclose(two.b1[:HIDDEN], one.b1)
+    with pytest.raises(ValueError, match="members"):
+        train(out, members=0)
 
 
 def test_roc_auc():

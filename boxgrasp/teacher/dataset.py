@@ -15,6 +15,7 @@ One ``.npz`` per scene, so a run resumes where it stopped; ``generate`` spreads 
 processes and prints a summary.
 
     python -m boxgrasp.teacher.dataset --seeds 0-5 --out data/teacher   # the whole catalogue
+    python -m boxgrasp.teacher.dataset --objects validation --seeds 6-17 --out data/teacher
     python -m boxgrasp.teacher.dataset --hand three_finger --seeds 0-2 --out data/teacher3f
 """
 
@@ -172,7 +173,8 @@ def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1,
 
 
 def load(out: Path, *, validation: bool | None = None) -> dict[str, np.ndarray]:
-    """All scenes of ``out`` concatenated (``validation``: only, or none of, the held-out)."""
+    """All scenes of ``out`` concatenated (``validation``: only, or none of, the held-out);
+    besides the columns, each row's ``scene`` (an index) and ``object`` (its name)."""
     parts = []
     for index, path in enumerate(sorted(out.glob("*.npz"))):
         if path.name.endswith(".tmp.npz"):
@@ -185,9 +187,10 @@ def load(out: Path, *, validation: bool | None = None) -> dict[str, np.ndarray]:
         with np.load(path) as data:
             part = {k: data[k] for k in COLUMNS}
         part["scene"] = np.full(len(part["success"]), index)
+        part["object"] = np.full(len(part["success"]), name)
         parts.append(part)
     if not parts:
-        return {**_empty(), "scene": np.zeros(0, int)}
+        return {**_empty(), "scene": np.zeros(0, int), "object": np.zeros(0, str)}
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
@@ -202,14 +205,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--objects", default="all",
-                        help="comma-separated names, or 'all' (see catalogue())")
+                        help="comma-separated names, or 'all', 'training' or 'validation' (of "
+                             "catalogue())")
     parser.add_argument("--seeds", default="0-5")
     parser.add_argument("--out", type=Path, default=Path("data/teacher"))
     parser.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
     parser.add_argument("--hand", default="panda", choices=("panda", "three_finger"),
                         help="the simulated hand (and the planner's hand parameters)")
     args = parser.parse_args(argv)
-    objects = catalogue() if args.objects == "all" else args.objects.split(",")
+    splits = {"all": catalogue(),
+              "training": [o for o in catalogue() if not is_validation(o)],
+              "validation": [o for o in catalogue() if is_validation(o)]}
+    objects = splits.get(args.objects) or args.objects.split(",")
     summary = generate(objects, _seeds(args.seeds), args.out, args.workers, args.hand)
     for key, value in summary.items():
         print(f"{key:>20}: {value}")

@@ -83,6 +83,10 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
                           for k, v in picks.items()},
                        **_margin(np.array(picks["top1_vol"]), np.array(picks["random"]),
                                  np.array(picks["oracle"]), rng)}
+        if "top1_success" in picks:
+            result[key].update(_margin(np.array(picks["top1_success"]),
+                                       np.array(picks["random"]), np.array(picks["oracle"]),
+                                       rng, prefix="success_"))
     return result
 
 
@@ -96,16 +100,17 @@ def mean_interval(values: np.ndarray, rng: np.random.Generator, resamples: int =
     return float(values.mean()), float(low), float(high)
 
 
-def _margin(top1: np.ndarray, random: np.ndarray, oracle: np.ndarray, rng) -> dict[str, float]:
+def _margin(top1: np.ndarray, random: np.ndarray, oracle: np.ndarray, rng,
+            prefix: str = "") -> dict[str, float]:
     """How much the first choice beats a random one, per scene: the mean gain with a 95 %
     bootstrap interval over scenes (``gain_low`` > 0: clearly better), and the share of the
-    oracle's gain over random that it captures."""
+    oracle's gain over random that it captures; keys start with ``prefix``."""
     if not len(top1):
         return {}
     gain, low, high = mean_interval(top1 - random, rng)
     possible = float((oracle - random).mean())
-    return {"gain": gain, "gain_low": low, "gain_high": high,
-            "gain_captured": gain / possible if possible > 0 else float("nan")}
+    return {f"{prefix}gain": gain, f"{prefix}gain_low": low, f"{prefix}gain_high": high,
+            f"{prefix}gain_captured": gain / possible if possible > 0 else float("nan")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,18 +122,23 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     results = [evaluate(args.data, QualityModel.load(path)) for path in args.model]
     print(f"{'model':>20} {'preshape, pool':>17} {'fc AUC':>7} {'succ AUC':>8} {'top1 vol':>8} "
-          f"{'top1 succ':>9} {'random':>7} {'oracle':>7} {'gain (95 % CI)':>21} "
-          f"{'captured':>8} {'scenes':>6}")
+          f"{'top1 succ':>9} {'random':>7} {'oracle':>7} {'gain, vol (95 % CI)':>23} "
+          f"{'gain, succ (95 % CI)':>23} {'scenes':>6}")
+
+    def interval(row: dict, prefix: str) -> str:
+        if f"{prefix}gain" not in row:
+            return ""
+        return (f"{row[prefix + 'gain']:+.1%} ({row[prefix + 'gain_low']:+.1%}, "
+                f"{row[prefix + 'gain_high']:+.1%})")
+
     for r in results:
         for preshape in (*PRESHAPES, *(f"{p}_reachable" for p in PRESHAPES)):
             row = r[preshape]
-            interval = (f"{row['gain']:+.1%} ({row['gain_low']:+.1%}, {row['gain_high']:+.1%})"
-                        if "gain" in row else "")
             print(f"{r['model']:>20} {preshape:>17} {r['fc_roc_auc']:>7.3f} "
                   f"{r.get('success_roc_auc', float('nan')):>8.3f} {row['top1_vol']:>8.1%} "
                   f"{row.get('top1_success', float('nan')):>9.1%} {row['random']:>7.1%} "
-                  f"{row['oracle']:>7.1%} {interval:>21} "
-                  f"{row.get('gain_captured', float('nan')):>8.0%} {row['scenes']:>6}")
+                  f"{row['oracle']:>7.1%} {interval(row, ''):>23} "
+                  f"{interval(row, 'success_'):>23} {row['scenes']:>6}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     return 0
