@@ -7,9 +7,8 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
     BOXGRASP_HOST=0.0.0.0 BOXGRASP_PORT=8000
 WORKDIR /app
 
-# torch is pinned exactly (pyproject.toml). To keep the image small, point pip at a CPU-only
-# wheel index with --build-arg PIP_EXTRA_INDEX_URL=<your index>.
-ARG PIP_EXTRA_INDEX_URL=
+# CPU only and no torch: the service runs the shipped network in numpy; torch (pinned in the
+# `sim` extra) is for training offline.
 COPY pyproject.toml README.md ./
 COPY boxgrasp ./boxgrasp
 COPY service ./service

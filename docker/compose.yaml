@@ -2,7 +2,9 @@
 #   docker compose -f docker/compose.yaml up --build
 # HTTP: replica 1 on :8001, replica 2 on :8002 (put any HTTP load balancer in front).
 # zenoh: robots connect to the router at tcp/<host>:7447; a query on boxgrasp/plan reaches one
-# replica, and each replica plans the clouds streamed to boxgrasp/<robot>/cloud.
+# replica. Clouds streamed to boxgrasp/<robot>/cloud are planned by the replica whose
+# BOXGRASP_ZENOH_ROBOTS matches the robot (here replica 1 all of them; split the robots between
+# replicas with key-expression chunks such as arm-$* and cam-$*, or each plans every cloud).
 services:
   router:
     image: eclipse/zenoh:1.0.0
@@ -22,4 +24,10 @@ services:
 
   boxgrasp-2:
     <<: *replica
+    environment:
+      BOXGRASP_WORKERS: "2"
+      BOXGRASP_ZENOH_MODE: client
+      BOXGRASP_ZENOH_CONNECT: '["tcp/router:7447"]'
+      BOXGRASP_ZENOH_SCOUTING: "false"
+      BOXGRASP_ZENOH_ROBOTS: ""  # queries only: replica 1 plans the streams
     ports: ["8002:8000"]

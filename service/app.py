@@ -84,13 +84,13 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
     async def lifespan(app: FastAPI):
         await service.start()
         bridge = None
-        if settings.zenoh:
-            from service.zenoh_bridge import ZenohBridge
+        try:  # a bridge that fails to start still gives its session and the pool back
+            if settings.zenoh:
+                from service.zenoh_bridge import ZenohBridge
 
-            bridge = ZenohBridge(service)
-            await bridge.start()
-        app.state.zenoh = bridge
-        try:
+                bridge = ZenohBridge(service)
+                await bridge.start()
+            app.state.zenoh = bridge
             yield
         finally:
             if bridge is not None:

@@ -8,6 +8,8 @@ import logging
 import sys
 import time
 
+from pydantic import ValidationError
+
 from service.settings import Settings
 
 
@@ -49,10 +51,16 @@ def parse_args(argv: list[str] | None) -> Settings:
     parser.add_argument("--no-zenoh-scouting", dest="zenoh_scouting", action="store_false",
                         default=None)
     parser.add_argument("--zenoh-prefix")
+    parser.add_argument("--zenoh-robots", help="robots whose streamed clouds to plan: '*' "
+                        "(all), 'arm-*', 'arm-1', or '' (none)")
     parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
     args = parser.parse_args(argv)
     overrides = {k: v for k, v in vars(args).items() if v is not None}
-    return Settings(**overrides)
+    try:
+        return Settings(**overrides)
+    except ValidationError as error:  # a flag or BOXGRASP_* variable out of its range
+        parser.error("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}"
+                               for e in error.errors()))
 
 
 def serve(argv: list[str] | None = None) -> int:

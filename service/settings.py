@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -30,4 +30,24 @@ class Settings(BaseSettings):
     zenoh_listen: list[str] = Field([], description="zenoh endpoints to listen on")
     zenoh_scouting: bool = Field(True, description="multicast scouting for peers")
     zenoh_prefix: str = Field("boxgrasp", min_length=1, description="key prefix")
+    zenoh_robots: str = Field(
+        "*", pattern=r"^[^/]*$",
+        description="the robots whose clouds on <prefix>/<robot>/cloud this replica plans: a "
+                    "key-expression chunk (`*` all, `arm-$*` those named arm-…, `arm-1`), "
+                    "empty for none; replicas on one router should split the robots, or each "
+                    "plans every cloud")
     log_level: str = Field("info", pattern="^(debug|info|warning|error)$")
+
+    @field_validator("zenoh_prefix", "zenoh_robots")
+    @classmethod
+    def _key_expression(cls, value: str) -> str:
+        if value:
+            import zenoh
+
+            try:
+                zenoh.KeyExpr(f"{value}/cloud")
+            except Exception as error:  # noqa: BLE001 - zenoh raises its own ZError
+                hint = " (a wildcard inside a name is `$*`, e.g. arm-$*)" if "*" in value else ""
+                raise ValueError(f"{value!r} is not a zenoh key expression{hint}: "
+                                 f"{str(error).split(' at ')[0]}") from None
+        return value

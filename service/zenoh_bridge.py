@@ -9,8 +9,9 @@
   (``boxgrasp/plan?task=show;up=0,0,1``). The reply is the plan's JSON, the same as HTTP;
   errors go through ``reply_err`` with the same ``{"error": ...}`` body.
 * Put clouds on ``<prefix>/<robot>/cloud`` (PointCloud2 CDR as rmw_zenoh publishes it, or any of
-  the encodings above) and each plan appears on ``<prefix>/<robot>/pregrasps``. A robot that
-  streams faster than the planner keeps only its latest cloud waiting.
+  the encodings above) and each plan appears on ``<prefix>/<robot>/pregrasps``, for the robots
+  the ``zenoh_robots`` setting matches (all by default). A robot that streams faster than the
+  planner keeps only its latest cloud waiting.
 """
 
 from __future__ import annotations
@@ -79,7 +80,9 @@ class ZenohBridge:
                                                        zenoh_config(self.settings))
         prefix = self.settings.zenoh_prefix
         self.queryable = self.session.declare_queryable(f"{prefix}/plan", self._on_query)
-        self.subscriber = self.session.declare_subscriber(f"{prefix}/*/cloud", self._on_cloud)
+        robots = self.settings.zenoh_robots
+        self.subscriber = (self.session.declare_subscriber(f"{prefix}/{robots}/cloud",
+                                                           self._on_cloud) if robots else None)
         log.info("zenoh session open", extra={"zid": str(self.session.info.zid()),
                                                "mode": self.settings.zenoh_mode})
 

@@ -262,3 +262,18 @@ def test_big_clouds_reach_the_worker_through_one_block_that_grows():
     for name in set(names):  # the pool unlinked its blocks when it stopped
         with pytest.raises(FileNotFoundError):
             SharedMemory(name=name)
+
+
+def test_bad_settings_are_a_usage_error_naming_the_setting(capsys, monkeypatch):
+    from service.main import parse_args
+
+    with pytest.raises(SystemExit) as stopped:
+        parse_args(["--zenoh-robots", "arm*"])  # `*` inside a name is not a key expression
+    assert stopped.value.code == 2
+    error = capsys.readouterr().err
+    assert "zenoh_robots" in error and "$*" in error
+    assert parse_args(["--zenoh-robots", "arm-$*"]).zenoh_robots == "arm-$*"
+    monkeypatch.setenv("BOXGRASP_WORKERS", "0")
+    with pytest.raises(SystemExit):
+        parse_args([])
+    assert "workers" in capsys.readouterr().err

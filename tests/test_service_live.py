@@ -34,7 +34,7 @@ def free_port() -> int:
 def launch(workers: int = 1, queue_depth: int = 0) -> dict:
     """Start `python -m service` on free loopback ports and wait (at most 90 s) until ready."""
     http_port, zenoh_port = free_port(), free_port()
-    env = dict(os.environ, BOXGRASP_MAX_POINTS="1500000")
+    env = dict(os.environ, BOXGRASP_MAX_POINTS="1500000", BOXGRASP_ZENOH_ROBOTS="robot$*")
     process = subprocess.Popen(
         [sys.executable, "-m", "service", "--port", str(http_port), "--workers", str(workers),
          "--queue-depth", str(queue_depth), "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}",
@@ -262,6 +262,17 @@ def test_zenoh_stream_of_pointcloud2(peer, small):
     assert received, "no plan was published for the streamed cloud"
     plan = json.loads(received[0])
     assert plan["points"]["used"] == len(small)
+    # This replica plans the robots `robot$*` only (BOXGRASP_ZENOH_ROBOTS): another robot's
+    # clouds are left to other replicas.
+    other = []
+    subscriber = peer.declare_subscriber(
+        "boxgrasp/arm1/pregrasps", lambda sample: other.append(sample.payload.to_bytes()))
+    time.sleep(0.5)
+    for _ in range(4):
+        peer.put("boxgrasp/arm1/cloud", pointcloud2_cdr(small), encoding="application/cdr")
+        time.sleep(1.0)
+    subscriber.undeclare()
+    assert not other, "a robot outside zenoh_robots was planned for"
 
 
 def test_no_server_errors_for_any_input(server):
