@@ -1,8 +1,9 @@
 """Benchmark: the service end to end, all in one run, against in-process plan() on the same
 clouds. Starts `python -m service` on loopback (HTTP and a zenoh peer), then measures:
 
-* P50 / P99 latency for a 10k- and an 86k-point cloud via HTTP binary (float32), HTTP JSON and
-  the zenoh queryable, next to plan() in this process;
+* P50 / P99 latency for a 10k- and an 86k-point cloud via HTTP binary (float32; the standard
+  library's client, and httpx), HTTP JSON and the zenoh queryable, and the typed clients, next
+  to plan() in this process;
 * throughput (plans/s) of 1 and of 2 workers under 4 concurrent clients.
 
     python bench/service.py [--requests 40] [--json PATH]
@@ -24,6 +25,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from http.client import HTTPConnection
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -58,6 +60,17 @@ def zenoh_bytes(client: ZenohClient, body: bytes) -> bytes:
     return replies[0].ok.payload.to_bytes()
 
 
+def raw_post(connection: HTTPConnection, body: bytes) -> bytes:
+    """POST a float32 cloud on a kept-alive connection; the answer's bytes."""
+    connection.request("POST", f"/plan?{QUERY}", body=body,
+                       headers={"content-type": "application/octet-stream"})
+    response = connection.getresponse()
+    answer = response.read()
+    if response.status != 200:
+        raise RuntimeError(f"HTTP {response.status}: {answer[:200]!r}")
+    return answer
+
+
 def start(workers: int):
     http_port, zenoh_port = free_port(), free_port()
     process = subprocess.Popen(
@@ -90,6 +103,8 @@ def main() -> None:
     process, base, endpoint = start(workers=1)
     try:
         http = httpx.Client(base_url=base, timeout=60)
+        host, port = base.removeprefix("http://").split(":")
+        raw = HTTPConnection(host, int(port), timeout=60)
         http_client = HttpClient(base, timeout=60)
         zenoh_client = ZenohClient([endpoint])
         time.sleep(0.5)
@@ -97,7 +112,11 @@ def main() -> None:
             body, listed = cloud.tobytes(), cloud.tolist()
             rows = {
                 "in_process": lambda c=cloud: plan(c, **OPTIONS),
-                "http_binary": lambda b=body: http.post(
+                # Raw bytes over a kept-alive connection of the standard library's thin client
+                # (as curl would); the same through httpx, which spends about 2.4 ms of CPU
+                # per request of its own.
+                "http_binary": lambda b=body: raw_post(raw, b),
+                "http_binary_httpx": lambda b=body: http.post(
                     f"/plan?{QUERY}", content=b,
                     headers={"content-type": "application/octet-stream"}).raise_for_status(),
                 "http_json": lambda p=listed: http.post(
@@ -126,6 +145,7 @@ def main() -> None:
         zenoh_client.close()
         http_client.close()
         http.close()
+        raw.close()
     finally:
         process.terminate()
         process.wait(timeout=30)

@@ -12,11 +12,12 @@ order (up to ``--tries``) with the Panda hand or the three-finger hand (``--hand
 teacher's :func:`execute`, the same implementation — and reports whether the object was
 lifted, held and shaken. ``--clutter N`` drops N distractors around the object.
 Methods of ``eval``: ``boxgrasp`` (the service's defaults), ``no_fc_filter`` (the learned
-ranking without the paper's force-closure threshold), and baselines that ask the same service
-differently or not at all: ``centroid`` (a top-down grasp at the centroid of the segmented
-object points, closing along their smaller horizontal principal axis), ``root_box`` (no
-decomposition: the whole object's box, ``box=whole``, and only its grasps) and ``random`` (a
-random surviving hypothesis instead of the ranking).
+ranking without the paper's force-closure threshold), ``by_success`` (the threshold, then
+ranked by the predicted lift-and-shake success instead of vol), and baselines that ask the
+same service differently or not at all: ``centroid`` (a top-down grasp at the centroid of
+the segmented object points, closing along their smaller horizontal principal axis),
+``root_box`` (no decomposition: the whole object's box, ``box=whole``, and only its grasps)
+and ``random`` (a random surviving hypothesis instead of the ranking).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from boxgrasp.teacher.render import drop as build
 METHODS: dict[str, dict] = {
     "boxgrasp": {},  # the service's defaults: the paper's rule, force closure >= 0.5, by vol
     "no_fc_filter": {"filters": {"quality": {"enabled": False}}},  # the learned ranking only
+    "by_success": {"rank_by": "success"},  # the paper's threshold, ranked by lift-and-shake
     "root_box": {"box": "whole"},
     "random": {"filters": {"quality": {"enabled": False}}},
     "centroid": {},
