@@ -52,7 +52,7 @@ def parse_args(argv: list[str] | None) -> Settings:
                         default=None)
     parser.add_argument("--zenoh-prefix")
     parser.add_argument("--zenoh-robots", help="robots whose streamed clouds to plan: '*' "
-                        "(all), 'arm-*', 'arm-1', or '' (none)")
+                        "(all), 'arm-$*', 'arm-1', or '' (none)")
     parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
     args = parser.parse_args(argv)
     overrides = {k: v for k, v in vars(args).items() if v is not None}

@@ -123,7 +123,7 @@ def train(data_dir: Path, *, variant: str = "preshape", epochs: int = 3000, seed
     if members < 1:
         raise ValueError(f"members must be at least 1; got {members}")
     training, stops = split(data_dir, seed, members)
-    if len(training["success"]) < 2 or len(stops) < members:
+    if len(stops) < members or any((~stop).sum() < 2 for stop in stops):
         raise ValueError(f"{data_dir} holds {len(training['success'])} training grasps of "
                          f"{len(np.unique(training['object']))} objects; generate more scenes")
     names = outputs(variant)
