@@ -302,3 +302,25 @@ def test_graceful_shutdown_finishes_the_request_in_flight(slow):
              if line.startswith("{")]
     planned = [line for line in lines if line.get("message") == "plan"]
     assert planned and planned[-1]["status"] == 200 and len(planned[-1]["request_id"]) == 32
+
+
+def test_a_bridge_that_fails_to_start_does_not_keep_the_process_alive():
+    """The zenoh session opens, then declaring the subscriber fails (a key expression the
+    settings' validation would refuse, forced past it): startup fails and the process exits,
+    its session and pool given back, instead of hanging on the session's threads."""
+    code = (
+        "import uvicorn\n"
+        "from service.app import create_app\n"
+        "from service.settings import Settings\n"
+        "if __name__ == '__main__':\n"
+        f"    s = Settings(workers=1, zenoh_listen=['tcp/127.0.0.1:{free_port()}'],\n"
+        "                 zenoh_scouting=False, log_level='error')\n"
+        "    object.__setattr__(s, 'zenoh_robots', 'robot*')\n"
+        f"    uvicorn.run(create_app(s), host='127.0.0.1', port={free_port()},\n"
+        "                log_config=None, loop='asyncio')\n")
+    try:
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the service kept running after its startup failed")
+    assert result.returncode != 0
+    assert b"Application startup failed" in result.stderr, result.stderr[-2000:]
