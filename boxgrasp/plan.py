@@ -85,11 +85,8 @@ def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -
     if cloud is None:
         raise InputError("the request carries no points (points or points_b64)", field="points",
                          code="missing")
-    clean, report = preprocess(cloud)
-    upright = None
-    if request.fill_behind:
-        clean, upright = _filled(clean, request.viewpoint, request.up,
-                                 request.filters.support.height)
+    clean, report, upright = _cleaned(cloud, bool(request.fill_behind), request.viewpoint,
+                                      request.up, request.filters.support.height)
     lap("clean")
     decomposition = decompose(clean, request.gain)
     lap("decompose")
@@ -97,11 +94,17 @@ def plan(points=None, request: PlanRequest | Mapping | None = None, **options) -
                   whole_box=upright)
 
 
-def _filled(points: np.ndarray, viewpoint, up, floor) -> tuple[np.ndarray, Box | None]:
-    """One camera's view filled behind (:func:`~boxgrasp.points.fill_behind`), and — with
-    ``up`` — the upright box it was filled in, which is then the whole object's box."""
-    box = None if up is None else upright_box(points, up, floor)
-    return fill_behind(points, viewpoint, up=up, floor=floor, box=box), box
+def _cleaned(points: np.ndarray, fill: bool, viewpoint, up, floor
+             ) -> tuple[np.ndarray, object, Box | None]:
+    """The cleaned points (:func:`~boxgrasp.points.preprocess`) and their report; with
+    ``fill``, one camera's view filled behind (:func:`~boxgrasp.points.fill_behind`) and —
+    with ``up`` — the upright box it was filled in, which is then the whole object's box
+    (None otherwise)."""
+    clean, report = preprocess(points)
+    if not fill:
+        return clean, report, None
+    box = None if up is None else upright_box(clean, up, floor)
+    return fill_behind(clean, viewpoint, up=up, floor=floor, box=box), report, box
 
 
 def plan_images(*, left: np.ndarray | None = None, right: np.ndarray | None = None,
@@ -250,10 +253,9 @@ def prepare_images(*, left: np.ndarray | None = None, right: np.ndarray | None =
             foot = center - (plane.normal @ center - plane.offset) * plane.normal
             one.filters.support.height = float(foot @ up / np.linalg.norm(up))
         timings = dict(lap.timings) if not prepared else {}
-        clean, report = preprocess(objects[index])
-        upright = None
-        if one.fill_behind is not False:  # one camera's view: the default for images
-            clean, upright = _filled(clean, camera, up, one.filters.support.height)
+        # One camera's view: filled behind unless the request says not to.
+        clean, report, upright = _cleaned(objects[index], one.fill_behind is not False, camera,
+                                          up, one.filters.support.height)
         start = time.perf_counter()
         decomposition = decompose(clean, request.gain)
         timings["decompose"] = (time.perf_counter() - start) * 1e3

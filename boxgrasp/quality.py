@@ -115,10 +115,16 @@ class QualityModel:
 
 
 @functools.cache
+def _load(path: Path) -> QualityModel:
+    return QualityModel.load(path)
+
+
+@functools.cache
 def shipped(hand: str = "parallel_jaw") -> QualityModel | None:
-    """The model packaged for ``hand`` (a :class:`~boxgrasp.schema.HandType`), loaded once per
-    process; the parallel jaw's where the type has none (None if that is absent too)."""
+    """The model packaged for ``hand`` (a :class:`~boxgrasp.schema.HandType`); the parallel
+    jaw's where the type has none (None if that is absent too). Each file is loaded once per
+    process, however many hand types share it."""
     path = SHIPPED_BY_HAND.get(str(hand), SHIPPED)
     if not path.exists():
         path = SHIPPED
-    return QualityModel.load(path) if path.exists() else None
+    return _load(path) if path.exists() else None

@@ -213,9 +213,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hand", default="panda", choices=("panda", "three_finger"),
                         help="the simulated hand (and the planner's hand parameters)")
     args = parser.parse_args(argv)
-    splits = {"all": catalogue(),
-              "training": [o for o in catalogue() if not is_validation(o)],
-              "validation": [o for o in catalogue() if is_validation(o)]}
+    everything = catalogue()
+    splits = {"all": everything,
+              "training": [o for o in everything if not is_validation(o)],
+              "validation": [o for o in everything if is_validation(o)]}
     objects = splits.get(args.objects) or args.objects.split(",")
     summary = generate(objects, _seeds(args.seeds), args.out, args.workers, args.hand)
     for key, value in summary.items():

@@ -432,9 +432,7 @@ def execute(hand: FloatingHand, body: int, pregrasp, *, lift: float = 0.15, hold
     quality measures use the simulation's own finger-object friction unless ``friction`` is
     given, and the object's :func:`object_radius`."""
     p = hand.p
-    def get(key):
-        return pregrasp_field(pregrasp, key)
-
+    get = functools.partial(pregrasp_field, pregrasp)
     position = np.asarray(get("position"), float)
     approach = np.asarray(get("approach"), float)
     standoff = np.asarray(get("standoff"), float)
