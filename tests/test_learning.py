@@ -8,8 +8,15 @@ import pytest
 from boxgrasp import plan
 from boxgrasp.quality import QualityModel, shipped
 from boxgrasp.teacher.clouds import view_cloud
-from boxgrasp.teacher.dataset import PRESHAPES, generate, is_validation, load
-from boxgrasp.teacher.evaluate import evaluate, roc_auc
+from boxgrasp.teacher.dataset import (
+    PRESHAPES,
+    catalogue,
+    confirmation,
+    generate,
+    is_validation,
+    load,
+)
+from boxgrasp.teacher.evaluate import evaluate, mean_interval, roc_auc
 from boxgrasp.teacher.train import HIDDEN, folds, train
 
 import shapes
@@ -109,6 +116,23 @@ def test_roc_auc():
 def test_validation_split():
     assert is_validation("random/010") and is_validation("random/990")
     assert not is_validation("random/011") and not is_validation("duck")
+    # The confirmation objects are held out too, and none of them is in the catalogue.
+    assert len(confirmation()) == 79 and all(is_validation(o) for o in confirmation())
+    assert not set(confirmation()) & set(catalogue())
+
+
+def test_a_bootstrap_over_objects_does_not_count_one_objects_scenes_as_independent():
+    rng = np.random.default_rng(0)
+    values = np.repeat([0.0, 1.0, 0.0, 1.0], 50)  # four objects, fifty scenes each
+    objects = np.repeat(["a", "b", "c", "d"], 50)
+    mean, low, high = mean_interval(values, rng)
+    grouped_mean, grouped_low, grouped_high = mean_interval(values, rng, groups=objects)
+    assert mean == grouped_mean == 0.5
+    assert high - low < 0.2  # 200 scenes taken as independent: a narrow interval
+    assert grouped_high - grouped_low > 0.7  # four objects: it could be almost anything
+    # Twenty objects whose scenes each average one half: nothing varies between objects.
+    mixed = np.tile([0.0, 1.0], 100)
+    assert mean_interval(mixed, rng, groups=np.repeat(np.arange(20), 10)) == (0.5, 0.5, 0.5)
 
 
 @pytest.fixture(scope="module")

@@ -54,6 +54,13 @@ def catalogue(random_objects: int = 100, validation_to: int = 200) -> list[str]:
     return [*PRIMITIVES, *randoms, *more, "duck", "mug", "teddy"]
 
 
+def confirmation() -> list[str]:
+    """The held-out random_urdfs objects beyond the catalogue's (210, 220, …, 990: 79
+    objects): no model was trained, stopped or chosen on them, so a model chosen on the
+    catalogue's validation objects is confirmed on these."""
+    return [f"random/{i:03d}" for i in range(210, 1000, 10)]
+
+
 def is_validation(name: str) -> bool:
     """random_urdfs objects whose number ends in 0 are never trained on."""
     return name.startswith("random/") and name.endswith("0")
@@ -206,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--objects", default="all",
                         help="comma-separated names, or 'all', 'training' or 'validation' (of "
-                             "catalogue())")
+                             "catalogue()), or 'confirmation' (held-out objects beyond it)")
     parser.add_argument("--seeds", default="0-5")
     parser.add_argument("--out", type=Path, default=Path("data/teacher"))
     parser.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
@@ -216,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
     everything = catalogue()
     splits = {"all": everything,
               "training": [o for o in everything if not is_validation(o)],
-              "validation": [o for o in everything if is_validation(o)]}
+              "validation": [o for o in everything if is_validation(o)],
+              "confirmation": confirmation()}
     objects = splits.get(args.objects) or args.objects.split(",")
     summary = generate(objects, _seeds(args.seeds), args.out, args.workers, args.hand)
     for key, value in summary.items():

@@ -4,8 +4,9 @@ among the hypotheses the default plan's heuristics offer in each scene (``offere
 among every hypothesis the hand can reach there (``reachable``) — the lift-and-shake
 success of the one the network ranks first (the paper's rule: drop force closure < 0.5, rank by
 vol; and ranked by predicted success), of a random one, and of the best one in hindsight; the
-first choice's gain over random per scene with a 95 % bootstrap interval, and the share of the
-oracle's gain it captures.
+first choice's gain over random per scene with a 95 % bootstrap interval over scenes and one
+over objects (whole objects resampled with their scenes), and the share of the oracle's gain it
+captures.
 
     python -m boxgrasp.teacher.evaluate --data data/teacher --model boxgrasp/data/quality.npz
 """
@@ -46,7 +47,7 @@ def _scores(model: QualityModel, data: dict) -> dict[str, np.ndarray]:
 
 
 def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
-             seed: int = 0, trials: int = 200) -> dict:
+             seed: int = 0) -> dict:
     data = load(data_dir, validation=validation)
     if not len(data["success"]):
         raise ValueError(f"{data_dir} holds no {'validation ' if validation else ''}scenes")
@@ -60,6 +61,7 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
     for (index, preshape), among in itertools.product(enumerate(PRESHAPES),
                                                       ("offered", "reachable")):
         picks: dict[str, list[float]] = {"top1_vol": [], "random": [], "oracle": []}
+        objects: list[str] = []
         if "success" in scores:
             picks["top1_success"] = []
         offered = data["pool"] if among == "offered" else np.ones(len(data["pool"]), bool)
@@ -74,43 +76,57 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
             if "success" in scores:
                 picks["top1_success"].append(
                     data["success"][pool[np.argmax(scores["success"][pool])]])
-            # The expected success of a random pick, estimated over many draws.
-            picks["random"].append(data["success"][rng.choice(pool, trials)].mean())
+            picks["random"].append(data["success"][pool].mean())  # a random pick's expectation
             picks["oracle"].append(data["success"][pool].max())
+            objects.append(data["object"][pool[0]])
         key = preshape if among == "offered" else f"{preshape}_reachable"
-        result[key] = {"scenes": len(picks["oracle"]),
+        result[key] = {"scenes": len(picks["oracle"]), "objects": len(set(objects)),
                        **{k: float(np.mean(v)) if v else float("nan")
                           for k, v in picks.items()},
                        **_margin(np.array(picks["top1_vol"]), np.array(picks["random"]),
-                                 np.array(picks["oracle"]), rng)}
+                                 np.array(picks["oracle"]), rng, groups=np.array(objects))}
         if "top1_success" in picks:
             result[key].update(_margin(np.array(picks["top1_success"]),
                                        np.array(picks["random"]), np.array(picks["oracle"]),
-                                       rng, prefix="success_"))
+                                       rng, prefix="success_", groups=np.array(objects)))
     return result
 
 
-def mean_interval(values: np.ndarray, rng: np.random.Generator, resamples: int = 2000
-                  ) -> tuple[float, float, float]:
+def mean_interval(values: np.ndarray, rng: np.random.Generator, resamples: int = 2000,
+                  groups: np.ndarray | None = None) -> tuple[float, float, float]:
     """The mean of ``values (n,)`` and its 95 % bootstrap interval (percentiles of the means
-    of ``resamples`` resamplings with replacement)."""
+    of ``resamples`` resamplings with replacement). With ``groups (n,)`` (e.g. each scene's
+    object) whole groups are resampled, so values that share a group are not counted as
+    independent: the honest interval when a few objects give many scenes each."""
     values = np.asarray(values, float)
-    means = values[rng.integers(0, len(values), (resamples, len(values)))].mean(axis=1)
+    if groups is None:
+        means = values[rng.integers(0, len(values), (resamples, len(values)))].mean(axis=1)
+    else:
+        _, group = np.unique(groups, return_inverse=True)
+        sums = np.bincount(group, values)
+        counts = np.bincount(group).astype(float)
+        draws = rng.integers(0, len(sums), (resamples, len(sums)))
+        means = sums[draws].sum(axis=1) / counts[draws].sum(axis=1)
     low, high = np.percentile(means, [2.5, 97.5])
     return float(values.mean()), float(low), float(high)
 
 
 def _margin(top1: np.ndarray, random: np.ndarray, oracle: np.ndarray, rng,
-            prefix: str = "") -> dict[str, float]:
+            prefix: str = "", groups: np.ndarray | None = None) -> dict[str, float]:
     """How much the first choice beats a random one, per scene: the mean gain with a 95 %
-    bootstrap interval over scenes (``gain_low`` > 0: clearly better), and the share of the
-    oracle's gain over random that it captures; keys start with ``prefix``."""
+    bootstrap interval over scenes (``gain_low`` > 0: clearly better) and, with ``groups``
+    (each scene's object), over objects (``gain_low_objects``, ``gain_high_objects``), and the
+    share of the oracle's gain over random that it captures; keys start with ``prefix``."""
     if not len(top1):
         return {}
     gain, low, high = mean_interval(top1 - random, rng)
     possible = float((oracle - random).mean())
-    return {f"{prefix}gain": gain, f"{prefix}gain_low": low, f"{prefix}gain_high": high,
-            f"{prefix}gain_captured": gain / possible if possible > 0 else float("nan")}
+    out = {f"{prefix}gain": gain, f"{prefix}gain_low": low, f"{prefix}gain_high": high,
+           f"{prefix}gain_captured": gain / possible if possible > 0 else float("nan")}
+    if groups is not None:
+        _, low, high = mean_interval(top1 - random, rng, groups=groups)
+        out.update({f"{prefix}gain_low_objects": low, f"{prefix}gain_high_objects": high})
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -123,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     results = [evaluate(args.data, QualityModel.load(path)) for path in args.model]
     print(f"{'model':>20} {'preshape, pool':>17} {'fc AUC':>7} {'succ AUC':>8} {'top1 vol':>8} "
           f"{'top1 succ':>9} {'random':>7} {'oracle':>7} {'gain, vol (95 % CI)':>23} "
-          f"{'gain, succ (95 % CI)':>23} {'scenes':>6}")
+          f"{'CI by object':>17} {'gain, succ (95 % CI)':>23} {'scenes':>6} {'objects':>7}")
 
     def interval(row: dict, prefix: str) -> str:
         if f"{prefix}gain" not in row:
@@ -131,14 +147,19 @@ def main(argv: list[str] | None = None) -> int:
         return (f"{row[prefix + 'gain']:+.1%} ({row[prefix + 'gain_low']:+.1%}, "
                 f"{row[prefix + 'gain_high']:+.1%})")
 
+    def by_object(row: dict) -> str:
+        if "gain_low_objects" not in row:
+            return ""
+        return f"({row['gain_low_objects']:+.1%}, {row['gain_high_objects']:+.1%})"
+
     for r in results:
         for preshape in (*PRESHAPES, *(f"{p}_reachable" for p in PRESHAPES)):
             row = r[preshape]
             print(f"{r['model']:>20} {preshape:>17} {r['fc_roc_auc']:>7.3f} "
                   f"{r.get('success_roc_auc', float('nan')):>8.3f} {row['top1_vol']:>8.1%} "
                   f"{row.get('top1_success', float('nan')):>9.1%} {row['random']:>7.1%} "
-                  f"{row['oracle']:>7.1%} {interval(row, ''):>23} "
-                  f"{interval(row, 'success_'):>23} {row['scenes']:>6}")
+                  f"{row['oracle']:>7.1%} {interval(row, ''):>23} {by_object(row):>17} "
+                  f"{interval(row, 'success_'):>23} {row['scenes']:>6} {row['objects']:>7}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     return 0
