@@ -43,6 +43,13 @@ def test_generation_writes_well_formed_labels(teacher):
     assert set(np.unique(data["preshape"])) == {0, 1}  # both pre-shapes labelled
     # The teacher sees both outcomes: some grasps hold, some do not.
     assert 0 < data["success"].mean() < 1 and 0 < data["force_closure"].mean() < 1
+
+
+def test_generation_resumes_and_gives_held_out_objects_their_own_seeds(teacher):
+    out, _ = teacher
+    # Every scene asked for is there already, and the held-out object is given no seeds.
+    summary = generate(["block", "random/010"], [0, 1], out, validation_seeds=[])
+    assert summary["new_scenes"] == 0 and summary["scenes"] == 6
     # Resumable: nothing left to do the second time.
     assert generate(["block", "L", "can"], [0, 1], out, workers=1)["new_scenes"] == 0
 

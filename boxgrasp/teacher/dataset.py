@@ -14,8 +14,7 @@ contacts after closing), ``force_closure`` (eps > 0) and ``success`` (lifted, he
 One ``.npz`` per scene, so a run resumes where it stopped; ``generate`` spreads the scenes over
 processes and prints a summary.
 
-    python -m boxgrasp.teacher.dataset --seeds 0-5 --out data/teacher   # the whole catalogue
-    python -m boxgrasp.teacher.dataset --objects validation --seeds 6-17 --out data/teacher
+    python -m boxgrasp.teacher.dataset --seeds 0-8 --validation-seeds 0-17 --out data/teacher
     python -m boxgrasp.teacher.dataset --hand three_finger --seeds 0-2 --out data/teacher3f
 """
 
@@ -139,15 +138,19 @@ def _work(job: tuple[str, int, str, str]) -> tuple[str, int, int]:
 
 
 def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1,
-             hand: str = "panda") -> dict:
-    """Label every (object, seed) scene not yet in ``out`` with ``hand``; returns the
-    summary. One directory holds one hand's data (``hand.txt`` says which)."""
+             hand: str = "panda", validation_seeds: list[int] | None = None) -> dict:
+    """Label every (object, seed) scene not yet in ``out`` with ``hand`` (the held-out
+    objects with ``validation_seeds`` where given: more scenes of them for a tighter
+    evaluation); returns the summary. One directory holds one hand's data (``hand.txt`` says
+    which)."""
     out.mkdir(parents=True, exist_ok=True)
     marker = out / "hand.txt"
     if marker.exists() and marker.read_text().strip() != hand:
         raise SystemExit(f"{out} holds {marker.read_text().strip()} data, not {hand}")
     marker.write_text(hand + "\n")
-    jobs = [(n, s, str(out), hand) for n in objects for s in seeds
+    jobs = [(n, s, str(out), hand) for n in objects
+            for s in (validation_seeds if validation_seeds is not None and is_validation(n)
+                      else seeds)
             if not scene_file(out, n, s).exists()]
     start, done = time.perf_counter(), 0
     grasps = 0
@@ -215,6 +218,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="comma-separated names, or 'all', 'training' or 'validation' (of "
                              "catalogue()), or 'confirmation' (held-out objects beyond it)")
     parser.add_argument("--seeds", default="0-5")
+    parser.add_argument("--validation-seeds",
+                        help="the held-out objects' seeds, where they differ from --seeds")
     parser.add_argument("--out", type=Path, default=Path("data/teacher"))
     parser.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
     parser.add_argument("--hand", default="panda", choices=("panda", "three_finger"),
@@ -226,7 +231,8 @@ def main(argv: list[str] | None = None) -> int:
               "validation": [o for o in everything if is_validation(o)],
               "confirmation": confirmation()}
     objects = splits.get(args.objects) or args.objects.split(",")
-    summary = generate(objects, _seeds(args.seeds), args.out, args.workers, args.hand)
+    summary = generate(objects, _seeds(args.seeds), args.out, args.workers, args.hand,
+                       _seeds(args.validation_seeds) if args.validation_seeds else None)
     for key, value in summary.items():
         print(f"{key:>20}: {value}")
     return 0
