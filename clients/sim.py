@@ -37,6 +37,7 @@ from boxgrasp.teacher.render import TABLE_CAMERA as CAMERA
 from boxgrasp.teacher.render import TABLE_RANGE as RANGE
 from boxgrasp.teacher.render import Scene
 from boxgrasp.teacher.render import drop as build
+from clients.client import PlanError
 
 #: The request options of each planned method (``centroid`` asks no planner).
 METHODS: dict[str, dict] = {
@@ -148,9 +149,16 @@ def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task:
                        **METHODS[method]}
             if hasattr(hand, "PLANNER"):
                 options["hand"] = hand.PLANNER
-            result = planner.plan(images, **options)
-            grasps = list(result.pregrasps)
-            explanation, boxes = result.explanation, result.boxes
+            try:
+                result = planner.plan(images, **options)
+                grasps = list(result.pregrasps)
+                explanation, boxes = result.explanation, result.boxes
+            except PlanError as error:
+                if error.status != 422:  # the service is down or overloaded: not a trial
+                    raise
+                # The service read the images and found nothing to plan for (an object too
+                # flat to stand out of the table, say): a failed trial, with its reason.
+                grasps, explanation = [], f"{error.code}: {error.message}"
             if method == "root_box":  # the whole object's box only, no parts to fall back on
                 grasps = [g for g in grasps if boxes[g.box].whole or len(boxes) == 1]
             if method == "random":
@@ -257,7 +265,9 @@ def compare(trials: list[Trial], against: str = "boxgrasp", *, resamples: int = 
             seed: int = 0) -> list[dict]:
     """``against`` minus each other method, over the trials they share (same object and
     seed): the mean difference of success and of first-try success, in points, with 95 %
-    bootstrap intervals over those pairs. An interval above 0 says "clearly better"."""
+    bootstrap intervals over those pairs (``*_low``, ``*_high``) and over objects (whole
+    objects resampled with their trials: ``*_low_objects``, ``*_high_objects``; one object's
+    trials are not independent). An interval above 0 says "clearly better"."""
     runs = {(t.method, t.object, t.seed): t for t in trials}
     rng = np.random.default_rng(seed)
     out = []
@@ -265,32 +275,45 @@ def compare(trials: list[Trial], against: str = "boxgrasp", *, resamples: int = 
         keys = [(o, s) for m, o, s in runs if m == method and (against, o, s) in runs]
         if method == against or not keys:
             continue
-        row = {"method": method, "pairs": len(keys)}
+        row = {"method": method, "pairs": len(keys), "objects": len({o for o, _ in keys})}
         for name in ("success", "first_try"):
             diff = [float(getattr(runs[against, *k], name)) - float(getattr(runs[method, *k],
                                                                              name))
                     for k in keys]
             row[f"{name}_gain"], row[f"{name}_low"], row[f"{name}_high"] = mean_interval(
                 diff, rng, resamples)
+            _, row[f"{name}_low_objects"], row[f"{name}_high_objects"] = mean_interval(
+                diff, rng, resamples, groups=np.array([o for o, _ in keys]))
         out.append(row)
     return out
 
 
-def print_comparison(rows: list[dict], against: str = "boxgrasp", out=sys.stdout) -> None:
+def print_comparison(rows: list[dict], against: str = "boxgrasp", out=None) -> None:
+    out = out or sys.stdout  # looked up now, so a redirected stdout is honoured
     for r in rows:
-        print(f"{against} - {r['method']} over {r['pairs']} paired trials: success "
-              f"{r['success_gain']:+.1%} (95 % CI {r['success_low']:+.1%}, "
-              f"{r['success_high']:+.1%}); first try {r['first_try_gain']:+.1%} "
-              f"({r['first_try_low']:+.1%}, {r['first_try_high']:+.1%})", file=out)
+        print(f"{against} - {r['method']} over {r['pairs']} paired trials of {r['objects']} "
+              f"objects, 95 % CI over trials [over objects]: success {r['success_gain']:+.1%} "
+              f"({r['success_low']:+.1%}, {r['success_high']:+.1%}) "
+              f"[{r['success_low_objects']:+.1%}, {r['success_high_objects']:+.1%}]; "
+              f"first try {r['first_try_gain']:+.1%} ({r['first_try_low']:+.1%}, "
+              f"{r['first_try_high']:+.1%}) [{r['first_try_low_objects']:+.1%}, "
+              f"{r['first_try_high_objects']:+.1%}]", file=out)
 
 
-def print_table(rows: list[dict], out=sys.stdout) -> None:
+def print_table(rows: list[dict], out=None) -> None:
+    out = out or sys.stdout
     print(f"{'object':>14} {'method':>12} {'success':>8} {'1st try':>8} {'tries':>6} "
           f"{'plan ms':>8}", file=out)
     for row in rows:
         print(f"{row['object']:>14} {row['method']:>12} {row['success_rate']:>8.1%} "
               f"{row['first_try_rate']:>8.1%} {row['mean_tries']:>6.2f} {row['plan_ms']:>8.1f}",
               file=out)
+
+
+def write_results(path: Path, rows: list[dict], versus: list[dict], trials: list[Trial]
+                  ) -> None:
+    path.write_text(json.dumps({"rows": rows, "comparison": versus,
+                                "trials": [asdict(t) for t in trials]}, indent=2))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -308,6 +331,9 @@ def main(argv: list[str] | None = None) -> int:
                           help=f"comma-separated, of {', '.join(METHODS)}")
     evaluate.add_argument("--json", type=Path)
     evaluate.add_argument("--sheet", type=Path, help="a contact-sheet PNG of every trial")
+    report = commands.add_parser("report", help="the table and comparison of a saved eval")
+    report.add_argument("json", type=Path, help="what eval --json wrote")
+    report.add_argument("--out", type=Path, help="write the JSON again, recomputed")
     for command in (run, evaluate):
         command.add_argument("--via", default="http://127.0.0.1:8000",
                              help="http://host:port or zenoh:tcp/host:port")
@@ -319,6 +345,14 @@ def main(argv: list[str] | None = None) -> int:
                              help="distractor objects around the target")
         command.add_argument("--hand", choices=tuple(HANDS), default="panda")
     args = parser.parse_args(argv)
+    if args.command == "report":
+        saved = [Trial(**t) for t in json.loads(args.json.read_text())["trials"]]
+        rows, versus = table(saved), compare(saved)
+        print_table(rows)
+        print_comparison(versus)
+        if args.out:
+            write_results(args.out, rows, versus, saved)
+        return 0
     planner = Planner(args.via)
     try:
         if args.command == "run":
@@ -349,8 +383,7 @@ def main(argv: list[str] | None = None) -> int:
         print_table(rows)
         print_comparison(versus)
         if args.json:
-            args.json.write_text(json.dumps({"rows": rows, "comparison": versus,
-                                             "trials": [asdict(t) for t in trials]}, indent=2))
+            write_results(args.json, rows, versus, trials)
         if args.sheet:
             contact_sheet(shots, [f"{t.object} {t.method} {'ok' if t.success else 'fail'}"
                                   for t in trials], args.sheet)

@@ -16,7 +16,7 @@ from boxgrasp.teacher.dataset import (
     is_validation,
     load,
 )
-from boxgrasp.teacher.evaluate import evaluate, mean_interval, roc_auc
+from boxgrasp.teacher.evaluate import EMPTY, evaluate, mean_interval, planner_choices, roc_auc
 from boxgrasp.teacher.train import HIDDEN, folds, train
 
 import shapes
@@ -81,6 +81,22 @@ def test_training_lowers_the_loss_and_the_weights_load_and_rank(teacher, tmp_pat
         row = result[preshape]
         assert 0 <= row["random"] <= row["oracle"] <= 1
         assert 0 <= row["top1_vol"] <= row["oracle"]
+
+
+def test_the_planners_own_first_choice_is_found_among_the_labelled_rows(teacher):
+    """Re-rendered from its seed, each scene gives the planner the depth image the teacher
+    saw, so the planner's first pre-grasp is one of the scene's labelled rows."""
+    out, _ = teacher
+    choices = planner_choices(out, validation=None)
+    assert len(choices) == 6
+    answers = [a for scene in choices.values() for a in scene.values()]
+    assert len(answers) == 12 and set(answers) <= {EMPTY, 0.0, 1.0}  # no NaN: all matched
+    result = evaluate(out, shipped(), validation=None, planner=choices)
+    for preshape in PRESHAPES:
+        row = result[preshape]
+        assert row["planner_unmatched"] == 0 and 0 <= row["planner_empty"] <= row["scenes"]
+        assert 0 <= row["top1_planner"] <= row["oracle"]
+        assert row["planner_gain"] == pytest.approx(row["top1_planner"] - row["random"])
 
 
 def test_early_stopping_holds_back_whole_training_objects(teacher):

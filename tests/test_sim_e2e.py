@@ -55,6 +55,18 @@ def test_planned_grasps_lift_the_objects(service, case):
                              for t in trials]
 
 
+def test_an_object_the_service_cannot_see_is_a_failed_trial_not_a_crash(service):
+    """random/350 lies flat, within the table plane's threshold: the service answers 422
+    (nothing left after segmentation), and an evaluation of many objects goes on."""
+    planner = Planner(service["base"])
+    try:
+        result = trial("random/350", planner, seed=0)
+    finally:
+        planner.close()
+    assert not result.success and result.tries == 0 and not result.outcomes
+    assert result.explanation.startswith("nothing_left: no object left after segmentation")
+
+
 def test_random_poses_do_not_lift(service):
     """The control: poses drawn at random around the object (what a broken planner returns)."""
     lifted = 0
@@ -103,3 +115,25 @@ def test_the_comparison_pairs_trials_by_object_and_seed():
     assert row["success_gain"] == pytest.approx(0.5)  # (1 - 0 + 1 - 1) / 2
     assert row["first_try_gain"] == pytest.approx(0.0)  # (1 - 0 + 0 - 1) / 2
     assert row["success_low"] <= row["success_gain"] <= row["success_high"]
+    # One object: resampling objects can only give its own mean back.
+    assert row["objects"] == 1
+    assert row["success_low_objects"] == row["success_high_objects"] == pytest.approx(0.5)
+
+
+def test_a_saved_evaluation_is_reported_again(tmp_path, capsys):
+    import json
+    from dataclasses import asdict
+
+    from clients.sim import Trial, main
+
+    trials = [Trial(name, method, ok, 1, 10.0, seed=seed)
+              for name in ("duck", "mug") for seed in range(3)
+              for method, ok in (("boxgrasp", True), ("random", seed == 0))]
+    saved = tmp_path / "run.json"
+    saved.write_text(json.dumps({"trials": [asdict(t) for t in trials]}))
+    assert main(["report", str(saved), "--out", str(tmp_path / "again.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "boxgrasp - random over 6 paired trials of 2 objects" in printed
+    again = json.loads((tmp_path / "again.json").read_text())
+    assert again["comparison"][0]["success_gain"] == pytest.approx(4 / 6)
+    assert len(again["trials"]) == 12

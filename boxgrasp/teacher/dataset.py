@@ -75,6 +75,20 @@ def _empty() -> dict[str, np.ndarray]:
             **{k: np.zeros(0) for k in LABELS}}
 
 
+def scene_request(scene, hand: str = "panda") -> dict:
+    """What the planner is sent for a scene: its depth image from the table camera, exactly
+    what the service would be sent, with the hand's size (the planner's defaults are the
+    Panda's) and room for every hypothesis."""
+    from boxgrasp.teacher.hands import HANDS
+
+    request = {"depth": scene.depth_image(TABLE_CAMERA),
+               "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
+               "stereo": TABLE_RANGE, "max_results": 1000}
+    if hasattr(HANDS[hand], "PLANNER"):
+        request["hand"] = HANDS[hand].PLANNER
+    return request
+
+
 def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarray]:
     """One row per (hypothesis, pre-shape) the hand (``panda`` or ``three_finger``, see
     :data:`~boxgrasp.teacher.hands.HANDS`) can reach in one scene: features ``(R, 228)``,
@@ -88,13 +102,8 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
     kind = HANDS[hand]
     scene, body = drop(name, seed)
     try:
-        depth = scene.depth_image(TABLE_CAMERA)  # what the service would be sent
-        base = {"depth": depth, "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
-                "stereo": TABLE_RANGE, "max_results": 1000}
-        if hasattr(kind, "PLANNER"):  # the planner's defaults are the Panda's
-            base["hand"] = kind.PLANNER
         try:  # one segmentation and decomposition, many selections
-            (prepared, *_) = prepare_images(**base)
+            prepared = prepare_images(**scene_request(scene, hand))[0]
             plans = {p: prepared.select(preshape=p, filters=HEURISTIC) for p in PRESHAPES}
         except InputError:
             return _empty()

@@ -46,8 +46,82 @@ def _scores(model: QualityModel, data: dict) -> dict[str, np.ndarray]:
     return out
 
 
+#: What :func:`planner_choices` gives a scene whose plan is empty.
+EMPTY = -1.0
+
+
+def _planner_choice(job: tuple[str, int, str]) -> dict[str, float]:
+    """The label of the planner's first pre-grasp per pre-shape in one scene (re-rendered from
+    its seed, so the planner sees the same depth image the teacher did), found among the
+    scene's labelled rows by its features; :data:`EMPTY` for an empty plan (a miss), NaN when
+    no labelled row matches (the scene was labelled by another version of the planner)."""
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from boxgrasp.errors import InputError
+    from boxgrasp.plan import prepare_images
+    from boxgrasp.teacher.dataset import scene_request
+    from boxgrasp.teacher.render import drop
+
+    name, seed, path = job
+    hand = (Path(path).parent / "hand.txt")
+    hand = hand.read_text().strip() if hand.exists() else "panda"
+    scene, _ = drop(name, seed)
+    try:
+        request = scene_request(scene, hand)
+    finally:
+        scene.close()
+    with np.load(path) as stored:
+        features, preshapes, success = (stored[k] for k in ("features", "preshape", "success"))
+    try:
+        prepared = prepare_images(**request)[0]
+    except InputError:
+        return dict.fromkeys(PRESHAPES, EMPTY)
+    out = {}
+    for index, preshape in enumerate(PRESHAPES):
+        plan = prepared.select(preshape=preshape)  # the defaults: the shipped model's rule
+        if not plan.pregrasps:
+            out[preshape] = EMPTY
+            continue
+        match = np.flatnonzero((preshapes == index)
+                               & np.isclose(features, plan._features[0], atol=1e-9).all(axis=1))
+        out[preshape] = float(success[match[0]]) if len(match) else float("nan")
+    return out
+
+
+def planner_choices(data_dir: Path, workers: int = 1, validation: bool | None = True
+                    ) -> dict[int, dict[str, float]]:
+    """:func:`_planner_choice` for every scene of ``data_dir`` (``validation``: only, or none
+    of, the held-out objects'), keyed by the scene index that
+    :func:`~boxgrasp.teacher.dataset.load` gives it."""
+    import multiprocessing as mp
+
+    from boxgrasp.teacher.dataset import is_validation
+
+    jobs, keys = [], []
+    for index, path in enumerate(sorted(data_dir.glob("*.npz"))):
+        if path.name.endswith(".tmp.npz"):
+            continue
+        name, seed = path.stem.rsplit("-", 1)
+        if name.startswith("random_"):
+            name = "random/" + name.removeprefix("random_")
+        if validation is not None and is_validation(name) != validation:
+            continue
+        jobs.append((name, int(seed), str(path)))
+        keys.append(index)
+    if workers > 1:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            answers = pool.map(_planner_choice, jobs, chunksize=4)
+    else:
+        answers = [_planner_choice(job) for job in jobs]
+    return dict(zip(keys, answers, strict=True))
+
+
 def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
-             seed: int = 0) -> dict:
+             seed: int = 0, planner: dict[int, dict[str, float]] | None = None) -> dict:
+    """The figures above for ``model``; with ``planner`` (:func:`planner_choices`, the
+    shipped planner's own first pre-grasps) also ``top1_planner``: the success of what the
+    planner answers first, where an empty plan is a miss, and its gain over random."""
     data = load(data_dir, validation=validation)
     if not len(data["success"]):
         raise ValueError(f"{data_dir} holds no {'validation ' if validation else ''}scenes")
@@ -64,6 +138,7 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
         objects: list[str] = []
         if "success" in scores:
             picks["top1_success"] = []
+        answers: list[float] = []
         offered = data["pool"] if among == "offered" else np.ones(len(data["pool"]), bool)
         for scene in np.unique(data["scene"]):
             pool = np.flatnonzero((data["scene"] == scene) & offered
@@ -76,6 +151,8 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
             if "success" in scores:
                 picks["top1_success"].append(
                     data["success"][pool[np.argmax(scores["success"][pool])]])
+            if among == "offered" and planner is not None:
+                answers.append(planner[int(scene)][preshape])
             picks["random"].append(data["success"][pool].mean())  # a random pick's expectation
             picks["oracle"].append(data["success"][pool].max())
             objects.append(data["object"][pool[0]])
@@ -89,6 +166,16 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
             result[key].update(_margin(np.array(picks["top1_success"]),
                                        np.array(picks["random"]), np.array(picks["oracle"]),
                                        rng, prefix="success_", groups=np.array(objects)))
+        if answers:  # scenes labelled by another version of the planner are left out
+            answer = np.array(answers)
+            known = ~np.isnan(answer)
+            top1 = np.maximum(answer[known], 0.0)  # an empty plan is a miss
+            result[key].update({"top1_planner": float(top1.mean()),
+                                "planner_empty": int((answer == EMPTY).sum()),
+                                "planner_unmatched": int((~known).sum())})
+            result[key].update(_margin(top1, np.array(picks["random"])[known],
+                                       np.array(picks["oracle"])[known], rng,
+                                       prefix="planner_", groups=np.array(objects)[known]))
     return result
 
 
@@ -135,8 +222,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, default=Path("data/teacher"))
     parser.add_argument("--model", type=Path, nargs="+", default=[Path("quality.npz")])
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--planner", action="store_true",
+                        help="also re-plan every scene with the shipped planner's defaults and "
+                             "score its first pre-grasp (an empty plan is a miss)")
+    parser.add_argument("--workers", type=int, default=1, help="processes for --planner")
     args = parser.parse_args(argv)
-    results = [evaluate(args.data, QualityModel.load(path)) for path in args.model]
+    choices = planner_choices(args.data, args.workers) if args.planner else None
+    results = [evaluate(args.data, QualityModel.load(path), planner=choices)
+               for path in args.model]
     print(f"{'model':>20} {'preshape, pool':>17} {'fc AUC':>7} {'succ AUC':>8} {'top1 vol':>8} "
           f"{'top1 succ':>9} {'random':>7} {'oracle':>7} {'gain, vol (95 % CI)':>23} "
           f"{'CI by object':>17} {'gain, succ (95 % CI)':>23} {'scenes':>6} {'objects':>7}")
@@ -160,6 +253,12 @@ def main(argv: list[str] | None = None) -> int:
                   f"{row.get('top1_success', float('nan')):>9.1%} {row['random']:>7.1%} "
                   f"{row['oracle']:>7.1%} {interval(row, ''):>23} {by_object(row):>17} "
                   f"{interval(row, 'success_'):>23} {row['scenes']:>6} {row['objects']:>7}")
+            if "planner_gain" in row:
+                print(f"{'':>20} {'the planner':>17} {'':>7} {'':>8} {row['top1_planner']:>8.1%} "
+                      f"{'':>9} {'':>7} {'':>7} {interval(row, 'planner_'):>23} "
+                      f"({row['planner_gain_low_objects']:+.1%}, "
+                      f"{row['planner_gain_high_objects']:+.1%}) {row['planner_empty']} empty "
+                      f"plans, {row['planner_unmatched']} scenes unmatched")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     return 0
