@@ -3,8 +3,9 @@
 clean → decompose → hypotheses → filters → projection grids → learned quality → rank →
 answer (the steps of ``../shared/DESIGN.md``). The shipped network
 (:func:`boxgrasp.quality.shipped`) scores every hypothesis the heuristics keep; as in the paper
-those with a force-closure probability under 0.5 go (the ``quality`` filter) and the rest are
-ranked by the predicted ``vol`` (``rank_by`` chooses another score, such as the dynamic
+those with a force-closure probability under 0.5 go (the ``quality`` filter; with
+``filters.quality.fallback``, when that leaves nothing, the task's first box keeps them) and the
+rest are ranked by the predicted ``vol`` (``rank_by`` chooses another score, such as the dynamic
 ``success``, or the documented geometric score, :func:`geometric_scores`).
 """
 
@@ -353,6 +354,12 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         learned = {k: np.concatenate([v, scores[k]]) for k, v in learned.items()}
         if not verdicts["quality"].removed[which].all():
             break
+    relaxed = None  # the box whose hypotheses the fallback keeps below the threshold
+    if (request.filters.quality.fallback and len(candidates)
+            and verdicts["quality"].removed[candidates].all()):
+        relaxed = int(hypotheses.box[candidates[0]])  # the first box the heuristics keep
+        first = candidates[hypotheses.box[candidates] == relaxed]
+        verdicts["quality"].removed[first] = False
     filter_ms["quality"] = quality_ms
     position = np.full(len(hypotheses), -1)
     position[candidates] = np.arange(len(candidates))
@@ -378,6 +385,11 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     explanation = None
     if not len(survivors):
         explanation = _explain(hypotheses, verdicts, selection, context, criterion)
+    elif relaxed is not None:
+        explanation = (f"no hypothesis of any box reaches the force-closure probability "
+                       f"{request.filters.quality.min_force_closure:.2f}; filters.quality."
+                       f"fallback ranks box {relaxed}'s without the threshold (see each "
+                       "pre-grasp's scores.force_closure)")
     quaternions = hypotheses.quaternions(ranked)
     pregrasps = [
         _pregrasp(rank, int(h), hypotheses, quaternions[rank],

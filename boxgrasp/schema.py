@@ -144,6 +144,11 @@ class CollisionFilter(Switch):
 class QualityFilter(Switch):
     min_force_closure: float = Field(0.5, ge=0, le=1, description=(
         "the learned model's force-closure probability a hypothesis needs (the paper: 0.5)"))
+    fallback: bool = Field(False, description=(
+        "when the threshold leaves no hypothesis in any box, answer with those of the task's "
+        "first box that the other filters keep, ranked as usual, instead of nothing (the "
+        "paper: nothing); the plan's explanation says so, and each pre-grasp's scores carry "
+        "its force-closure probability"))
 
 
 class Filters(Model):
@@ -417,7 +422,9 @@ class Plan(Model):
                                        "per further object")
     rejected: list[Rejection]
     stages: list[Stage]
-    explanation: str | None = None
+    explanation: str | None = Field(None, description=(
+        "when no pre-grasp is left: which filter removed the last hypotheses and what would "
+        "change it; when filters.quality.fallback answered below the threshold: that it did"))
     boxes: list[BoxOut]
     decomposition: list[StepOut]
     points: dict[str, int] = Field(description="input, nonfinite, used, dropped_as_noise")

@@ -44,6 +44,8 @@ METHODS: dict[str, dict] = {
     "boxgrasp": {},  # the service's defaults: the paper's rule, force closure >= 0.5, by vol
     "no_fc_filter": {"filters": {"quality": {"enabled": False}}},  # the learned ranking only
     "by_success": {"rank_by": "success"},  # the paper's threshold, ranked by lift-and-shake
+    # The paper's rule, but when its threshold leaves nothing, the task's first box answers.
+    "fc_fallback": {"filters": {"quality": {"fallback": True}}},
     "root_box": {"box": "whole"},
     "random": {"filters": {"quality": {"enabled": False}}},
     "centroid": {},
@@ -334,6 +336,8 @@ def main(argv: list[str] | None = None) -> int:
     report = commands.add_parser("report", help="the table and comparison of a saved eval")
     report.add_argument("json", type=Path, help="what eval --json wrote")
     report.add_argument("--out", type=Path, help="write the JSON again, recomputed")
+    report.add_argument("--against", default="boxgrasp",
+                        help="the method the others are compared with")
     for command in (run, evaluate):
         command.add_argument("--via", default="http://127.0.0.1:8000",
                              help="http://host:port or zenoh:tcp/host:port")
@@ -347,9 +351,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "report":
         saved = [Trial(**t) for t in json.loads(args.json.read_text())["trials"]]
-        rows, versus = table(saved), compare(saved)
+        rows, versus = table(saved), compare(saved, args.against)
         print_table(rows)
-        print_comparison(versus)
+        print_comparison(versus, args.against)
         if args.out:
             write_results(args.out, rows, versus, saved)
         return 0

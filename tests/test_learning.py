@@ -89,13 +89,19 @@ def test_the_planners_own_first_choice_is_found_among_the_labelled_rows(teacher)
     out, _ = teacher
     choices = planner_choices(out, validation=None)
     assert len(choices) == 6
-    answers = [a for scene in choices.values() for a in scene.values()]
-    assert len(answers) == 12 and set(answers) <= {EMPTY, 0.0, 1.0}  # no NaN: all matched
+    answers = [a for scene in choices.values() for planner in scene.values()
+               for a in planner.values()]
+    assert len(answers) == 24 and set(answers) <= {EMPTY, 0.0, 1.0}  # no NaN: all matched
+    for scene in choices.values():  # the fallback only answers where the defaults do not
+        for preshape in PRESHAPES:
+            if scene["planner"][preshape] != EMPTY:
+                assert scene["planner_fallback"][preshape] == scene["planner"][preshape]
     result = evaluate(out, shipped(), validation=None, planner=choices)
     for preshape in PRESHAPES:
         row = result[preshape]
         assert row["planner_unmatched"] == 0 and 0 <= row["planner_empty"] <= row["scenes"]
-        assert 0 <= row["top1_planner"] <= row["oracle"]
+        assert row["planner_fallback_empty"] <= row["planner_empty"]
+        assert 0 <= row["top1_planner"] <= row["top1_planner_fallback"] <= row["oracle"]
         assert row["planner_gain"] == pytest.approx(row["top1_planner"] - row["random"])
 
 
@@ -198,6 +204,21 @@ def test_the_planner_ranks_with_the_shipped_model():
     assert doubted and all(r.code == "low_force_closure" for r in doubted)
     assert "predicted force-closure probability" in doubted[0].reason
     assert "filters.quality.min_force_closure" in strict.explanation
+    # With the fallback, the task's first box answers anyway, below the threshold, ranked by
+    # vol, and the explanation says why; each pre-grasp carries the probability it has.
+    kept = plan(block, filters={"quality": {"min_force_closure": 1.0, "fallback": True}},
+                **options)
+    assert kept.pregrasps and "fallback" in kept.explanation
+    assert all(g.scores.force_closure < 1.0 for g in kept.pregrasps)
+    # ... the very hypotheses, in the same order, the plan gives with the filter off.
+    off = plan(block, filters={"quality": {"enabled": False}}, **options)
+    assert [g.hypothesis for g in kept.pregrasps] == [g.hypothesis for g in off.pregrasps]
+    fallen = [g.scores.vol for g in kept.pregrasps]
+    assert fallen == sorted(fallen, reverse=True)
+    # Where the threshold leaves something, the fallback changes nothing.
+    same = plan(block, filters={"quality": {"fallback": True}}, **options)
+    assert [g.hypothesis for g in same.pregrasps] == [g.hypothesis for g in result.pregrasps]
+    assert same.explanation is None
     # Off, and ranked by the geometric score, the model only annotates.
     loose = plan(block, filters={"quality": {"enabled": False}}, rank_by="geometric", **options)
     geometric = [g.scores.geometric for g in loose.pregrasps]

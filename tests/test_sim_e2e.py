@@ -137,3 +137,5 @@ def test_a_saved_evaluation_is_reported_again(tmp_path, capsys):
     again = json.loads((tmp_path / "again.json").read_text())
     assert again["comparison"][0]["success_gain"] == pytest.approx(4 / 6)
     assert len(again["trials"]) == 12
+    assert main(["report", str(saved), "--against", "random"]) == 0
+    assert "random - boxgrasp over 6 paired trials" in capsys.readouterr().out

@@ -48,13 +48,17 @@ def _scores(model: QualityModel, data: dict) -> dict[str, np.ndarray]:
 
 #: What :func:`planner_choices` gives a scene whose plan is empty.
 EMPTY = -1.0
+#: The planners :func:`planner_choices` scores: the shipped defaults, and with the quality
+#: filter's fallback (the task's first box answers when the threshold leaves no box anything).
+PLANNERS = {"planner": {}, "planner_fallback": {"filters": {"quality": {"fallback": True}}}}
 
 
-def _planner_choice(job: tuple[str, int, str]) -> dict[str, float]:
-    """The label of the planner's first pre-grasp per pre-shape in one scene (re-rendered from
-    its seed, so the planner sees the same depth image the teacher did), found among the
-    scene's labelled rows by its features; :data:`EMPTY` for an empty plan (a miss), NaN when
-    no labelled row matches (the scene was labelled by another version of the planner)."""
+def _planner_choice(job: tuple[str, int, str]) -> dict[str, dict[str, float]]:
+    """For each of :data:`PLANNERS`, the label of its first pre-grasp per pre-shape in one
+    scene (re-rendered from its seed, so the planner sees the same depth image the teacher
+    did), found among the scene's labelled rows by its features; :data:`EMPTY` for an empty
+    plan (a miss), NaN when no labelled row matches (the scene was labelled by another
+    version of the planner)."""
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -76,21 +80,22 @@ def _planner_choice(job: tuple[str, int, str]) -> dict[str, float]:
     try:
         prepared = prepare_images(**request)[0]
     except InputError:
-        return dict.fromkeys(PRESHAPES, EMPTY)
-    out = {}
-    for index, preshape in enumerate(PRESHAPES):
-        plan = prepared.select(preshape=preshape)  # the defaults: the shipped model's rule
+        return {name: dict.fromkeys(PRESHAPES, EMPTY) for name in PLANNERS}
+    out: dict[str, dict[str, float]] = {name: {} for name in PLANNERS}
+    for (name, changes), (index, preshape) in itertools.product(PLANNERS.items(),
+                                                                enumerate(PRESHAPES)):
+        plan = prepared.select(preshape=preshape, **changes)
         if not plan.pregrasps:
-            out[preshape] = EMPTY
+            out[name][preshape] = EMPTY
             continue
         match = np.flatnonzero((preshapes == index)
                                & np.isclose(features, plan._features[0], atol=1e-9).all(axis=1))
-        out[preshape] = float(success[match[0]]) if len(match) else float("nan")
+        out[name][preshape] = float(success[match[0]]) if len(match) else float("nan")
     return out
 
 
 def planner_choices(data_dir: Path, workers: int = 1, validation: bool | None = True
-                    ) -> dict[int, dict[str, float]]:
+                    ) -> dict[int, dict[str, dict[str, float]]]:
     """:func:`_planner_choice` for every scene of ``data_dir`` (``validation``: only, or none
     of, the held-out objects'), keyed by the scene index that
     :func:`~boxgrasp.teacher.dataset.load` gives it."""
@@ -118,10 +123,13 @@ def planner_choices(data_dir: Path, workers: int = 1, validation: bool | None = 
 
 
 def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
-             seed: int = 0, planner: dict[int, dict[str, float]] | None = None) -> dict:
+             seed: int = 0, planner: dict[int, dict[str, dict[str, float]]] | None = None
+             ) -> dict:
     """The figures above for ``model``; with ``planner`` (:func:`planner_choices`, the
-    shipped planner's own first pre-grasps) also ``top1_planner``: the success of what the
-    planner answers first, where an empty plan is a miss, and its gain over random."""
+    shipped planner's own first pre-grasps) also, for each of :data:`PLANNERS`,
+    ``top1_<name>``: the success of what that planner answers first, where an empty plan is
+    a miss, its gain over random (keys ``<name>_gain…``), ``<name>_empty`` and
+    ``<name>_unmatched``."""
     data = load(data_dir, validation=validation)
     if not len(data["success"]):
         raise ValueError(f"{data_dir} holds no {'validation ' if validation else ''}scenes")
@@ -138,7 +146,7 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
         objects: list[str] = []
         if "success" in scores:
             picks["top1_success"] = []
-        answers: list[float] = []
+        answers: dict[str, list[float]] = {name: [] for name in PLANNERS}
         offered = data["pool"] if among == "offered" else np.ones(len(data["pool"]), bool)
         for scene in np.unique(data["scene"]):
             pool = np.flatnonzero((data["scene"] == scene) & offered
@@ -152,7 +160,8 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
                 picks["top1_success"].append(
                     data["success"][pool[np.argmax(scores["success"][pool])]])
             if among == "offered" and planner is not None:
-                answers.append(planner[int(scene)][preshape])
+                for name in PLANNERS:
+                    answers[name].append(planner[int(scene)][name][preshape])
             picks["random"].append(data["success"][pool].mean())  # a random pick's expectation
             picks["oracle"].append(data["success"][pool].max())
             objects.append(data["object"][pool[0]])
@@ -166,16 +175,18 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
             result[key].update(_margin(np.array(picks["top1_success"]),
                                        np.array(picks["random"]), np.array(picks["oracle"]),
                                        rng, prefix="success_", groups=np.array(objects)))
-        if answers:  # scenes labelled by another version of the planner are left out
-            answer = np.array(answers)
-            known = ~np.isnan(answer)
+        for name, given in answers.items():
+            if not given:
+                continue
+            answer = np.array(given)
+            known = ~np.isnan(answer)  # scenes labelled by another planner are left out
             top1 = np.maximum(answer[known], 0.0)  # an empty plan is a miss
-            result[key].update({"top1_planner": float(top1.mean()),
-                                "planner_empty": int((answer == EMPTY).sum()),
-                                "planner_unmatched": int((~known).sum())})
+            result[key].update({f"top1_{name}": float(top1.mean()),
+                                f"{name}_empty": int((answer == EMPTY).sum()),
+                                f"{name}_unmatched": int((~known).sum())})
             result[key].update(_margin(top1, np.array(picks["random"])[known],
                                        np.array(picks["oracle"])[known], rng,
-                                       prefix="planner_", groups=np.array(objects)[known]))
+                                       prefix=f"{name}_", groups=np.array(objects)[known]))
     return result
 
 
@@ -253,12 +264,15 @@ def main(argv: list[str] | None = None) -> int:
                   f"{row.get('top1_success', float('nan')):>9.1%} {row['random']:>7.1%} "
                   f"{row['oracle']:>7.1%} {interval(row, ''):>23} {by_object(row):>17} "
                   f"{interval(row, 'success_'):>23} {row['scenes']:>6} {row['objects']:>7}")
-            if "planner_gain" in row:
-                print(f"{'':>20} {'the planner':>17} {'':>7} {'':>8} {row['top1_planner']:>8.1%} "
-                      f"{'':>9} {'':>7} {'':>7} {interval(row, 'planner_'):>23} "
-                      f"({row['planner_gain_low_objects']:+.1%}, "
-                      f"{row['planner_gain_high_objects']:+.1%}) {row['planner_empty']} empty "
-                      f"plans, {row['planner_unmatched']} scenes unmatched")
+            for name in PLANNERS:
+                if f"{name}_gain" not in row:
+                    continue
+                print(f"{'':>20} {name.replace('_', ', '):>17} {'':>7} {'':>8} "
+                      f"{row['top1_' + name]:>8.1%} {'':>9} {'':>7} {'':>7} "
+                      f"{interval(row, name + '_'):>23} "
+                      f"({row[name + '_gain_low_objects']:+.1%}, "
+                      f"{row[name + '_gain_high_objects']:+.1%}) {row[name + '_empty']} empty "
+                      f"plans, {row[name + '_unmatched']} scenes unmatched")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     return 0
