@@ -30,6 +30,7 @@ from boxgrasp.quality import QualityModel, shipped
 from boxgrasp.schema import (
     BoxOut,
     Calibration,
+    HandType,
     Plan,
     PlanRequest,
     Pregrasp,
@@ -376,7 +377,10 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
                else f"the model {model.version} has no {key} output")
         raise InputError(f"rank_by {key!r} needs the learned model: {why}", field="rank_by",
                          code="unavailable")
-    best = np.argsort(-scores[key], kind="stable")[: request.max_results]
+    best = np.argsort(-scores[key], kind="stable")
+    if request.twins_last and request.hand.type == HandType.parallel_jaw:
+        best = _twins_last(survivors, best)
+    best = best[: request.max_results]
     ranked = survivors[best]
     lap("rank")
 
@@ -418,6 +422,19 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     timings["total"] = sum(v for k, v in timings.items() if k != "total")
     answer.timings = timings  # the model copied the dict; give it the finished one
     return answer
+
+
+def _twins_last(survivors: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """``best`` (positions in ``survivors``, ranked) with every hypothesis whose 180° twin
+    ranks higher moved after all the others, each part in its rank order. Hypothesis ``h``'s
+    twin is ``h ± 2`` (same box and face, orientation ``(h % 4 + 2) % 4``), so ``h // 4`` and
+    ``h % 2`` name the pair."""
+    hypothesis = survivors[best]
+    pair = hypothesis // 4 * 2 + hypothesis % 2
+    _, first = np.unique(pair, return_index=True)  # the better of each pair
+    lead = np.zeros(len(best), dtype=bool)
+    lead[first] = True
+    return np.concatenate([best[lead], best[~lead]])
 
 
 def _learned(model: QualityModel | None, rows: np.ndarray, which: np.ndarray,

@@ -265,6 +265,10 @@ class PlanRequest(Model):
         "the score the survivors are ranked by, highest first: the learned model's vol (the "
         "paper; the default), eps, force_closure or dynamic success, or the geometric score "
         "(the default where no model is loaded)"))
+    twins_last: bool = Field(True, description=(
+        "for a parallel jaw, a pre-grasp's twin turned 180° about the approach (the same "
+        "face, the fingers swapped: the same grasp) is ranked after every distinct pre-grasp, "
+        "so that the next in the list is another grasp to retry; the first choice is the same"))
     standoff: float = Field(0.1, ge=0, le=1, description="pre-grasp distance before the target")
     projection_cells: int = Field(15, ge=2, le=64, description="projection grid size per side")
     scene_boxes: list[SceneBox] = Field([], description="other objects, for the collision filter")

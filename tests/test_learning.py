@@ -173,8 +173,10 @@ def test_the_planner_ranks_with_the_shipped_model():
     model = shipped()
     assert model is not None, "boxgrasp/data/quality.npz is missing"
     block = shapes.cloud("box")  # 12 x 7 x 6 cm
+    # The ranking keys alone (twins_last, which moves the parallel jaw's 180° twins after the
+    # distinct grasps, is tested in test_plan).
     options = {"viewpoint": [0.5, -0.4, 0.5], "up": [0, 0, 1], "max_results": 50,
-               "hand": {"max_opening": 0.09}}
+               "hand": {"max_opening": 0.09}, "twins_last": False}
     result = plan(block, **options)
     assert result.versions["model"] == model.version
     assert result.pregrasps
