@@ -3,6 +3,7 @@
     boxgrasp-sim run --object block --task pick --via http://127.0.0.1:8000
     boxgrasp-sim run --object duck --via zenoh:tcp/127.0.0.1:7447
     boxgrasp-sim eval --objects block,can,random/010 --trials 5 --via http://127.0.0.1:8000
+    boxgrasp-sim report results.json --against random   # a saved eval, compared again
 
 A trial builds a table scene with the object dropped at a random pose, renders a depth image
 (millimetres, with a depth sensor's noise) or a textured stereo pair (``--input stereo``) from
@@ -13,11 +14,12 @@ teacher's :func:`execute`, the same implementation — and reports whether the o
 lifted, held and shaken. ``--clutter N`` drops N distractors around the object.
 Methods of ``eval``: ``boxgrasp`` (the service's defaults), ``no_fc_filter`` (the learned
 ranking without the paper's force-closure threshold), ``by_success`` (the threshold, then
-ranked by the predicted lift-and-shake success instead of vol), and baselines that ask the
-same service differently or not at all: ``centroid`` (a top-down grasp at the centroid of
-the segmented object points, closing along their smaller horizontal principal axis),
-``root_box`` (no decomposition: the whole object's box, ``box=whole``, and only its grasps)
-and ``random`` (a random surviving hypothesis instead of the ranking).
+ranked by the predicted lift-and-shake success instead of vol), ``fc_fallback`` (the threshold,
+but when it leaves nothing the task's first box answers: ``filters.quality.fallback``), and
+baselines that ask the same service differently or not at all: ``centroid`` (a top-down
+grasp at the centroid of the segmented object points, closing along their smaller horizontal
+principal axis), ``root_box`` (no decomposition: the whole object's box, ``box=whole``, and
+only its grasps) and ``random`` (a random surviving hypothesis instead of the ranking).
 """
 
 from __future__ import annotations
