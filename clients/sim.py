@@ -279,7 +279,8 @@ def compare(trials: list[Trial], against: str = "boxgrasp", *, resamples: int = 
         keys = [(o, s) for m, o, s in runs if m == method and (against, o, s) in runs]
         if method == against or not keys:
             continue
-        row = {"method": method, "pairs": len(keys), "objects": len({o for o, _ in keys})}
+        objects = np.array([o for o, _ in keys])
+        row = {"method": method, "pairs": len(keys), "objects": len(set(objects))}
         for name in ("success", "first_try"):
             diff = [float(getattr(runs[against, *k], name)) - float(getattr(runs[method, *k],
                                                                              name))
@@ -287,7 +288,7 @@ def compare(trials: list[Trial], against: str = "boxgrasp", *, resamples: int = 
             row[f"{name}_gain"], row[f"{name}_low"], row[f"{name}_high"] = mean_interval(
                 diff, rng, resamples)
             _, row[f"{name}_low_objects"], row[f"{name}_high_objects"] = mean_interval(
-                diff, rng, resamples, groups=np.array([o for o, _ in keys]))
+                diff, rng, resamples, groups=objects)
         out.append(row)
     return out
 

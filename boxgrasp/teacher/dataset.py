@@ -191,18 +191,26 @@ def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1,
     return summary
 
 
-def load(out: Path, *, validation: bool | None = None) -> dict[str, np.ndarray]:
-    """All scenes of ``out`` concatenated (``validation``: only, or none of, the held-out);
-    besides the columns, each row's ``scene`` (an index) and ``object`` (its name)."""
-    parts = []
+def stored_scenes(out: Path, *, validation: bool | None = None):
+    """The scene files of ``out`` (``validation``: only, or none of, the held-out objects'),
+    each as ``(index, path, object name, seed)``; ``index`` is the file's place in the
+    directory, the ``scene`` that :func:`load` gives its rows."""
     for index, path in enumerate(sorted(out.glob("*.npz"))):
         if path.name.endswith(".tmp.npz"):
             continue
-        name = path.stem.rsplit("-", 1)[0]
+        name, seed = path.stem.rsplit("-", 1)
         if name.startswith("random_"):
             name = "random/" + name.removeprefix("random_")
         if validation is not None and is_validation(name) != validation:
             continue
+        yield index, path, name, int(seed)
+
+
+def load(out: Path, *, validation: bool | None = None) -> dict[str, np.ndarray]:
+    """All scenes of ``out`` concatenated (``validation``: only, or none of, the held-out);
+    besides the columns, each row's ``scene`` (an index) and ``object`` (its name)."""
+    parts = []
+    for index, path, name, _ in stored_scenes(out, validation=validation):
         with np.load(path) as data:
             part = {k: data[k] for k in COLUMNS}
         part["scene"] = np.full(len(part["success"]), index)

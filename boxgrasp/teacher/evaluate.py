@@ -23,7 +23,7 @@ import numpy as np
 from scipy.stats import rankdata
 
 from boxgrasp.quality import QualityModel
-from boxgrasp.teacher.dataset import PRESHAPES, load
+from boxgrasp.teacher.dataset import PRESHAPES, load, stored_scenes
 
 
 def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
@@ -53,7 +53,7 @@ EMPTY = -1.0
 PLANNERS = {"planner": {}, "planner_fallback": {"filters": {"quality": {"fallback": True}}}}
 
 
-def _planner_choice(job: tuple[str, int, str]) -> dict[str, dict[str, float]]:
+def _planner_choice(job: tuple[str, int, str, str]) -> dict[str, dict[str, float]]:
     """For each of :data:`PLANNERS`, the label of its first pre-grasp per pre-shape in one
     scene (re-rendered from its seed, so the planner sees the same depth image the teacher
     did), found among the scene's labelled rows by its features; :data:`EMPTY` for an empty
@@ -67,9 +67,7 @@ def _planner_choice(job: tuple[str, int, str]) -> dict[str, dict[str, float]]:
     from boxgrasp.teacher.dataset import scene_request
     from boxgrasp.teacher.render import drop
 
-    name, seed, path = job
-    hand = (Path(path).parent / "hand.txt")
-    hand = hand.read_text().strip() if hand.exists() else "panda"
+    name, seed, path, hand = job
     scene, _ = drop(name, seed)
     try:
         request = scene_request(scene, hand)
@@ -101,25 +99,16 @@ def planner_choices(data_dir: Path, workers: int = 1, validation: bool | None = 
     :func:`~boxgrasp.teacher.dataset.load` gives it."""
     import multiprocessing as mp
 
-    from boxgrasp.teacher.dataset import is_validation
-
-    jobs, keys = [], []
-    for index, path in enumerate(sorted(data_dir.glob("*.npz"))):
-        if path.name.endswith(".tmp.npz"):
-            continue
-        name, seed = path.stem.rsplit("-", 1)
-        if name.startswith("random_"):
-            name = "random/" + name.removeprefix("random_")
-        if validation is not None and is_validation(name) != validation:
-            continue
-        jobs.append((name, int(seed), str(path)))
-        keys.append(index)
+    marker = data_dir / "hand.txt"  # the hand the directory's data was labelled with
+    hand = marker.read_text().strip() if marker.exists() else "panda"
+    scenes = list(stored_scenes(data_dir, validation=validation))
+    jobs = [(name, seed, str(path), hand) for _, path, name, seed in scenes]
     if workers > 1:
         with mp.get_context("spawn").Pool(workers) as pool:
             answers = pool.map(_planner_choice, jobs, chunksize=4)
     else:
         answers = [_planner_choice(job) for job in jobs]
-    return dict(zip(keys, answers, strict=True))
+    return {index: answer for (index, *_), answer in zip(scenes, answers, strict=True)}
 
 
 def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
@@ -166,15 +155,16 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
             picks["oracle"].append(data["success"][pool].max())
             objects.append(data["object"][pool[0]])
         key = preshape if among == "offered" else f"{preshape}_reachable"
-        result[key] = {"scenes": len(picks["oracle"]), "objects": len(set(objects)),
+        random, oracle, groups = (np.array(v) for v in (picks["random"], picks["oracle"],
+                                                          objects))
+        result[key] = {"scenes": len(oracle), "objects": len(set(objects)),
                        **{k: float(np.mean(v)) if v else float("nan")
                           for k, v in picks.items()},
-                       **_margin(np.array(picks["top1_vol"]), np.array(picks["random"]),
-                                 np.array(picks["oracle"]), rng, groups=np.array(objects))}
+                       **_margin(np.array(picks["top1_vol"]), random, oracle, rng,
+                                 groups=groups)}
         if "top1_success" in picks:
-            result[key].update(_margin(np.array(picks["top1_success"]),
-                                       np.array(picks["random"]), np.array(picks["oracle"]),
-                                       rng, prefix="success_", groups=np.array(objects)))
+            result[key].update(_margin(np.array(picks["top1_success"]), random, oracle, rng,
+                                       prefix="success_", groups=groups))
         for name, given in answers.items():
             if not given:
                 continue
@@ -184,9 +174,8 @@ def evaluate(data_dir: Path, model: QualityModel, *, validation: bool = True,
             result[key].update({f"top1_{name}": float(top1.mean()),
                                 f"{name}_empty": int((answer == EMPTY).sum()),
                                 f"{name}_unmatched": int((~known).sum())})
-            result[key].update(_margin(top1, np.array(picks["random"])[known],
-                                       np.array(picks["oracle"])[known], rng,
-                                       prefix=f"{name}_", groups=np.array(objects)[known]))
+            result[key].update(_margin(top1, random[known], oracle[known], rng,
+                                       prefix=f"{name}_", groups=groups[known]))
     return result
 
 
@@ -251,10 +240,11 @@ def main(argv: list[str] | None = None) -> int:
         return (f"{row[prefix + 'gain']:+.1%} ({row[prefix + 'gain_low']:+.1%}, "
                 f"{row[prefix + 'gain_high']:+.1%})")
 
-    def by_object(row: dict) -> str:
-        if "gain_low_objects" not in row:
+    def by_object(row: dict, prefix: str = "") -> str:
+        if f"{prefix}gain_low_objects" not in row:
             return ""
-        return f"({row['gain_low_objects']:+.1%}, {row['gain_high_objects']:+.1%})"
+        return (f"({row[prefix + 'gain_low_objects']:+.1%}, "
+                f"{row[prefix + 'gain_high_objects']:+.1%})")
 
     for r in results:
         for preshape in (*PRESHAPES, *(f"{p}_reachable" for p in PRESHAPES)):
@@ -269,10 +259,9 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 print(f"{'':>20} {name.replace('_', ', '):>17} {'':>7} {'':>8} "
                       f"{row['top1_' + name]:>8.1%} {'':>9} {'':>7} {'':>7} "
-                      f"{interval(row, name + '_'):>23} "
-                      f"({row[name + '_gain_low_objects']:+.1%}, "
-                      f"{row[name + '_gain_high_objects']:+.1%}) {row[name + '_empty']} empty "
-                      f"plans, {row[name + '_unmatched']} scenes unmatched")
+                      f"{interval(row, name + '_'):>23} {by_object(row, name + '_'):>17} "
+                      f"{row[name + '_empty']} empty plans, {row[name + '_unmatched']} scenes "
+                      "unmatched")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     return 0
