@@ -20,9 +20,10 @@ from plan import scattered_boxes  # noqa: E402
 
 from boxgrasp.filters import Context  # noqa: E402
 from boxgrasp.hypotheses import generate  # noqa: E402
-from boxgrasp.plan import geometric_scores, parse_request, select  # noqa: E402
+from boxgrasp.plan import parse_request, select  # noqa: E402
 from boxgrasp.projection import face_grids, features  # noqa: E402
 from boxgrasp.quality import shipped  # noqa: E402
+from boxgrasp.ranking import geometric_scores  # noqa: E402
 
 
 def main() -> None:

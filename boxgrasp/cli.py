@@ -116,15 +116,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["serve"]:  # the network service lives in its own room
-        from service.main import serve
-
-        return serve(argv[1:])
+def build_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
+    """The ``boxgrasp`` parser and its subcommands (the service adds ``serve`` to it:
+    :func:`service.main.cli`, the console script; the method does not know the service)."""
     parser = argparse.ArgumentParser(prog="boxgrasp", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
-    commands.add_parser("serve", help="run the HTTP + zenoh service (see boxgrasp serve -h)")
     dec = commands.add_parser("decompose", help="approximate a point cloud by boxes")
     dec.add_argument("cloud", nargs="?",
                      help=f"a .npy/.xyz/.txt/.csv cloud (default: the shipped {SAMPLE.name})")
@@ -146,7 +142,13 @@ def main(argv: list[str] | None = None) -> int:
     pln.add_argument("--max-results", type=int, default=5)
     pln.add_argument("--json", action="store_true", help="print the plan as JSON")
     pln.set_defaults(run=cmd_plan)
-    args = parser.parse_args(argv)
+    return parser, commands
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``decompose`` and ``plan`` (the console script ``boxgrasp`` adds ``serve``)."""
+    parser, _ = build_parser()
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     return args.run(args)
 
 

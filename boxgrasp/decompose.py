@@ -209,8 +209,21 @@ def decompose(
     if grid_cells < 4:
         raise InputError(f"grid_cells must be >= 4, got {grid_cells}", field="grid_cells",
                          code="out_of_range")
-    lookahead_bar = lookahead_gain if lookahead else None
-    return _Splitter(array, gain, min_points, max_boxes, max_tries, lookahead_bar, scope,
+    return fit_and_split(array, gain, min_points=min_points, max_boxes=max_boxes,
+                         max_tries=max_tries, lookahead_gain=lookahead_gain if lookahead else None,
+                         scope=scope, grid_cells=grid_cells)
+
+
+def fit_and_split(points: np.ndarray, gain: float = GAIN, *, min_points: int | None = None,
+                  max_boxes: int = MAX_BOXES, max_tries: int = MAX_TRIES,
+                  lookahead_gain: float | None = LOOKAHEAD_GAIN, scope: str = "decomposition",
+                  grid_cells: int = GRID_CELLS) -> Decomposition:
+    """:func:`decompose` of points already validated (finite ``(N, 3)``, at least
+    :data:`~boxgrasp.points.MIN_POINTS`) with parameters already checked, as the planner has
+    them from its door; ``lookahead_gain`` None: the paper's rule alone."""
+    if min_points is None:
+        min_points = default_min_points(len(points))
+    return _Splitter(points, gain, min_points, max_boxes, max_tries, lookahead_gain, scope,
                      grid_cells).run()
 
 

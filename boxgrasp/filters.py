@@ -23,7 +23,7 @@ import numpy as np
 from boxgrasp.box import FACE_NAMES, Box
 from boxgrasp.errors import InputError
 from boxgrasp.hypotheses import Hypotheses
-from boxgrasp.schema import Filters, Hand
+from boxgrasp.schema import Filters, Hand, PlanRequest
 
 ORDER = ("task", "size", "occlusion", "blocking", "visibility", "support", "approach_cone",
          "collision", "quality")
@@ -54,6 +54,18 @@ class Context:
     obstacles: list[Box]  # other objects' boxes
     whole: int | None = None  # the index in `boxes` of the box around the whole object
     _hand_parts: tuple | None = None
+
+    @classmethod
+    def of(cls, boxes: list[Box], request: PlanRequest, whole: int | None = None) -> Context:
+        """The context of a request's selection over ``boxes`` (``whole``: the index of the
+        whole object's box): its viewpoint, ``up`` (unit), support height, hand, filter
+        settings and other objects' boxes."""
+        up = None if request.up is None else np.asarray(request.up, float) / np.linalg.norm(
+            request.up)
+        obstacles = [Box(b.center, np.asarray(b.rotation, float), b.extents)
+                     for b in request.scene_boxes]
+        return cls(boxes, request.hand, request.filters, np.asarray(request.viewpoint, float),
+                   up, request.filters.support.height, obstacles, whole)
 
     def ignored(self) -> np.ndarray:
         """``(B, B + O)`` bool: which of ``boxes + obstacles`` a hypothesis on box ``b`` may
@@ -507,3 +519,41 @@ def run_all(h: Hypotheses, ctx: Context) -> tuple[dict[str, Verdict], dict[str, 
     ms["support"] += moving_ms  # the support stage's time includes moving hands clear
     run("collision", s.collision.enabled, lambda: collision(h, ctx, kept))
     return {name: verdicts[name] for name in ORDER if name in verdicts}, ms
+
+
+# --- the task filter, with fallback ------------------------------------------------------------
+
+@dataclass
+class Selection:
+    """The task filter's answer over every other filter's verdict: ``kept (H,)`` the
+    survivors, ``chosen`` the task's box (``order``: the boxes in the criterion's order),
+    ``stages`` ``(name, kept, removed)`` in
+    :data:`ORDER`, ``blame (H,)`` the filter each removed hypothesis is blamed on ("" for
+    survivors), and ``seen`` the hypotheses each filter saw."""
+
+    kept: np.ndarray
+    chosen: int
+    order: list[int]
+    stages: list[tuple[str, int, int]]
+    blame: np.ndarray
+    seen: dict[str, np.ndarray]
+
+
+def task(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int]) -> Selection:
+    """The task filter with fallback: the first box in the criterion's ``order`` whose
+    hypotheses survive the other filters is the task's box; counts and blame follow
+    :data:`ORDER` (a hypothesis is blamed on the first filter that removes it)."""
+    removed_any = np.logical_or.reduce([v.removed for v in verdicts.values()])
+    chosen = next((b for b in order if (~removed_any & (h.box == b)).any()), order[0])
+    current = h.box == chosen
+    stages = [("task", int(current.sum()), int((~current).sum()))]
+    seen = {}
+    blame = np.full(len(h), "", dtype=object)
+    blame[~current] = "task"
+    for name in ORDER[1:]:
+        seen[name] = np.flatnonzero(current)
+        hit = current & verdicts[name].removed
+        blame[hit] = name
+        current = current & ~hit
+        stages.append((name, int(current.sum()), int(hit.sum())))
+    return Selection(current, chosen, order, stages, blame, seen)

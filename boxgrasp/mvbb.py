@@ -140,9 +140,10 @@ def upright_box(points, up, floor: float | None = None) -> Box:
     With ``floor`` (the support plane's height along ``up``), the box reaches down to it.
 
     An object at rest on a table stands on it: this is the box a single view of it is filled
-    in (see :func:`boxgrasp.points.fill_behind`), whatever the camera saw of its sides.
+    in (see :func:`boxgrasp.scene.fill_behind`), whatever the camera saw of its sides.
+    ``points`` must be finite (as the planner's door leaves them; not checked again).
     """
-    columns = np.ascontiguousarray(as_points(points, min_points=1).T)
+    columns = np.ascontiguousarray(np.asarray(points, float).T)
     up = np.asarray(up, float) / np.linalg.norm(up)
     frame = principal_axes(columns)
     stride = max(1, columns.shape[1] // SEARCH_POINTS)

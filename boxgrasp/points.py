@@ -186,38 +186,3 @@ def preprocess(
         )
     report = CleanReport(n_input, nonfinite, merged, outliers, len(array))
     return array, report
-
-
-def fill_behind(points: np.ndarray, viewpoint, layers: int = 2, max_seeds: int = 8192, *,
-                up=None, floor: float | None = None, box=None) -> np.ndarray:
-    """A single view's points ``(N, 3)`` and ``layers`` copies of (an even stride of at most
-    ``max_seeds`` of) them, pushed along their view rays (from ``viewpoint``) evenly up to the
-    far side of a box around the cloud: its minimum-volume box, or — with ``up`` known — the
-    smallest box standing upright (:func:`~boxgrasp.mvbb.upright_box`), reaching down to the
-    support plane at height ``floor`` (along ``up``) when that is given.
-
-    A camera sees the front surface of a solid; the box decomposition, which measures volume,
-    would otherwise cut that surface into thin layers (each visible face is a flat box). The
-    filled cloud stands for the volume the camera could not see, bounded by the box the points
-    already span, so the boxes approximate the solid. From an oblique camera the minimum-volume
-    box of a surface leans along the view; an object at rest stands on its support, so with
-    ``up`` the box it is filled in stands too. ``box``: that box, when the caller has it.
-    """
-    from boxgrasp.mvbb import mvbb, upright_box
-
-    if layers < 1:
-        return points
-    if box is None:
-        box = mvbb(points) if up is None else upright_box(points, up, floor)
-    local = box.to_local(points[:: max(1, len(points) // max_seeds)])
-    eye = box.to_local(np.asarray(viewpoint, float)[None])[0]
-    rays = local - eye
-    rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
-    half = box.half_extents
-    with np.errstate(divide="ignore", invalid="ignore"):
-        exit_at = np.where(rays > 0, (half - local) / rays,
-                           np.where(rays < 0, (-half - local) / rays, np.inf))
-    depth = np.clip(exit_at.min(axis=1), 0.0, None)  # distance to the box's far side
-    steps = depth[:, None] * (np.arange(1, layers + 1) / layers)  # (N, layers)
-    behind = local[:, None] + rays[:, None] * steps[:, :, None]
-    return np.concatenate([points, box.to_world(behind.reshape(-1, 3))])

@@ -22,7 +22,10 @@ from pydantic import (
     model_validator,
 )
 
+from boxgrasp.decompose import GAIN
+from boxgrasp.errors import InputError
 from boxgrasp.points import MAX_COORDINATE
+from boxgrasp.projection import CELLS
 
 #: The least time budget a request may set (ms).
 MIN_DEADLINE_MS = 100.0
@@ -232,17 +235,28 @@ class StereoOptions(Model):
         "smears the nearer surface over the farther one); 0 keeps them"))
     edge_jump: float = Field(1.0, gt=0, description=(
         "a depth edge: disparities within edge_radius spanning more than this many pixels"))
+    min_texture: float = Field(2.0, ge=0, le=128, description=(
+        "drop disparities where the left image's grey-level standard deviation over the "
+        "matching block is below this (a plain surface: the matcher carries a textured "
+        "object's disparity over it in streaks); 0 keeps them"))
 
 
 class SegmentationOptions(Model):
-    remove_plane: bool = True
+    """How a scene becomes objects, for every input (clouds and images alike): the support
+    plane (one that carries what stands on it; with `up` within 20° of level), Euclidean
+    clusters, and the object chosen among them."""
+
+    remove_plane: bool = Field(True, description=(
+        "find the support plane and remove it and everything under it"))
     plane_threshold: float = Field(0.004, gt=0, le=0.1, description=(
         "least distance from the support plane of an object point, m (stereo: at least "
         "3 sigma of the depth noise)"))
     workspace: Annotated[list[Vector], Field(min_length=2, max_length=2)] | None = Field(
         None, description="[lower, upper] corners of a box to crop to")
     tolerance: float = Field(0.01, gt=0, le=0.2, description="clustering gap, m")
-    min_cluster: int = Field(200, ge=1, description="smaller clusters are noise")
+    min_cluster: int = Field(200, ge=1, description=(
+        "smaller clusters are noise (a cloud of fewer than 20 times this many points keeps "
+        "clusters of 5 % of its points)"))
     object: Literal["largest", "nearest", "all"] = "largest"
     object_point: Vector | None = Field(None, description="for object=nearest")
 
@@ -250,7 +264,8 @@ class SegmentationOptions(Model):
 class PlanRequest(Model):
     """What a robot controller sends to ``POST /plan`` (JSON), or to :func:`boxgrasp.plan`."""
 
-    points: list[Vector] | None = Field(None, description="the object's points, [[x, y, z], ...]")
+    points: list[Vector] | None = Field(None, description=(
+        "the camera's points or an object's own, [[x, y, z], ...]"))
     points_b64: str | None = Field(None, description="base64 of little-endian float32 xyz")
     viewpoint: Vector = Field([0.0, 0.0, 0.0], description="camera position")
     up: Vector | None = Field(None, description="against gravity; enables the support filter")
@@ -259,7 +274,7 @@ class PlanRequest(Model):
     hand: Hand = Hand()
     preshape: Preshape | None = Field(None, description="default: the task's")
     filters: Filters = Filters()
-    gain: float = Field(0.93, gt=0, le=1, description="decomposition volume-gain threshold")
+    gain: float = Field(GAIN, gt=0, le=1, description="decomposition volume-gain threshold")
     max_results: int = Field(10, ge=1, le=1000)
     rank_by: RankKey | None = Field(None, description=(
         "the score the survivors are ranked by, highest first: the learned model's vol (the "
@@ -270,7 +285,8 @@ class PlanRequest(Model):
         "face, the fingers swapped: the same grasp) is ranked after every distinct pre-grasp, "
         "so that the next in the list is another grasp to retry; the first choice is the same"))
     standoff: float = Field(0.1, ge=0, le=1, description="pre-grasp distance before the target")
-    projection_cells: int = Field(15, ge=2, le=64, description="projection grid size per side")
+    projection_cells: int = Field(CELLS, ge=2, le=64,
+                                  description="projection grid size per side")
     scene_boxes: list[SceneBox] = Field([], description="other objects, for the collision filter")
     whole_object: bool = Field(True, description=(
         "also take hypotheses from the box around the whole object: a hand that fits around it "
@@ -279,8 +295,11 @@ class PlanRequest(Model):
         "that box stands upright (one axis along up), as an object at rest does; otherwise "
         "it is the decomposition's root box"))
     fill_behind: bool | None = Field(None, description=(
-        "treat the points as one camera's view: fill the volume behind the surface before "
-        "the decomposition (default: yes for images, no for point clouds)"))
+        "treat the object's points as one camera's view: fill the volume behind the surface "
+        "before the decomposition (default: yes for images and organized clouds; for other "
+        "clouds, yes when at most 10 % of the points hide behind another as seen from the "
+        "viewpoint, so merged views and mesh samples are not filled; the plan's "
+        "scene.hidden_share says what was measured)"))
     stereo: StereoOptions = StereoOptions()
     segmentation: SegmentationOptions = SegmentationOptions()
     deadline_ms: float | None = Field(None, ge=MIN_DEADLINE_MS, description=(
@@ -331,6 +350,18 @@ class PlanRequest(Model):
                     f"points_b64 holds {len(raw)} bytes, not a whole number of float32 triples")
             return np.frombuffer(raw, dtype="<f4").reshape(-1, 3).astype(np.float64)
         return None
+
+    def require_cloud(self) -> np.ndarray:
+        """:meth:`cloud`, or :class:`~boxgrasp.errors.InputError` when the request carries no
+        points or they do not decode."""
+        try:
+            points = self.cloud()
+        except ValueError as error:
+            raise InputError(str(error), field="points_b64", code="bad_encoding") from None
+        if points is None:
+            raise InputError("the request carries no points (points or points_b64)",
+                             field="points", code="missing")
+        return points
 
     def criterion(self) -> str | int:
         return self.box if self.box is not None else TASKS[self.task][0]
@@ -421,7 +452,10 @@ class Plan(Model):
 
     pregrasps: list[Pregrasp]
     scene: dict | None = Field(None, description=(
-        "for images: what segmentation removed (plane points, small clusters) and kept"))
+        "what the scene step found: the support plane's points and height, what was removed "
+        "(below the plane, outside the workspace, small clusters), the objects' sizes, the one "
+        "planned for (its index, pixels), the other objects' boxes (obstacles), whether the "
+        "points were one camera's view (hidden_share) and filled behind"))
     objects: list[Plan] | None = Field(None, description="segmentation.object=all: one plan "
                                        "per further object")
     rejected: list[Rejection]

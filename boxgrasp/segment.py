@@ -3,16 +3,20 @@ objects, choose the one to plan for (step 1 of the method, after the points).
 
 * The support plane: RANSAC over plane hypotheses from random point triples, all scored at once
   on a sample of the points; with ``up`` given, only planes within ``max_tilt_deg`` of
-  horizontal count, and only points above the plane are kept. The winner is refined by least
-  squares on its inliers.
+  horizontal count, and only points above the plane are kept. A plane must be able to carry
+  what stands on it (:func:`fit_plane`), so an object's own points — a box's top face, a
+  bowl's bottom — give no support plane. The winner is refined by least squares on its
+  inliers.
 * Objects: Euclidean clustering — the points are merged into cells of the clustering tolerance,
   cells closer than the tolerance are linked (scipy's cKDTree), and the connected components
-  (scipy.sparse.csgraph) are the objects; clusters under ``min_cluster`` points are dropped.
+  (scipy.sparse.csgraph) are the objects; clusters one above the other (their footprints
+  overlap) are one object; clusters under ``min_cluster`` points are dropped.
 * The object: the largest, the one nearest to a point (or to a pixel's ray), or all.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +25,16 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from boxgrasp.errors import InputError
+from boxgrasp.points import MIN_POINTS
+
+#: Clusters whose footprints overlap by this share of the smaller one's are one object (see
+#: :func:`merge_stacked`).
+STACKED = 0.25
+#: Grids of at most this many cells number their occupied cells densely (see :func:`cluster`).
+DENSE_CELLS = 1 << 24
+#: A cluster this share of a cloud's points is an object even under ``min_cluster``: an
+#: object's own points, sent alone, are not noise however few they are.
+SMALL_CLOUD_SHARE = 0.05
 
 
 @dataclass(frozen=True)
@@ -58,16 +72,23 @@ class Segmentation:
         }
 
 
-def fit_plane(points: np.ndarray, *, up: np.ndarray | None = None, threshold: float = 0.004,
+def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float = 0.004,
               iterations: int = 256, max_tilt_deg: float = 20.0, sample: int = 4000,
-              seed: int = 0) -> Plane | None:
-    """The dominant plane of ``points (N, 3)`` by RANSAC (vectorised over hypotheses);
-    None when there are too few points."""
+              candidates: int = 8, seed: int = 0) -> Plane | None:
+    """The support plane of ``points (N, 3)`` by RANSAC (vectorised over hypotheses), or None.
+
+    A plane's "above" is the side of ``up`` (only planes within ``max_tilt_deg`` of level
+    count then), else the side of ``viewpoint``, else the side with more points. Of the
+    ``candidates`` planes with the most inliers, the first that could carry what stands on it
+    wins (:func:`_carries`): not the top face of a box seen alone (its sides hang below it),
+    nor the inner bottom of a bowl (its rim reaches beyond it). The winner is refined by least
+    squares on its inliers."""
     if len(points) < 3:
         return None
     rng = np.random.default_rng(seed)
     scoring = points[rng.choice(len(points), min(sample, len(points)), replace=False)]
-    triples = points[rng.integers(0, len(points), (iterations, 3))]
+    scoring = scoring.astype(np.float64)
+    triples = points[rng.integers(0, len(points), (iterations, 3))].astype(np.float64)
     normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
     length = np.linalg.norm(normals, axis=1)
     ok = length > 1e-12
@@ -75,23 +96,74 @@ def fit_plane(points: np.ndarray, *, up: np.ndarray | None = None, threshold: fl
     anchors = triples[ok, 0]
     if up is not None:
         up = np.asarray(up, float) / np.linalg.norm(up)
-        normals *= np.sign(normals @ up)[:, None]
+        normals *= np.where(normals @ up < 0, -1.0, 1.0)[:, None]
         level = normals @ up >= np.cos(np.radians(max_tilt_deg))
         normals, anchors = normals[level], anchors[level]
+    elif viewpoint is not None:
+        towards = np.einsum("ij,ij->i", normals, np.asarray(viewpoint, float) - anchors)
+        normals *= np.where(towards < 0, -1.0, 1.0)[:, None]
     if not len(normals):
         return None
     offsets = np.einsum("ij,ij->i", normals, anchors)
-    distance = np.abs(scoring @ normals.T - offsets)  # (sample, hypotheses)
-    best = int(np.argmax((distance < threshold).sum(axis=0)))
-    normal, offset = normals[best], offsets[best]
-    # Least-squares refinement on the inliers of the sample (the normal of their scatter).
-    inliers = scoring[distance[:, best] < threshold]
+    distance = scoring @ normals.T - offsets  # (sample, hypotheses), signed
+    if up is None and viewpoint is None:  # above: the side with more points
+        flip = np.where((distance > threshold).sum(axis=0) < (distance < -threshold).sum(axis=0),
+                        -1.0, 1.0)
+        normals, offsets, distance = normals * flip[:, None], offsets * flip, distance * flip
+    inliers = (np.abs(distance) < threshold).sum(axis=0)
+    for best in np.argsort(-inliers, kind="stable")[:candidates]:
+        if inliers[best] < 3:
+            break
+        if _carries(scoring, distance[:, best], normals[best], threshold):
+            return _refine(scoring, distance[:, best], normals[best], offsets[best], threshold)
+    return None
+
+
+#: The share of the points above a support plane that must stand within its extent, and the
+#: most (as a share of its inliers) that may lie under it within that extent.
+CARRIED = 0.8
+UNDER = 0.1
+#: How much larger (in area) than what stands on it a support plane's extent must be: a table
+#: reaches beyond its objects, an object's own bottom face does not.
+SURROUND = 1.5
+
+
+def _carries(points: np.ndarray, height: np.ndarray, normal: np.ndarray, threshold: float,
+             margin: float = 0.01) -> bool:
+    """Whether the plane (the points' signed ``height (N,)`` above it, ``normal`` its unit
+    normal) could be what the rest stands on. A camera sees a table from above, so within the
+    table's extent (its inliers' 2–98 % range in the plane, grown by ``margin``) hardly a point
+    lies under it (at most :data:`UNDER` of its inliers: not a box's top face, whose sides hang
+    below it, nor a level slice through an object), and what stands on it stands within that
+    extent (at least :data:`CARRIED` of the points above it: not a bowl's inner bottom, whose
+    rim reaches beyond it), and the table reaches beyond it (an extent :data:`SURROUND` times
+    the area of theirs: not an object's own bottom face, in a cloud of all its sides)."""
+    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    first = np.cross(normal, helper)
+    first /= np.linalg.norm(first)
+    flat = points @ np.stack([first, np.cross(normal, first)], axis=1)  # (N, 2)
+    on = np.abs(height) < threshold
+    low, high = np.percentile(flat[on], [2, 98], axis=0)
+    inside = ((flat >= low - margin) & (flat <= high + margin)).all(axis=1)
+    above, below = height >= threshold, height <= -threshold
+    if (below & inside).sum() > UNDER * on.sum():
+        return False
+    if not above.any():
+        return True  # an empty table
+    carried = np.percentile(flat[above], [2, 98], axis=0)
+    return bool((above & inside).sum() >= CARRIED * above.sum()
+                and np.prod(high - low) >= SURROUND * np.prod(np.diff(carried, axis=0)))
+
+
+def _refine(points, height, normal, offset, threshold) -> Plane:
+    """Least-squares refinement on the inliers (the normal of their scatter)."""
+    inliers = points[np.abs(height) < threshold]
     if len(inliers) >= 3:
         center = inliers.mean(axis=0)
         centred = inliers - center
         _, vectors = np.linalg.eigh(centred.T @ centred)
-        refined = vectors[:, 0] * (np.sign(vectors[:, 0] @ normal) or 1.0)
-        normal, offset = refined, float(refined @ center)
+        normal = vectors[:, 0] * (np.sign(vectors[:, 0] @ normal) or 1.0)
+        offset = float(normal @ center)
     return Plane(normal, float(offset), len(inliers))
 
 
@@ -104,11 +176,19 @@ def cluster(points: np.ndarray, tolerance: float = 0.01) -> np.ndarray:
     grid = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
     size = grid.max(axis=0) + 1
     keys = (grid[:, 0] * size[1] + grid[:, 1]) * size[2] + grid[:, 2]  # one int per cell
-    cells, inverse = np.unique(keys, return_inverse=True)
-    centers = np.zeros((len(cells), 3))
+    total = int(np.prod(size))
+    if total <= DENSE_CELLS:  # number the occupied cells by a dense count, without a sort
+        occupied = np.bincount(keys, minlength=total) > 0
+        inverse = (np.cumsum(occupied) - 1)[keys]
+        count = int(occupied.sum())
+    else:
+        inverse = np.unique(keys, return_inverse=True)[1].ravel()
+        count = int(inverse.max()) + 1
+    centers = np.zeros((count, 3))
     for axis in range(3):
-        centers[:, axis] = np.bincount(inverse, weights=points[:, axis], minlength=len(cells))
-    centers /= np.bincount(inverse, minlength=len(cells))[:, None]
+        centers[:, axis] = np.bincount(inverse, weights=points[:, axis], minlength=count)
+    centers /= np.bincount(inverse, minlength=count)[:, None]
+    cells = centers
     # Cells whose centres lie within tolerance + a cell diagonal can hold points < tolerance apart.
     pairs = cKDTree(centers).query_pairs(tolerance + cell * np.sqrt(3), output_type="ndarray")
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
@@ -117,24 +197,65 @@ def cluster(points: np.ndarray, tolerance: float = 0.01) -> np.ndarray:
     return labels[inverse]
 
 
-def segment(points: np.ndarray, *, up=None, plane_threshold: float | np.ndarray = 0.004,
-            remove_plane: bool = True, workspace: tuple | None = None,
-            tolerance: float = 0.01, min_cluster: int = 200, seed: int = 0) -> Segmentation:
+def merge_stacked(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
+                  cell: float = 0.01, share: float = STACKED) -> np.ndarray:
+    """Cluster ``labels (N,)`` with those merged whose footprints — the cells of side ``cell``
+    (m) they cover seen along ``normal`` (up) — overlap by at least ``share`` of the smaller
+    one's: parts one above the other are one object (a duck's head over its body, which the
+    camera sees apart where the body hides the neck), or a stack grasped as one."""
+    if not len(labels):
+        return labels
+    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    first = np.cross(normal, helper)
+    first /= np.linalg.norm(first)
+    flat = np.floor(points @ np.stack([first, np.cross(normal, first)], axis=1) / cell)
+    flat = (flat - flat.min(axis=0)).astype(np.int64)
+    cells = flat[:, 0] * (int(flat[:, 1].max()) + 1) + flat[:, 1]
+    count = int(labels.max()) + 1
+    pairs = np.unique(cells * count + labels)  # (cell, cluster), sorted by cell
+    cell_of, label_of = np.divmod(pairs, count)
+    footprint = np.bincount(label_of, minlength=count)
+    # Clusters sharing a cell: consecutive pairs of the same cell, all combinations.
+    starts = np.flatnonzero(np.r_[True, cell_of[1:] != cell_of[:-1]])
+    sizes = np.diff(np.r_[starts, len(cell_of)])
+    a, b = [], []
+    for k in range(2, int(sizes.max()) + 1 if len(sizes) else 0):
+        for i in range(k):
+            for j in range(i + 1, k):
+                rows = starts[sizes == k]
+                a.append(label_of[rows + i])
+                b.append(label_of[rows + j])
+    if not a:
+        return labels
+    a, b = np.concatenate(a), np.concatenate(b)
+    edge, shared = np.unique(a * count + b, return_counts=True)
+    a, b = np.divmod(edge, count)
+    keep = shared >= share * np.minimum(footprint[a], footprint[b])
+    graph = coo_matrix((np.ones(int(keep.sum())), (a[keep], b[keep])), shape=(count, count))
+    return connected_components(graph, directed=False)[1][labels]
+
+
+def segment(points: np.ndarray, *, up=None, viewpoint=None,
+            plane_threshold: float | np.ndarray = 0.004, remove_plane: bool = True,
+            workspace: tuple | None = None, tolerance: float = 0.01, min_cluster: int = 200,
+            seed: int = 0) -> Segmentation:
     """Split a scene cloud into objects. ``plane_threshold`` (m) may be one value or one per
     point (stereo noise grows with the square of the depth); ``workspace`` is
-    ``(lower (3,), upper (3,))`` in the points' frame. Raises :class:`InputError` when no
-    object is left."""
+    ``(lower (3,), upper (3,))`` in the points' frame; ``up`` and ``viewpoint`` say which side
+    of a plane is above (:func:`fit_plane`). A small cloud (an object's own points) keeps
+    clusters down to :data:`SMALL_CLOUD_SHARE` of its points when that is under
+    ``min_cluster``. Raises :class:`InputError` when no object is left."""
     keep = np.ones(len(points), dtype=bool)
     plane, plane_points, below = None, 0, 0
     threshold = np.broadcast_to(np.asarray(plane_threshold, float), (len(points),))
     if remove_plane:
-        plane = fit_plane(points, up=up, threshold=float(np.median(plane_threshold)), seed=seed)
+        plane = fit_plane(points, up=up, viewpoint=viewpoint,
+                          threshold=float(np.median(plane_threshold)), seed=seed)
         if plane is not None:
             height = plane.height(points)
             on = np.abs(height) < threshold
-            plane_points = int(on.sum())
-            under = (height <= -threshold) if up is not None else np.zeros_like(on)
-            below = int(under.sum())
+            under = height <= -threshold  # nothing stands under its support
+            plane_points, below = int(on.sum()), int(under.sum())
             keep &= ~on & ~under
     outside = 0
     if workspace is not None:
@@ -144,8 +265,12 @@ def segment(points: np.ndarray, *, up=None, plane_threshold: float | np.ndarray 
         keep &= inside
     index = np.flatnonzero(keep)
     labels = cluster(points[index], tolerance)
+    normal = plane.normal if plane is not None else up
+    if normal is not None:
+        labels = merge_stacked(points[index], labels, np.asarray(normal, float))
     sizes = np.bincount(labels) if len(labels) else np.zeros(0, dtype=np.int64)
-    big = np.flatnonzero(sizes >= min_cluster)
+    least = min(min_cluster, max(MIN_POINTS, math.ceil(SMALL_CLOUD_SHARE * len(points))))
+    big = np.flatnonzero(sizes >= least)
     big = big[np.argsort(-sizes[big], kind="stable")]
     objects = [index[labels == b] for b in big]
     small = np.setdiff1d(np.arange(len(sizes)), big)
@@ -153,7 +278,7 @@ def segment(points: np.ndarray, *, up=None, plane_threshold: float | np.ndarray 
         raise InputError(
             f"no object left after segmentation: {plane_points} plane points, {below} below "
             f"the plane, {outside} outside the workspace, {len(small)} clusters under "
-            f"min_cluster {min_cluster} points", field="points", code="nothing_left")
+            f"min_cluster {least} points", field="points", code="nothing_left")
     return Segmentation(objects, plane, plane_points, below, outside, int(len(small)),
                         int(sizes[small].sum()))
 

@@ -117,6 +117,19 @@ def trim_edges(disp: np.ndarray, radius: int = 2, jump: float = 1.0) -> np.ndarr
     return np.where(high - low > jump, np.nan, disp).astype(np.float32)
 
 
+def untextured(image: np.ndarray, block: int, min_texture: float) -> np.ndarray:
+    """``(H, W)`` bool: where the grey-level standard deviation over a ``block × block`` window
+    of ``image`` is under ``min_texture``. A matcher has nothing to match there: semi-global
+    matching carries a textured object's disparity along its rows over a plain table, as
+    streaks at the object's depth joined to it."""
+    import cv2
+
+    grey = _grey(image).astype(np.float32)
+    mean = cv2.blur(grey, (block, block))
+    variance = cv2.blur(grey * grey, (block, block)) - mean * mean
+    return variance < np.float32(min_texture) ** 2
+
+
 def points_from_disparity(disp: np.ndarray, fx: float, fy: float, cx: float, cy: float,
                           baseline: float, *, near: float = NEAR, far: float = FAR,
                           camera_to_world: np.ndarray | None = None) -> Cloud:

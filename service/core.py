@@ -64,12 +64,14 @@ class Service:
         await self.pool.close(self.settings.shutdown_grace_s)
 
     def check_points(self, points: np.ndarray) -> np.ndarray:
-        if points.ndim != 2 or points.shape[1] != 3:
-            raise ServiceError(422, "bad_shape", f"points must be (N, 3), got {points.shape}",
-                               "points")
-        if len(points) > self.settings.max_points:
+        """``(N, 3)``, or ``(H, W, 3)`` organized; at most ``max_points`` of them."""
+        if points.ndim not in (2, 3) or points.shape[-1] != 3:
+            raise ServiceError(422, "bad_shape", f"points must be (N, 3) or (H, W, 3), got "
+                               f"{points.shape}", "points")
+        count = int(np.prod(points.shape[:-1]))
+        if count > self.settings.max_points:
             raise ServiceError(413, "too_many_points",
-                               f"{len(points)} points exceed the limit of "
+                               f"{count} points exceed the limit of "
                                f"{self.settings.max_points}", "points")
         return points
 
@@ -115,5 +117,6 @@ class Service:
             self.metrics.latency.labels(route).observe(elapsed)
             log.info("plan", extra={"request_id": request_id, "route": route,
                                     "status": status, "ms": round(elapsed * 1e3, 2),
-                                    "points": None if points is None else int(len(points)),
+                                    "points": None if points is None else
+                                    int(np.prod(points.shape[:-1])),
                                     "images": sorted(images) if images else None})

@@ -43,13 +43,7 @@ def from_json(body: bytes) -> tuple[np.ndarray, dict]:
         if first["type"] == "json_invalid":
             where, message = "body", f"the body is not valid JSON: {first['msg']}"
         raise InputError(f"{where}: {message}", field=where, code="invalid") from None
-    try:
-        points = request.cloud()
-    except ValueError as error:
-        raise InputError(str(error), field="points_b64", code="bad_encoding") from None
-    if points is None:
-        raise InputError("the request carries no points (points or points_b64)",
-                         field="points", code="missing")
+    points = request.require_cloud()
     options = request.model_dump(exclude={"points", "points_b64"}, exclude_unset=True)
     return points, options
 
@@ -70,10 +64,11 @@ def from_npy(body: bytes) -> np.ndarray:
                          code="bad_encoding") from None
     if array.dtype.names:  # a structured array with x, y, z fields
         return _xyz_fields(array, array.dtype.names)
-    if array.ndim != 2 or array.shape[1] < 3 or not np.issubdtype(array.dtype, np.number):
-        raise InputError(f"the .npy array must be numeric (N, 3), got {array.dtype} "
-                         f"{array.shape}", field="body", code="bad_shape")
-    return array[:, :3]
+    if array.ndim not in (2, 3) or array.shape[-1] < 3 or not np.issubdtype(array.dtype,
+                                                                            np.number):
+        raise InputError(f"the .npy array must be numeric (N, 3), or (H, W, 3) organized, got "
+                         f"{array.dtype} {array.shape}", field="body", code="bad_shape")
+    return array[..., :3]
 
 
 def from_pcd(body: bytes) -> np.ndarray:
@@ -86,7 +81,8 @@ def from_pcd(body: bytes) -> np.ndarray:
         if missing:
             raise InputError(f"the PCD has fields {list(fields)}, no {', '.join(missing)}",
                              field="body", code="bad_encoding")
-        return cloud.numpy(("x", "y", "z"))
+        return _organized(cloud.numpy(("x", "y", "z")), cloud.metadata.height,
+                          cloud.metadata.width)
     except InputError:
         raise
     except Exception as error:  # noqa: BLE001 - pypcd4 raises many kinds on bad input
@@ -109,12 +105,23 @@ def from_ply(body: bytes) -> np.ndarray:
     return _xyz_fields(vertex.data, vertex.data.dtype.names)
 
 
+def _organized(points: np.ndarray, height: int, width: int) -> np.ndarray:
+    """``points (N, 3)`` of a cloud ``height`` rows of ``width``: ``(height, width, 3)`` when it
+    is organized (an image's pixels: the planner keeps the grid), as they are otherwise."""
+    if height > 1 and height * width == len(points):
+        return points.reshape(height, width, 3)
+    return points
+
+
 def _xyz_fields(array: np.ndarray, names: Iterable[str]) -> np.ndarray:
     missing = [f for f in "xyz" if f not in names]
     if missing:
         raise InputError(f"the cloud has fields {list(names)}, no {', '.join(missing)}",
                          field="body", code="bad_encoding")
-    return np.stack([np.asarray(array[f], dtype=np.float64) for f in "xyz"], axis=1)
+    # float32 stays float32 (what cameras and the depth path give), anything else is float64.
+    kind = np.result_type(*(array.dtype.fields[f][0] for f in "xyz"))
+    dtype = np.float32 if kind == np.float32 else np.float64
+    return np.stack([np.asarray(array[f], dtype=dtype) for f in "xyz"], axis=1)
 
 
 def _short(error: Exception) -> str:
@@ -195,23 +202,25 @@ def from_pointcloud2_cdr(payload: bytes) -> np.ndarray:
     except (KeyError, ValueError, TypeError) as error:
         raise InputError(f"the PointCloud2 layout is inconsistent: {_short(error)}",
                          field="payload", code="bad_encoding") from None
-    return _xyz_fields(cloud, cloud.dtype.names)
+    return _organized(_xyz_fields(cloud, cloud.dtype.names), message.height, message.width)
 
 
 def pointcloud2_cdr(points: np.ndarray, frame_id: str = "camera") -> bytes:
-    """Encode ``points (N, 3)`` as a CDR PointCloud2 (float32 x, y, z), with rosbags — for
-    clients and tests that stand in for a ROS 2 node."""
+    """Encode ``points`` — ``(N, 3)``, or ``(H, W, 3)`` organized (NaN where nothing was seen)
+    — as a CDR PointCloud2 (float32 x, y, z), with rosbags: for clients and tests that stand
+    in for a ROS 2 node."""
     store = _typestore()
     types = store.types
     field = types["sensor_msgs/msg/PointField"]
     header = types["std_msgs/msg/Header"](
         stamp=types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=frame_id)
     data = np.ascontiguousarray(points, dtype="<f4")
+    height, width = data.shape[:2] if data.ndim == 3 else (1, len(data))
     message = types[POINTCLOUD2](
-        header=header, height=1, width=len(data),
+        header=header, height=height, width=width,
         fields=[field(name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate("xyz")],
-        is_bigendian=False, point_step=12, row_step=12 * len(data),
-        data=data.view(np.uint8).ravel(), is_dense=True)
+        is_bigendian=False, point_step=12, row_step=12 * width,
+        data=data.view(np.uint8).ravel(), is_dense=bool(np.isfinite(data).all()))
     return bytes(store.serialize_cdr(message, POINTCLOUD2))
 
 

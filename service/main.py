@@ -1,4 +1,5 @@
-"""``boxgrasp serve`` / ``python -m service``: uvicorn with the app and the zenoh bridge."""
+"""``boxgrasp serve`` / ``python -m service``: uvicorn with the app and the zenoh bridge; and
+:func:`cli`, the ``boxgrasp`` console script around the method's own command line."""
 
 from __future__ import annotations
 
@@ -76,6 +77,20 @@ def serve(argv: list[str] | None = None) -> int:
     uvicorn.run(app, host=settings.host, port=settings.port, log_config=None, loop="asyncio",
                 timeout_graceful_shutdown=int(settings.shutdown_grace_s), access_log=False)
     return 0
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """The ``boxgrasp`` console script: ``serve`` (this room) and the method's own commands,
+    ``decompose`` and ``plan`` (:mod:`boxgrasp.cli`)."""
+    from boxgrasp.cli import build_parser
+
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["serve"]:
+        return serve(argv[1:])
+    parser, commands = build_parser()
+    commands.add_parser("serve", help="run the HTTP + zenoh service (see boxgrasp serve -h)")
+    args = parser.parse_args(argv)
+    return args.run(args)
 
 
 if __name__ == "__main__":

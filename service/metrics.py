@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
-STAGES = ("clean", "decompose", "hypotheses", "filters", "projection", "rank", "answer")
+STAGES = ("depth", "stereo", "scene", "decompose", "hypotheses", "filters", "projection", "rank",
+          "answer")
 
 
 class Metrics:

@@ -25,9 +25,10 @@ def duck():
 def test_paper_duck_example(duck):
     """IROS 2008, Section IV-C: 'show' picks the head (outermost box) for a pincher grasp;
     the head's face on the body is occluded, some head hypotheses are blocked, and the
-    visible-face filter cuts further. The paper's method: the parts only."""
+    visible-face filter cuts further. The paper's method: the parts of the view as seen (not
+    filled behind), only."""
     result = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="show", hand=WIDE_HAND,
-                  whole_object=False)
+                  whole_object=False, fill_behind=False)
     assert len(result.boxes) == 2
     body, head = result.boxes
     assert head.center[2] > body.center[2]
@@ -60,7 +61,10 @@ def test_pick_takes_the_largest_box_with_a_power_grasp(duck):
     assert len(result.boxes) == len(parts.boxes) + 1
     assert [b.whole for b in result.boxes] == [False] * len(parts.boxes) + [True]
     whole = result.boxes[-1]
-    assert whole.points == len(duck) and whole.volume > sum(b.volume for b in parts.boxes[:2])
+    # One camera's view (hardly a point hides behind another): filled behind by default.
+    assert result.scene["one_view"] and result.points["filled_behind"] > 0
+    assert whole.points == result.points["used"] == len(duck) + result.points["filled_behind"]
+    assert whole.volume > sum(b.volume for b in parts.boxes[:2])
     assert result.pregrasps
     assert {g.box for g in result.pregrasps} == {whole.id}
     assert all(g.preshape == "backup" for g in result.pregrasps)
@@ -121,7 +125,7 @@ def test_request_contract_and_errors(duck):
                           viewpoint=CAMERA, up=[0, 0, 1])
     result = plan(request=request)
     assert result.points["input"] == 5000
-    assert set(result.timings) == {"clean", "decompose", "hypotheses", "filters", "projection",
+    assert set(result.timings) == {"scene", "decompose", "hypotheses", "filters", "projection",
                                    "rank", "answer", "total"}
     assert result.timings["total"] == pytest.approx(
         sum(v for k, v in result.timings.items() if k != "total"))
@@ -149,7 +153,7 @@ def test_non_finite_points_are_dropped_and_counted():
     points[:7] = np.nan
     result = plan(points)
     assert result.points["nonfinite"] == 7
-    assert result.points["used"] == len(points) - 7
+    assert result.points["object"] == result.points["used"] == len(points) - 7
 
 
 def test_empty_approach_cone_explains_the_closest_approach():

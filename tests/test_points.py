@@ -71,7 +71,7 @@ def test_cleaning_that_leaves_too_little_is_an_error():
 def test_fill_behind_makes_a_single_view_solid():
     from boxgrasp import mvbb
     from boxgrasp.decompose import decompose
-    from boxgrasp.points import fill_behind
+    from boxgrasp.scene import fill_behind
     from boxgrasp.teacher.clouds import Camera, single_view
 
     rng = np.random.default_rng(0)
@@ -96,7 +96,7 @@ def test_fill_behind_makes_a_single_view_solid():
 def test_fill_behind_with_up_fills_an_upright_box_down_to_the_support():
     from boxgrasp.decompose import decompose
     from boxgrasp.mvbb import upright_box
-    from boxgrasp.points import fill_behind
+    from boxgrasp.scene import fill_behind
     from boxgrasp.teacher.clouds import Camera, single_view
 
     rng = np.random.default_rng(1)

@@ -81,7 +81,7 @@ def test_every_binary_format_gives_the_same_plan(client, cloud):
         plans[kind] = response.json()
     reference = plans["application/octet-stream"]
     for kind, plan in plans.items():
-        assert plan["points"]["used"] == len(cloud), kind
+        assert plan["points"]["input"] == len(cloud), kind
         assert np.allclose([b["extents"] for b in plan["boxes"]],
                            [b["extents"] for b in reference["boxes"]], atol=1e-5), kind
 
@@ -100,7 +100,7 @@ def test_non_finite_points_are_dropped_and_counted(client, cloud):
     points = cloud.copy()
     points[:11] = np.nan
     plan = binary(client, points.astype("<f4").tobytes(), "application/octet-stream").json()
-    assert plan["points"]["nonfinite"] == 11 and plan["points"]["used"] == len(cloud) - 11
+    assert plan["points"]["nonfinite"] == 11 and plan["points"]["object"] == len(cloud) - 11
 
 
 @pytest.mark.parametrize(

@@ -115,7 +115,7 @@ def test_plan_over_http(server, small):
     response = httpx.post(f"{server['base']}/plan?viewpoint=0.5,0.4,0.6&up=0,0,1",
                           content=small.tobytes(), headers=BINARY, timeout=30)
     assert response.status_code == 200, response.text
-    assert response.json()["points"]["used"] == len(small)
+    assert response.json()["points"]["input"] == len(small)
 
 
 def test_full_queue_is_503_at_once(server, small, slow):
@@ -188,12 +188,12 @@ def test_zenoh_queryable(peer, small):
                   small.tobytes(), "application/octet-stream")
     assert reply.ok is not None, reply.err.payload.to_string()
     plan = json.loads(reply.ok.payload.to_bytes())
-    assert plan["points"]["used"] == len(small) and plan["stages"][0]["name"] == "task"
+    assert plan["points"]["input"] == len(small) and plan["stages"][0]["name"] == "task"
     body = json.dumps({"points": small[:2000].tolist(), "task": "show"}).encode()
     reply = query(peer, "boxgrasp/plan", body, "application/json")
     assert json.loads(reply.ok.payload.to_bytes())["pregrasps"] is not None
     reply = query(peer, "boxgrasp/plan", pointcloud2_cdr(small), "application/cdr")
-    assert json.loads(reply.ok.payload.to_bytes())["points"]["used"] == len(small)
+    assert json.loads(reply.ok.payload.to_bytes())["points"]["input"] == len(small)
     reply = query(peer, "boxgrasp/plan?task=juggle", small.tobytes(),
                   "application/octet-stream")
     assert reply.err is not None
@@ -208,7 +208,7 @@ def test_typed_clients(server, small):
         assert client.ready()
         plan = client.plan(small, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="show",
                            hand={"max_opening": 0.1}, filters={"collision": {"enabled": False}})
-        assert plan.points["used"] == len(small)
+        assert plan.points["input"] == len(small)
         assert all(g.preshape == "pincher" for g in plan.pregrasps)
         with pytest.raises(PlanError) as error:
             client.plan(small[:3])
@@ -216,7 +216,7 @@ def test_typed_clients(server, small):
     with ZenohClient([server["zenoh"]]) as client:
         time.sleep(0.5)
         plan = client.plan(small, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1])
-        assert plan.points["used"] == len(small)
+        assert plan.points["input"] == len(small)
         with pytest.raises(PlanError) as error:
             client.plan(small[:3])
         assert error.value.status == 422 and error.value.code == "too_few_points"
@@ -247,6 +247,26 @@ def test_zenoh_images(peer):
     message["images"] = {"left": "not base64!"}
     reply = query(peer, "boxgrasp/plan", json.dumps(message).encode(), "application/json")
     assert json.loads(reply.err.payload.to_bytes())["error"]["field"] == "images"
+    # The same image as an organized PointCloud2 (NaN where the camera saw nothing), as a ROS
+    # 2 depth camera publishes it: the same plan.
+    from boxgrasp.stereo import points_from_depth
+
+    c = camera.calibration()
+    cloud = points_from_depth(np.round(depth * 1000).astype(np.uint16), c["fx"], c["fy"],
+                              c["cx"], c["cy"], depth_scale=0.001, near=0.3, far=1.5,
+                              camera_to_world=camera.camera_to_world())
+    grid = np.full((depth.size, 3), np.nan, np.float32)
+    grid[cloud.pixels] = cloud.points
+    organized = pointcloud2_cdr(grid.reshape(*depth.shape, 3))
+    eye = ",".join(map(str, camera.eye))
+    reply = query(peer, f"boxgrasp/plan?up=0,0,1;viewpoint={eye}", organized, "application/cdr")
+    assert reply.ok is not None, reply.err.payload.to_string()
+    same = json.loads(reply.ok.payload.to_bytes())
+    assert same["scene"]["object_pixels"] == plan["scene"]["object_pixels"]
+    assert same["points"]["nonfinite"] == depth.size - len(cloud.points)
+    assert [b["extents"] for b in same["boxes"]] == [b["extents"] for b in plan["boxes"]]
+    assert [g["position"] for g in same["pregrasps"]] == [
+        g["position"] for g in plan["pregrasps"]]
 
 
 def test_zenoh_stream_of_pointcloud2(peer, small):
@@ -261,7 +281,7 @@ def test_zenoh_stream_of_pointcloud2(peer, small):
     subscriber.undeclare()
     assert received, "no plan was published for the streamed cloud"
     plan = json.loads(received[0])
-    assert plan["points"]["used"] == len(small)
+    assert plan["points"]["input"] == len(small)
     # This replica plans the robots `robot$*` only (BOXGRASP_ZENOH_ROBOTS): another robot's
     # clouds are left to other replicas.
     other = []
@@ -296,7 +316,7 @@ def test_graceful_shutdown_finishes_the_request_in_flight(slow):
     assert stop(process) in (0, -signal.SIGTERM)
     thread.join(timeout=60)
     assert result["value"].status_code == 200
-    assert result["value"].json()["points"]["used"] == len(slow)
+    assert result["value"].json()["points"]["input"] == len(slow)
     # The log is JSON lines, and the request's line carries its id.
     lines = [json.loads(line) for line in process.stderr.read().decode().splitlines()
              if line.startswith("{")]

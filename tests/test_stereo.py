@@ -136,7 +136,7 @@ def test_stereo_to_plan_for_the_duck(scene):
     for plan in (result, block):
         for grasp in plan.pregrasps:
             assert grasp.position[2] > 0  # above the table
-    assert {"stereo", "segment", "decompose", "filters"} <= set(result.timings)
+    assert {"stereo", "scene", "decompose", "filters"} <= set(result.timings)
 
 
 def test_depth_image_path(scene):
@@ -222,3 +222,38 @@ def test_plane_and_clusters_on_synthetic_points():
     assert len(np.unique(labels)) == 3
     result = segment(points, up=[0, 0, 1], min_cluster=100)
     assert [len(o) for o in result.objects] == [500, 500, 500]
+
+
+def test_a_plain_checkered_floor_leaves_no_streaks():
+    """pybullet's plain checkered floor, no texture added (a real table is that plain): the
+    matcher carries the duck's disparity along its rows over the floor. Without the texture
+    check those streaks joined the duck into one 51 cm object; with it the object is the duck
+    the depth camera sees."""
+    import os
+
+    import pybullet_data
+
+    angle = np.radians(52)  # 0.6 m away, 52° down
+    camera = StereoCamera(eye=(0.6 * np.cos(angle) * np.cos(-0.6),
+                               0.6 * np.cos(angle) * np.sin(-0.6), 0.6 * np.sin(angle)),
+                          target=(0.0, 0.0, 0.03))
+    world = Scene(seed=0)
+    world.p.removeBody(world.table, physicsClientId=world.client)
+    world.p.loadURDF(os.path.join(pybullet_data.getDataPath(), "plane.urdf"),
+                     physicsClientId=world.client)
+    world.add_mesh("duck", (0.0, 0.0), yaw=0.5)
+    world.settle()
+    left, right, depth, _ = world.stereo(camera)
+    world.close()
+    calib = {**camera.calibration(), "camera_to_world": camera.camera_to_world().tolist()}
+    options = {"up": [0, 0, 1], "stereo": RANGE, "hand": WIDE_HAND}
+    truth = [b for b in plan_images(depth=depth, calibration=calib, **options).boxes
+             if b.whole][0]
+    streaky = plan_images(left=left, right=right, calibration=calib,
+                          **{**options, "stereo": {**RANGE, "min_texture": 0}})
+    assert max(max(b.extents) for b in streaky.boxes) > 0.3  # the streaks, unchecked
+    result = plan_images(left=left, right=right, calibration=calib, **options)
+    (whole,) = [b for b in result.boxes if b.whole]
+    assert np.allclose(whole.extents, truth.extents, atol=0.015)
+    assert np.allclose(whole.center, truth.center, atol=0.01)
+    assert result.scene["objects"] == 1

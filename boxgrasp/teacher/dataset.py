@@ -3,7 +3,7 @@
 For each scene (an object of the catalogue dropped at a seeded random pose on the table), a
 depth image from an oblique camera, with a depth sensor's noise and millimetre steps, goes
 through the steps of :func:`boxgrasp.plan.plan_images` once
-(:func:`~boxgrasp.plan.prepare_images`: points, segmentation, decomposition); every box (the
+(:func:`~boxgrasp.plan.prepare`: points, segmentation, decomposition); every box (the
 parts and the whole object) is then selected from once per pre-shape with the physical
 filters only — size, support and collision, with the hand moved clear as the planner does —
 so the labels cover what the hand can reach, not
@@ -95,7 +95,7 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
     ``preshape`` (index in :data:`PRESHAPES`), ``pool`` (the default plan offers it), ``box``
     and the labels ``(R,)``."""
     from boxgrasp.errors import InputError
-    from boxgrasp.plan import prepare_images
+    from boxgrasp.plan import prepare
     from boxgrasp.teacher.hands import HANDS, execute
     from boxgrasp.teacher.render import drop
 
@@ -103,7 +103,7 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
     scene, body = drop(name, seed)
     try:
         try:  # one segmentation and decomposition, many selections
-            prepared = prepare_images(**scene_request(scene, hand))[0]
+            prepared = prepare(**scene_request(scene, hand))[0]
             plans = {p: prepared.select(preshape=p, filters=HEURISTIC) for p in PRESHAPES}
         except InputError:
             return _empty()

@@ -63,7 +63,7 @@ def _planner_choice(job: tuple[str, int, str, str]) -> dict[str, dict[str, float
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from boxgrasp.errors import InputError
-    from boxgrasp.plan import prepare_images
+    from boxgrasp.plan import prepare
     from boxgrasp.teacher.dataset import scene_request
     from boxgrasp.teacher.render import drop
 
@@ -76,7 +76,7 @@ def _planner_choice(job: tuple[str, int, str, str]) -> dict[str, dict[str, float
     with np.load(path) as stored:
         features, preshapes, success = (stored[k] for k in ("features", "preshape", "success"))
     try:
-        prepared = prepare_images(**request)[0]
+        prepared = prepare(**request)[0]
     except InputError:
         return {name: dict.fromkeys(PRESHAPES, EMPTY) for name in PLANNERS}
     out: dict[str, dict[str, float]] = {name: {} for name in PLANNERS}

@@ -1,0 +1,159 @@
+"""Step 7 of the method: the answer — ranked pre-grasps, every rejected hypothesis with the
+filter and the reason, per-stage counts, the boxes and the decomposition's steps, and, when
+nothing is left (or the fallback answered), an explanation with the numbers that decided it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import TypeAdapter
+
+from boxgrasp.box import FACE_NAMES
+from boxgrasp.decompose import Decomposition, Part
+from boxgrasp.filters import ORDER, Context, Selection, Verdict, cone_angles
+from boxgrasp.hypotheses import Hypotheses
+from boxgrasp.ranking import Ranked, Scored, version
+from boxgrasp.schema import (
+    BoxOut,
+    Plan,
+    PlanRequest,
+    Pregrasp,
+    Rejection,
+    Scores,
+    Stage,
+    StepOut,
+)
+from boxgrasp.version import __version__
+
+_REJECTIONS = TypeAdapter(list[Rejection])
+
+
+def plan(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection, scored: Scored,
+         ranked: Ranked, *, parts: list[Part], whole: int | None,
+         decomposition: Decomposition, ctx: Context, request: PlanRequest,
+         counts: dict[str, int], filter_ms: dict[str, float], timings: dict[str, float],
+         scene: dict | None = None) -> Plan:
+    """The :class:`~boxgrasp.schema.Plan` of one object."""
+    stages = [Stage(name=name, kept=kept, removed=removed, ms=filter_ms.get(name, 0.0))
+              for name, kept, removed in selection.stages]
+    explanation = None
+    if not selection.kept.any():
+        explanation = explain(h, selection, ctx, request.criterion())
+    elif scored.relaxed is not None:
+        explanation = (f"no hypothesis of any box reaches the force-closure probability "
+                       f"{request.filters.quality.min_force_closure:.2f}; filters.quality."
+                       f"fallback ranks box {scored.relaxed}'s without the threshold (see each "
+                       "pre-grasp's scores.force_closure)")
+    quaternions = h.quaternions(ranked.hypotheses)
+    pregrasps = [
+        _pregrasp(rank, int(i), h, quaternions[rank],
+                  {k: float(v[rank]) for k, v in ranked.scores.items()})
+        for rank, i in enumerate(ranked.hypotheses.tolist())
+    ]
+    answer = Plan(
+        pregrasps=pregrasps,
+        scene=scene,
+        rejected=rejections(h, verdicts, selection, request),
+        stages=stages,
+        explanation=explanation,
+        boxes=[BoxOut(id=i, center=p.box.center.tolist(), rotation=p.box.rotation.tolist(),
+                      extents=p.box.extents.tolist(), volume=p.box.volume, points=p.count,
+                      whole=i == whole) for i, p in enumerate(parts)],
+        decomposition=[StepOut(step=s.index, node=s.node, points=s.points, code=s.code,
+                               accepted=s.accepted, gain=s.gain,
+                               lookahead_gain=s.lookahead_gain, children=list(s.children),
+                               dropped=s.dropped, reason=s.reason)
+                       for s in decomposition.steps],
+        points={**counts, "dropped_as_noise": len(decomposition.dropped)},
+        timings=timings,
+        versions={"boxgrasp": __version__, "model": version(scored.model)},
+    )
+    answer._features = ranked.rows
+    return answer
+
+
+def rejections(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection,
+               request: PlanRequest) -> list[Rejection]:
+    """Every hypothesis the selection removed: the filter it is blamed on, its code and
+    reason, and the later filters that would have removed it too."""
+    criterion = request.criterion()
+    chosen, order_text = selection.chosen, ""
+    what = f"box {chosen}" if isinstance(criterion, int) else f"the {criterion} box"
+    fallen = selection.order[:selection.order.index(chosen)]
+    if fallen:
+        order_text = (f" (boxes {', '.join(map(str, fallen))} come first but keep no "
+                      "hypothesis)")
+    later = ORDER[1:]
+    # Python lists, not numpy scalars, in the per-rejection loop.
+    flags = np.array([verdicts[n].removed for n in later]).T.tolist()  # (H, filters)
+    boxes, degrees = h.box.tolist(), h.orientation_deg.astype(int).tolist()
+    rejected = []
+    for i in np.flatnonzero(selection.blame != "").tolist():
+        name = selection.blame[i]
+        also = [n for n, f in zip(later, flags[i], strict=True) if f and n != name]
+        if name == "task":
+            code = "not_task_box"
+            reason = (f"box {boxes[i]} is not the task's box: {request.task} uses {what}, "
+                      f"box {chosen}{order_text}")
+        else:
+            code, reason = verdicts[name].codes[i], verdicts[name].reasons[i]
+        rejected.append({"hypothesis": i, "box": boxes[i], "face": h.face_name(i),
+                         "orientation_deg": degrees[i], "filter": name, "code": code,
+                         "reason": reason, "also": also})
+    # One validation call for the whole list: pydantic-core loops in Rust.
+    return _REJECTIONS.validate_python(rejected)
+
+
+def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str:
+    """Which filter removed the last candidates, and the smallest change that would keep one."""
+    last = next(name for name, kept, removed in reversed(selection.stages) if removed and
+                (name == "task" or kept == 0))
+    if last == "task":
+        return "the decomposition has no box to grasp"
+    seen = selection.seen[last]
+    box = selection.chosen
+    head = (f"no pre-grasp left: the {last} filter removed the last {len(seen)} hypotheses of "
+            f"box {box}, and no other box keeps any")
+    s = ctx.settings
+    if last == "size":
+        need = h.width[seen] + 2 * s.size.clearance
+        hint = (f"the smallest required opening is {need.min():.3f} m (with "
+                f"{s.size.clearance:.3f} m clearance each side); the hand opens "
+                f"{ctx.hand.max_opening:.3f} m")
+    elif last in ("occlusion", "blocking"):
+        hint = (f"every remaining face or finger contact is covered by more than "
+                f"{s.occlusion.max_covered:.0%}; raise filters.occlusion.max_covered or disable "
+                f"filters.{last}")
+    elif last == "visibility":
+        normal = -h.approach[seen]
+        ray = ctx.viewpoint - h.target[seen]
+        cos = np.einsum("ij,ij->i", normal, ray) / np.linalg.norm(ray, axis=1)
+        hint = (f"the face most turned to the camera is at "
+                f"{np.degrees(np.arccos(np.clip(cos.max(), -1, 1))):.0f}°; it must be below "
+                f"{np.degrees(np.arccos(s.visibility.min_cos)):.0f}°")
+    elif last == "support":
+        hint = ("every remaining approach comes from below the support plane or puts a "
+                "fingertip under it; check `up` and filters.support.height")
+    elif last == "quality":
+        hint = (f"the learned model gives every remaining hypothesis a force-closure "
+                f"probability below {s.quality.min_force_closure:.2f}; lower "
+                "filters.quality.min_force_closure or disable filters.quality")
+    elif last == "approach_cone":
+        closest = cone_angles(h.approach[seen], ctx).min()
+        hint = (f"the closest approach is {closest:.0f}° from the cone axis; the cone allows "
+                f"{s.approach_cone.max_angle_deg:.0f}°")
+    else:
+        hint = ("the hand collides with another box at every remaining pose; a smaller hand or "
+                "filters.collision.clearance would change that")
+    return f"{head}; {hint}"
+
+
+def _pregrasp(rank: int, i: int, h: Hypotheses, quaternion, scores) -> Pregrasp:
+    return Pregrasp(
+        rank=rank, hypothesis=i, box=int(h.box[i]), face=h.face_name(i),
+        orientation_deg=int(h.orientation_deg[i]), preshape=h.preshape,
+        position=h.position[i].tolist(), quaternion=quaternion.tolist(),
+        approach=h.approach[i].tolist(), closing=h.closing[i].tolist(),
+        width=float(h.width[i]), target=h.target[i].tolist(), standoff=h.standoff[i].tolist(),
+        contact_faces=[FACE_NAMES[int(f)] for f in h.contact[i]], scores=Scores(**scores),
+    )

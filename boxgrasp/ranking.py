@@ -1,0 +1,187 @@
+"""Steps 5 and 6 of the method: projection grids, the learned quality and the ranking
+(Huebner & Kragic, IROS 2008, Section III-D).
+
+The hypotheses the heuristic filters keep get their boxes' 15 × 15 projection grids
+(:mod:`boxgrasp.projection`) and the shipped network's scores (:func:`boxgrasp.quality.shipped`),
+box by box in the task's order until one box keeps a hypothesis past the **quality** filter:
+as in the paper, a predicted force-closure probability under 0.5 removes it. With
+``filters.quality.fallback``, when that leaves no box anything, the task's first box answers
+below the threshold and the plan says so (the paper's rule, the default: an empty plan). The
+survivors are ranked by the predicted ``vol`` (the paper), or by ``rank_by``; for a parallel
+jaw a pre-grasp's 180° twin comes after every distinct one (``twins_last``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from boxgrasp.decompose import Part
+from boxgrasp.errors import InputError
+from boxgrasp.filters import Context, Verdict
+from boxgrasp.hypotheses import Hypotheses
+from boxgrasp.projection import CELLS, EMPTY, face_grids, features
+from boxgrasp.quality import QualityModel, shipped
+from boxgrasp.schema import HandType, PlanRequest
+
+GEOMETRIC_VERSION = "geometric-1"
+
+
+def model_version(hand: str = "parallel_jaw") -> str:
+    """The version of the ranking model a plan for ``hand`` (a hand type) uses by default."""
+    return version(shipped(hand))
+
+
+def version(model: QualityModel | None) -> str:
+    return model.version if model is not None else GEOMETRIC_VERSION
+
+
+@dataclass
+class Scored:
+    """What the learned step knows of the hypotheses it scored: their indices
+    (``candidates``), feature rows and scores in that order, each box's grids, the box the
+    fallback relaxed the threshold for (None: it did not), the model and its time."""
+
+    model: QualityModel | None
+    candidates: np.ndarray
+    rows: np.ndarray
+    learned: dict[str, np.ndarray]
+    grids: dict[int, np.ndarray] = field(default_factory=dict)
+    relaxed: int | None = None
+    ms: float = 0.0
+
+    def position(self, count: int) -> np.ndarray:
+        """``(count,)``: each hypothesis's row among the candidates, -1 where it has none."""
+        at = np.full(count, -1)
+        at[self.candidates] = np.arange(len(self.candidates))
+        return at
+
+
+def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: list[Part],
+          points: np.ndarray, request: PlanRequest) -> Scored:
+    """Grids, features and learned scores of the hypotheses no filter removed, box by box in
+    the task's ``order`` until one keeps a hypothesis past the quality filter (the task falls
+    back to the next box when that filter empties the first; later boxes are not needed).
+    Adds the ``quality`` verdict to ``verdicts``."""
+    kept = ~np.logical_or.reduce([v.removed for v in verdicts.values()])
+    model = shipped(request.hand.type) if request.projection_cells == CELLS else None
+    verdict = verdicts["quality"] = Verdict(np.zeros(len(h), dtype=bool))
+    scored = Scored(model, np.zeros(0, int), np.zeros((0, request.projection_cells ** 2 + 3)),
+                    _learned(model, np.zeros((0, request.projection_cells ** 2 + 3)),
+                             np.zeros(0, int), verdict, request))
+    boxes = [part.box for part in parts]
+    for b in order:
+        which = np.flatnonzero(kept & (h.box == b))
+        if not len(which):
+            continue
+        scored.grids[b] = face_grids(boxes[b], points[parts[b].indices],
+                                     request.projection_cells)
+        block = features(h, which, scored.grids, boxes)
+        start = time.perf_counter()
+        learned = _learned(model, block, which, verdict, request)
+        scored.ms += (time.perf_counter() - start) * 1e3
+        scored.candidates = np.concatenate([scored.candidates, which])
+        scored.rows = np.concatenate([scored.rows, block])
+        scored.learned = {k: np.concatenate([v, learned[k]]) for k, v in scored.learned.items()}
+        if not verdict.removed[which].all():
+            break
+    if (request.filters.quality.fallback and len(scored.candidates)
+            and verdict.removed[scored.candidates].all()):
+        scored.relaxed = int(h.box[scored.candidates[0]])  # the first box the heuristics keep
+        first = scored.candidates[h.box[scored.candidates] == scored.relaxed]
+        verdict.removed[first] = False
+    return scored
+
+
+def _learned(model: QualityModel | None, rows: np.ndarray, which: np.ndarray,
+             verdict: Verdict, request: PlanRequest) -> dict[str, np.ndarray]:
+    """The model's scores of the hypotheses ``which`` (feature ``rows``); the quality filter's
+    ``verdict`` marks those whose force closure is below the threshold, where the box's
+    dimensions lie within the model's training data (``in_domain``)."""
+    if model is None:
+        return {}
+    learned = model.predict(rows, request.chosen_preshape())
+    known = model.in_domain(rows)
+    learned["in_domain"] = known.astype(float)
+    settings = request.filters.quality
+    if settings.enabled:
+        # The model judges only boxes like those it was trained on; elsewhere it would guess.
+        closure = learned["force_closure"]
+        low = (closure < settings.min_force_closure) & known
+        verdict.removed[which[low]] = True
+        for i, value in zip(which[low], closure[low], strict=True):
+            verdict.codes[int(i)] = "low_force_closure"
+            verdict.reasons[int(i)] = (f"predicted force-closure probability {value:.2f} is "
+                                       f"below {settings.min_force_closure:.2f}")
+    return learned
+
+
+@dataclass
+class Ranked:
+    """The survivors in rank order: hypothesis indices ``(R,)``, their scores by name, their
+    feature rows ``(R, F)``."""
+
+    hypotheses: np.ndarray
+    scores: dict[str, np.ndarray]
+    rows: np.ndarray
+
+
+def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
+         request: PlanRequest) -> Ranked:
+    """The ``survivors`` (hypothesis indices, all scored) ranked by ``rank_by`` (default: the
+    model's vol, or the geometric score without a model), twins last for a parallel jaw, cut
+    to ``max_results``."""
+    at = scored.position(len(h))[survivors]
+    scores = geometric_scores(h, survivors, scored.grids, ctx)
+    scores.update({k: v[at] for k, v in scored.learned.items()})
+    model = scored.model
+    key = str(request.rank_by) if request.rank_by else ("vol" if model else "geometric")
+    if key not in scores:
+        why = ("no model is shipped" if model is None and request.projection_cells == CELLS
+               else f"the model reads {CELLS}x{CELLS} grids" if model is None
+               else f"the model {model.version} has no {key} output")
+        raise InputError(f"rank_by {key!r} needs the learned model: {why}", field="rank_by",
+                         code="unavailable")
+    best = np.argsort(-scores[key], kind="stable")
+    if request.twins_last and request.hand.type == HandType.parallel_jaw:
+        best = twins_last(survivors, best)
+    best = best[: request.max_results]
+    return Ranked(survivors[best], {k: v[best] for k, v in scores.items()},
+                  scored.rows[at[best]])
+
+
+def twins_last(survivors: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """``best`` (positions in ``survivors``, ranked) with every hypothesis whose 180° twin
+    ranks higher moved after all the others, each part in its rank order. Hypothesis ``h``'s
+    twin is ``h ± 2`` (same box and face, orientation ``(h % 4 + 2) % 4``), so ``h // 4`` and
+    ``h % 2`` name the pair."""
+    hypothesis = survivors[best]
+    pair = hypothesis // 4 * 2 + hypothesis % 2
+    _, first = np.unique(pair, return_index=True)  # the better of each pair
+    lead = np.zeros(len(best), dtype=bool)
+    lead[first] = True
+    return np.concatenate([best[lead], best[~lead]])
+
+
+def geometric_scores(h: Hypotheses, which: np.ndarray, grids: dict[int, np.ndarray],
+                     ctx: Context) -> dict[str, np.ndarray]:
+    """The ranking without a learned model, each term in [0, 1]:
+
+    * ``view``: cosine between the face normal and the direction to the camera (seen faces are
+      measured, unseen ones inferred);
+    * ``fit``: opening left over, ``1 - (width + 2·clearance) / max_opening``;
+    * ``fill``: share of the face's projection-grid cells that hold points (data behind it);
+    * ``geometric = fill · (0.5 + 0.5·view) · (0.5 + 0.5·fit)``.
+    """
+    if not len(which):
+        return {k: np.zeros(0) for k in ("geometric", "view", "fit", "fill")}
+    normal = -h.approach[which]
+    ray = ctx.viewpoint - h.target[which]
+    view = np.clip(np.einsum("ij,ij->i", normal, ray) / np.linalg.norm(ray, axis=1), 0, 1)
+    need = h.width[which] + 2 * ctx.settings.size.clearance
+    fit = np.clip(1 - need / ctx.hand.max_opening, 0, 1)
+    fill = np.array([(grids[int(h.box[i])][int(h.face[i])] < EMPTY).mean() for i in which])
+    return {"geometric": fill * (0.5 + 0.5 * view) * (0.5 + 0.5 * fit), "view": view,
+            "fit": fit, "fill": fill}

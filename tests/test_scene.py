@@ -1,0 +1,139 @@
+"""The scene step (boxgrasp.scene): every input — a whole camera cloud, an object's own points,
+an organized cloud, a depth image — takes one road: points → support plane → objects → the
+chosen one, filled behind when it is one camera's view."""
+
+import numpy as np
+import pytest
+
+from boxgrasp import InputError, plan
+from boxgrasp.plan import plan_images
+from boxgrasp.scene import from_points, hidden_share
+from boxgrasp.segment import fit_plane
+from boxgrasp.stereo import points_from_depth
+from boxgrasp.teacher.clouds import load_mesh, surface_points, view_cloud
+from boxgrasp.teacher.render import Scene, StereoCamera
+
+import shapes
+
+CAMERA = StereoCamera(eye=(0.38, -0.3, 0.37))
+RANGE = {"near": 0.3, "far": 1.5}
+
+
+@pytest.fixture(scope="module")
+def table_scene():
+    """A duck and a block on the table, and the depth camera's image of them."""
+    world = Scene(seed=2)
+    duck = world.add_mesh("duck", (0.0, 0.0), yaw=0.4)
+    block = world.add_box("block", (0.05, 0.04, 0.06), (0.14, 0.1), yaw=0.2)
+    world.settle()
+    depth = world.depth_image(CAMERA)
+    _, _, mask = world.render(CAMERA)
+    world.close()
+    c = CAMERA.calibration()
+    cloud = points_from_depth(depth, c["fx"], c["fy"], c["cx"], c["cy"], depth_scale=0.001,
+                              camera_to_world=CAMERA.camera_to_world(), **RANGE)
+    return {"depth": depth, "cloud": cloud, "mask": mask, "duck": duck, "block": block}
+
+
+def calibration():
+    return {**CAMERA.calibration(), "camera_to_world": CAMERA.camera_to_world().tolist()}
+
+
+def test_a_whole_camera_cloud_takes_the_road_of_the_depth_image(table_scene):
+    """The camera's cloud, table and all, as a controller sends it: the table is found and
+    removed, the duck planned for, the block an obstacle — the same plan as the depth image's
+    (same points, one pipeline)."""
+    cloud = table_scene["cloud"]
+    assert len(cloud.points) > 250_000
+    eye = list(CAMERA.eye)
+    from_cloud = plan(cloud.points, viewpoint=eye, up=[0, 0, 1])
+    from_depth = plan_images(depth=table_scene["depth"], calibration=calibration(),
+                             up=[0, 0, 1], stereo=RANGE)
+    scene = from_cloud.scene
+    assert scene["objects"] == 2 and scene["object"] == 0
+    assert scene["plane_points"] > 0.5 * len(cloud.points)
+    assert scene["support_height"] == pytest.approx(0.0, abs=0.003)  # the table top
+    assert scene["one_view"] and scene["filled_behind"] and scene["hidden_share"] < 0.05
+    (block,) = scene["obstacles"]
+    assert np.linalg.norm(np.subtract(block["center"][:2], [0.14, 0.1])) < 0.01
+    truth = table_scene["mask"].ravel()[cloud.pixels] == table_scene["duck"]
+    whole = [b for b in from_cloud.boxes if b.whole][0]
+    duck = cloud.points[truth]
+    assert np.allclose(whole.center[:2], (duck.min(axis=0) + duck.max(axis=0))[:2] / 2,
+                       atol=0.01)
+    assert [b.extents for b in from_cloud.boxes] == [b.extents for b in from_depth.boxes]
+    assert [g.position for g in from_cloud.pregrasps] == [
+        g.position for g in from_depth.pregrasps]
+    assert {k: v for k, v in from_cloud.scene.items() if k not in ("hidden_share", "pixels")} \
+        == {k: v for k, v in from_depth.scene.items() if k not in ("object_pixels", "pixels")}
+
+
+def test_every_object_of_a_cloud_or_the_one_nearest_a_point(table_scene):
+    points = table_scene["cloud"].points
+    both = plan(points, viewpoint=list(CAMERA.eye), up=[0, 0, 1],
+                segmentation={"object": "all"})
+    assert len(both.objects) == 1 and both.objects[0].scene["object"] == 1
+    block = plan(points, viewpoint=list(CAMERA.eye), up=[0, 0, 1],
+                 segmentation={"object": "nearest", "object_point": [0.14, 0.1, 0.03]})
+    assert block.scene["object"] == 1
+    assert len(block.scene["obstacles"]) == 1  # the duck is the block's obstacle
+    for g in block.pregrasps:
+        assert np.linalg.norm(np.subtract(g.target[:2], [0.14, 0.1])) < 0.05
+
+
+def test_an_objects_own_points_give_no_support_plane():
+    """Cut out of the scene, an object's points hold planes — a box's faces, a slice through
+    the duck — but none carries the rest, so nothing of the object is removed."""
+    box = shapes.cloud("box", n=6000)  # all six faces
+    assert fit_plane(box) is None and fit_plane(box, up=[0, 0, 1]) is None
+    duck = view_cloud("duck", 40_000, camera_position=(0.35, -0.25, 0.35))
+    assert fit_plane(duck, up=[0, 0, 1]) is None
+    result = plan(duck, viewpoint=[0.35, -0.25, 0.35], up=[0, 0, 1])
+    assert result.scene["plane_points"] == 0 and result.points["object"] == len(duck)
+    # With the table under it, the table is the support plane.
+    rng = np.random.default_rng(0)
+    table = np.c_[rng.uniform(-0.3, 0.3, (20_000, 2)), rng.normal(scale=0.001, size=20_000)]
+    plane = fit_plane(np.concatenate([table, duck]), up=[0, 0, 1])
+    assert plane is not None and plane.normal[2] > 0.999 and abs(plane.offset) < 0.002
+
+
+def test_merged_views_and_mesh_samples_are_not_filled():
+    """One camera's view is filled behind; two views merged, or points all over a mesh, are
+    not (too many points hide behind others as seen from the viewpoint)."""
+    eye, other = np.array([0.35, -0.25, 0.35]), np.array([-0.35, 0.25, 0.35])
+    one = view_cloud("duck", 40_000, camera_position=eye)
+    two = np.concatenate([one, view_cloud("duck", 40_000, camera_position=other)])
+    everywhere = surface_points(load_mesh("duck"), 40_000)
+    assert hidden_share(one, eye) < 0.1 < hidden_share(two, eye)
+    assert hidden_share(everywhere, eye) > 0.25
+    filled = plan(one, viewpoint=eye.tolist(), up=[0, 0, 1])
+    assert filled.scene["one_view"] and filled.points["filled_behind"] > 0
+    for cloud in (two, everywhere):
+        result = plan(cloud, viewpoint=eye.tolist(), up=[0, 0, 1])
+        assert not result.scene["one_view"] and not result.scene["filled_behind"]
+        assert "filled_behind" not in result.points
+        assert result.points["used"] == result.points["object"]
+    # The request decides when it says: merged views filled on demand.
+    forced = plan(two, viewpoint=eye.tolist(), up=[0, 0, 1], fill_behind=True)
+    assert forced.points["filled_behind"] > 0
+
+
+def test_organized_clouds_keep_their_pixel_grid(table_scene):
+    """An (H, W, 3) cloud with NaN holes (what an organized PointCloud2 carries) is one view by
+    construction: the same plan as the depth image it came from."""
+    cloud = table_scene["cloud"]
+    height, width = table_scene["depth"].shape
+    grid = np.full((height * width, 3), np.nan, np.float32)
+    grid[cloud.pixels] = cloud.points
+    view = from_points(grid.reshape(height, width, 3))
+    assert view.organized and view.shape == (height, width)
+    assert view.nonfinite == height * width - len(cloud.points)
+    assert np.array_equal(view.pixels, cloud.pixels)
+    result = plan(grid.reshape(height, width, 3), viewpoint=list(CAMERA.eye), up=[0, 0, 1])
+    depth = plan_images(depth=table_scene["depth"], calibration=calibration(), up=[0, 0, 1],
+                        stereo=RANGE)
+    assert result.scene["object_pixels"] == depth.scene["object_pixels"]
+    assert [g.position for g in result.pregrasps] == [g.position for g in depth.pregrasps]
+    with pytest.raises(InputError) as error:
+        from_points(np.zeros((4, 5, 2)))
+    assert error.value.field == "points" and "(H, W, 3)" in error.value.message
