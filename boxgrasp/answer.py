@@ -29,7 +29,7 @@ _REJECTIONS = TypeAdapter(list[Rejection])
 
 
 def plan(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection, scored: Scored,
-         ranked: Ranked, *, parts: list[Part], whole: int | None,
+         ranked: Ranked, *, parts: list[Part], whole: int | None, parents: np.ndarray,
          decomposition: Decomposition, ctx: Context, request: PlanRequest,
          counts: dict[str, int], filter_ms: dict[str, float], timings: dict[str, float],
          scene: dict | None = None) -> Plan:
@@ -58,7 +58,8 @@ def plan(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection, scor
         explanation=explanation,
         boxes=[BoxOut(id=i, center=p.box.center.tolist(), rotation=p.box.rotation.tolist(),
                       extents=p.box.extents.tolist(), volume=p.box.volume, points=p.count,
-                      whole=i == whole) for i, p in enumerate(parts)],
+                      whole=i == whole, parent=None if parents[i] < 0 else int(parents[i]))
+               for i, p in enumerate(parts)],
         decomposition=[StepOut(step=s.index, node=s.node, points=s.points, code=s.code,
                                accepted=s.accepted, gain=s.gain,
                                lookahead_gain=s.lookahead_gain, children=list(s.children),
@@ -116,9 +117,9 @@ def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str
             f"box {box}, and no other box keeps any")
     s = ctx.settings
     if last == "size":
-        need = h.width[seen] + 2 * s.size.clearance
+        need = h.width[seen] + 2 * s.size.min_clearance
         hint = (f"the smallest required opening is {need.min():.3f} m (with "
-                f"{s.size.clearance:.3f} m clearance each side); the hand opens "
+                f"{s.size.min_clearance:.3f} m clearance each side at least); the hand opens "
                 f"{ctx.hand.max_opening:.3f} m")
     elif last in ("occlusion", "blocking"):
         hint = (f"every remaining face or finger contact is covered by more than "
@@ -143,8 +144,9 @@ def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str
         hint = (f"the closest approach is {closest:.0f}° from the cone axis; the cone allows "
                 f"{s.approach_cone.max_angle_deg:.0f}°")
     else:
-        hint = ("the hand collides with another box at every remaining pose; a smaller hand or "
-                "filters.collision.clearance would change that")
+        hint = ("the hand runs into the object before it grips, or into another object, at "
+                "every remaining pose; a smaller hand or filters.collision.clearance would "
+                "change that")
     return f"{head}; {hint}"
 
 
@@ -154,6 +156,7 @@ def _pregrasp(rank: int, i: int, h: Hypotheses, quaternion, scores) -> Pregrasp:
         orientation_deg=int(h.orientation_deg[i]), preshape=h.preshape,
         position=h.position[i].tolist(), quaternion=quaternion.tolist(),
         approach=h.approach[i].tolist(), closing=h.closing[i].tolist(),
-        width=float(h.width[i]), target=h.target[i].tolist(), standoff=h.standoff[i].tolist(),
+        width=float(h.width[i]), opening=float(h.opening[i]), target=h.target[i].tolist(),
+        standoff=h.standoff[i].tolist(),
         contact_faces=[FACE_NAMES[int(f)] for f in h.contact[i]], scores=Scores(**scores),
     )

@@ -43,7 +43,10 @@ class Verdict:
 
 @dataclass
 class Context:
-    """Everything the filters look at besides the hypotheses."""
+    """Everything the filters look at besides the hypotheses. ``points``: the object's own
+    points (observed and filled behind; None: the boxes stand for the object, as in the
+    paper); ``parents``: for each box, the box it was cut from (an edge part,
+    :func:`boxgrasp.plan.candidates`), -1 for the decomposition's parts and the whole."""
 
     boxes: list[Box]
     hand: Hand
@@ -53,36 +56,71 @@ class Context:
     support_height: float | None
     obstacles: list[Box]  # other objects' boxes
     whole: int | None = None  # the index in `boxes` of the box around the whole object
+    points: np.ndarray | None = None
+    parents: np.ndarray | None = None
     _hand_parts: tuple | None = None
+    #: What :func:`clear_hand` found: each hypothesis's grip (m of material between the
+    #: fingers at its pose) and whether the object's own points stop the hand short of one.
+    grip: np.ndarray | None = None
+    stopped: np.ndarray | None = None
 
     @classmethod
-    def of(cls, boxes: list[Box], request: PlanRequest, whole: int | None = None) -> Context:
+    def of(cls, boxes: list[Box], request: PlanRequest, whole: int | None = None, *,
+           points: np.ndarray | None = None, parents: np.ndarray | None = None) -> Context:
         """The context of a request's selection over ``boxes`` (``whole``: the index of the
         whole object's box): its viewpoint, ``up`` (unit), support height, hand, filter
-        settings and other objects' boxes."""
+        settings and other objects' boxes; the object's ``points`` are kept at most
+        :data:`OBJECT_POINTS` of them (a grid of :data:`POINT_SPACING`)."""
         up = None if request.up is None else np.asarray(request.up, float) / np.linalg.norm(
             request.up)
         obstacles = [Box(b.center, np.asarray(b.rotation, float), b.extents)
                      for b in request.scene_boxes]
         return cls(boxes, request.hand, request.filters, np.asarray(request.viewpoint, float),
-                   up, request.filters.support.height, obstacles, whole)
+                   up, request.filters.support.height, obstacles, whole,
+                   None if points is None else thin_out(points), parents)
 
     def ignored(self) -> np.ndarray:
         """``(B, B + O)`` bool: which of ``boxes + obstacles`` a hypothesis on box ``b`` may
-        touch — its own box, and the whole-object box and the parts inside one another."""
+        touch — its own box; the whole-object box and the parts inside it (and the whole's
+        edge parts, like the whole); an edge part and the box it was cut from, and the other
+        edge parts of that box."""
         count = len(self.boxes)
         ignore = np.zeros((count, count + len(self.obstacles)), dtype=bool)
         ignore[np.arange(count), np.arange(count)] = True
+        parents = np.full(count, -1) if self.parents is None else np.asarray(self.parents)
+        like_whole = np.zeros(count, dtype=bool)
         if self.whole is not None:
-            ignore[self.whole, :count] = True
-            ignore[:count, self.whole] = True
+            like_whole[self.whole] = True
+            like_whole |= parents == self.whole
+        ignore[like_whole, :count] = True
+        ignore[:count, :count][:, like_whole] = True
+        family = np.where(parents >= 0, parents, np.arange(count))  # an edge part's source
+        ignore[:count, :count] |= family[:, None] == family[None, :]
         return ignore
 
     def hand_parts(self, h: Hypotheses) -> tuple[np.ndarray, ...]:
         """The hand's palm and fingers at every hypothesis (see :func:`_finger_boxes`), once."""
         if self._hand_parts is None:
-            self._hand_parts = _finger_boxes(h, self.hand, self.settings.size.clearance)
+            self._hand_parts = _finger_boxes(h, self.hand)
         return self._hand_parts
+
+
+#: The object's points the hand is tested against: thinned to a grid of this spacing (m), at
+#: most this many (an even stride of them beyond).
+POINT_SPACING = 0.004
+OBJECT_POINTS = 3000
+
+
+def thin_out(points: np.ndarray, spacing: float = POINT_SPACING,
+             most: int = OBJECT_POINTS) -> np.ndarray:
+    """One point ``(M, 3)`` per occupied cell of a grid of ``spacing`` over ``points (N, 3)``
+    (the first in each), at most ``most`` of them: the shape, not the sensor's density."""
+    cells = np.floor((points - points.min(axis=0)) / spacing).astype(np.int64)
+    size = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * size[1] + cells[:, 1]) * size[2] + cells[:, 2]
+    _, first = np.unique(keys, return_index=True)
+    kept = points[np.sort(first)]
+    return kept[:: max(1, -(-len(kept) // most))].astype(np.float32)
 
 
 # --- task -> box -------------------------------------------------------------------------------
@@ -129,17 +167,19 @@ def order_boxes(criterion: str | int, boxes: Sequence[Box], centroid: np.ndarray
 # --- the filters -------------------------------------------------------------------------------
 
 def size(h: Hypotheses, ctx: Context) -> Verdict:
-    """The opening the face needs along the closing direction, plus clearance, must lie within
-    the hand's range."""
-    clearance = ctx.settings.size.clearance
-    need = h.width + 2 * clearance
-    wide = need > ctx.hand.max_opening
+    """The opening the face needs along the closing direction, plus at least
+    ``min_clearance`` each side, must lie within the hand's range (the hand opens
+    ``clearance`` past the face where it can: :attr:`Hypotheses.opening`)."""
+    least = ctx.settings.size.min_clearance
+    need = h.width + 2 * least
+    wide = need > ctx.hand.max_opening + 1e-12
     narrow = h.width < ctx.hand.min_opening
     verdict = Verdict(wide | narrow)
     for i in np.flatnonzero(wide):
         verdict.codes[i] = "too_wide"
-        verdict.reasons[i] = (f"face extent {h.width[i]:.3f} m along closing (+{2 * clearance:.3f}"
-                              f" m clearance) exceeds max opening {ctx.hand.max_opening:.3f} m")
+        verdict.reasons[i] = (f"face extent {h.width[i]:.3f} m along closing (+{2 * least:.3f}"
+                              f" m clearance at least) exceeds max opening "
+                              f"{ctx.hand.max_opening:.3f} m")
     for i in np.flatnonzero(narrow & ~wide):
         verdict.codes[i] = "too_narrow"
         verdict.reasons[i] = (f"face extent {h.width[i]:.3f} m along closing is below min "
@@ -241,21 +281,29 @@ def visibility(h: Hypotheses, ctx: Context) -> Verdict:
     return verdict
 
 
-def _finger_boxes(h: Hypotheses, hand: Hand, clearance: float) -> tuple[np.ndarray, ...]:
+def _finger_boxes(h: Hypotheses, hand: Hand) -> tuple[np.ndarray, ...]:
     """Centres ``(H, 3, 3)``, half extents ``(H, 3, 3)`` and rotations ``(H, 3, 3, 3)`` of the
-    palm and the two fingers (parts on axis 1), fingers opened ``clearance`` beyond the width."""
-    y, z = h.rotation[:, :, 1], h.rotation[:, :, 2]
+    palm and the two fingers (parts on axis 1), the fingers opened to the hypothesis's
+    :attr:`~boxgrasp.hypotheses.Hypotheses.opening`."""
+    local, half = _hand_frame_parts(h, hand)
+    centers = h.position[:, None] + np.einsum("hij,hpj->hpi", h.rotation, local)
+    rotations = np.broadcast_to(h.rotation[:, None], (len(h), 3, 3, 3))
+    return centers, half, rotations
+
+
+def _hand_frame_parts(h: Hypotheses, hand: Hand) -> tuple[np.ndarray, np.ndarray]:
+    """The palm's and the fingers' centres ``(H, 3, 3)`` in the hand frame (from the tool
+    centre point; x, y = closing, z = approach) and their half extents ``(H, 3, 3)``."""
     w = hand.finger_width
-    offset = (h.width / 2 + clearance + w / 2)[:, None]
-    finger_center = h.position - z * (hand.finger_length / 2)
-    palm_center = h.position - z * (hand.finger_length + hand.palm_depth / 2)
-    centers = np.stack([palm_center, finger_center + y * offset, finger_center - y * offset],
-                       axis=1)
+    offset = h.opening / 2 + w / 2
+    local = np.zeros((len(h), 3, 3))
+    local[:, 0, 2] = -(hand.finger_length + hand.palm_depth / 2)
+    local[:, 1, 1], local[:, 2, 1] = offset, -offset
+    local[:, 1:, 2] = -hand.finger_length / 2
     finger = [w / 2, w / 2, hand.finger_length / 2]
     palm = [hand.palm_thickness / 2, hand.palm_width / 2, hand.palm_depth / 2]
     half = np.broadcast_to(np.array([palm, finger, finger]), (len(h), 3, 3)).copy()
-    rotations = np.broadcast_to(h.rotation[:, None], (len(h), 3, 3, 3))
-    return centers, half, rotations
+    return local, half
 
 
 #: The least depth (m) a raised hypothesis keeps its fingers on the object (see below).
@@ -269,9 +317,11 @@ def _lowest(centers, half, rotations, up: np.ndarray) -> np.ndarray:
     return (np.einsum("hpi,i->hp", centers, up) - radius).min(axis=1)
 
 
-#: Withdrawals (along the approach) and lifts (side grasps, along ``up``) tried per hypothesis,
-#: as fractions (0, 1] of the most that keeps :data:`MIN_GRIP` (see :func:`clear_hand`).
+#: Lifts (side grasps, along ``up``) and withdrawals (clear of an obstacle) tried per
+#: hypothesis, as fractions (0, 1] of the most that keeps its grip (see :func:`clear_hand`).
 SHIFT_STEPS = 6
+#: How far (m) the hand stops short of the first point of the object in its way.
+STOP_SHORT = 0.002
 
 
 def _collides(centers, half, rotations, boxes: list[Box], clearance: float,
@@ -301,84 +351,197 @@ def _collides(centers, half, rotations, boxes: list[Box], clearance: float,
 
 
 def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> int:
-    """Move the hypotheses whose hand would reach under the support plane or into another box
-    to the nearest pose that is clear: back along the approach (a robot stops short rather than
-    give up the grasp) and, for a side grasp, up along ``up`` (a hand whose palm is deeper than
-    the fingers are wide cannot grasp a low object at its middle), as long as the fingers keep
-    :data:`MIN_GRIP` on the face (half the box, if it is thinner). The least shift that
-    clears both wins; poses that no shift clears stay where they are, for the support and
-    collision filters to reject. ``which (H,)`` bool: the hypotheses to consider (default all).
-    Changes ``h`` in place; returns how many moved."""
+    """Bring the hand of each hypothesis ``which (H,)`` (default all) to where it can grasp.
+
+    From its stand-off, the hand (palm and fingers opened to the hypothesis's opening) comes in
+    along the approach until the palm or a finger would meet a point of the object (the
+    object's own points, :attr:`Context.points`; without them, points on the faces of its
+    boxes) or the support plane, or until it reaches the planned grasp, whichever is first; it
+    grasps there when at least :data:`MIN_GRIP` of the object (half the box, when that is
+    thinner) lies between its fingers — the rim of a cup, whose inner finger goes down into
+    it, or a part the planned depth would have pushed the fingers into. A side grasp that
+    gets less (a low object: the palm, deeper than the fingers are wide, meets the table
+    first) is tried lifted along ``up``, the least lift that grips winning. A pose that meets
+    another object's box is withdrawn along the approach, as far as its grip allows. What
+    stays short of a grip is left for the support filter (the plane stopped it: left at the
+    planned pose) or the collision filter (the object did: :attr:`Context.stopped`). Changes
+    ``h`` in place; returns how many moved."""
     s = ctx.settings
+    rows = np.arange(len(h)) if which is None else np.flatnonzero(which)
+    ctx.grip = np.full(len(h), np.nan)
+    ctx.stopped = np.zeros(len(h), dtype=bool)
     floor = None
     if s.support.enabled and ctx.up is not None and ctx.support_height is not None:
         floor = ctx.support_height + s.support.clearance
-    others = ctx.boxes + ctx.obstacles if s.collision.enabled else []
-    if floor is None and not others:
+    points = _object_points(ctx) if s.collision.enabled else np.zeros((0, 3), np.float32)
+    if not len(rows) or (floor is None and not len(points) and not ctx.obstacles):
         return 0
-    centers, half, rotations = ctx.hand_parts(h)
-    ignore = ctx.ignored()[h.box]  # (H, K); grown below for each hypothesis to move
-
-    def blocked(rows: np.ndarray, c: np.ndarray) -> np.ndarray:
-        """(P,): hypotheses ``rows`` with their hand parts centred at ``c (P, 3, 3)``."""
-        bad = np.zeros(len(rows), dtype=bool)
-        if floor is not None:
-            bad |= _lowest(c, half[rows], rotations[rows], ctx.up) < floor
-        if others:
-            bad |= _collides(c, half[rows], rotations[rows], others,
-                             s.collision.clearance, ignore[rows]).any(axis=(1, 2))
-        return bad
-
-    rows = np.arange(len(h)) if which is None else np.flatnonzero(which)
-    stuck = rows[blocked(rows, centers[rows])]
-    if not len(stuck):
-        return 0
-    # The shifts each stuck hypothesis may take: back by up to reach - MIN_GRIP; up (side
-    # grasps only) by up to the face's half height along `up` plus half a finger - MIN_GRIP.
-    reach = np.einsum("ij,ij->i", h.position - h.target, h.approach)[stuck]
-    grip = np.minimum(MIN_GRIP, h.depth[stuck] / 2)  # a thin object is gripped by its half
-    back = np.clip(reach - grip, 0, None)
-    if ctx.up is not None:
-        lift_dir = ctx.up - (h.approach[stuck] @ ctx.up)[:, None] * h.approach[stuck]
-        norm = np.linalg.norm(lift_dir, axis=1)
-        side = norm > 0.7  # approach within 45° of horizontal
-        lift_dir = lift_dir / np.maximum(norm, 1e-12)[:, None]
-        boxes = ctx.boxes
-        extents = np.array([boxes[b].half_extents for b in h.box[stuck]])
-        frames = np.array([boxes[b].rotation for b in h.box[stuck]])
-        face_half = np.einsum("ik,ik->i", np.abs(np.einsum("ij,ijk->ik", lift_dir, frames)),
-                              extents)
-        grip = np.minimum(MIN_GRIP, face_half)
-        lift = np.where(side, np.clip(face_half + ctx.hand.finger_width / 2 - grip, 0, None),
-                        0.0)
-    else:
-        lift_dir, lift = np.zeros((len(stuck), 3)), np.zeros(len(stuck))
-    if others:  # boxes no shift can bring the hand to are never tested again
-        oc = np.array([b.center for b in others])
-        radius = np.array([np.linalg.norm(b.half_extents) for b in others])
-        span = float(np.linalg.norm(half[0], axis=1).max()) + ctx.hand.finger_length + (
-            ctx.hand.palm_depth + s.collision.clearance)
-        far = (np.linalg.norm(h.position[stuck][:, None] - oc[None], axis=2)
-               > span + (back + lift)[:, None] + radius[None])
-        ignore[stuck] |= far
-    # Back alone, up alone, and both in full: a grasp that needs both is rare, and the full
-    # grid of both would cost SHIFT_STEPS times as much.
-    steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
-    fb = np.concatenate([steps, np.zeros_like(steps), [1.0]])  # (S,)
-    fl = np.concatenate([np.zeros_like(steps), steps, [1.0]])
-    shift = (-h.approach[stuck][:, None] * (back[:, None] * fb)[:, :, None]
-             + lift_dir[:, None] * (lift[:, None] * fl)[:, :, None])  # (C, S, 3)
-    cost = back[:, None] * fb + lift[:, None] * fl  # (C, S)
-    rows = np.repeat(stuck, len(fb))
-    clear = ~blocked(rows, centers[rows] + shift.reshape(-1, 1, 3)).reshape(len(stuck), len(fb))
-    cost = np.where(clear, cost, np.inf)
-    best = np.argmin(cost, axis=1)
-    fixed = np.isfinite(cost[np.arange(len(stuck)), best])
-    moving, offset = stuck[fixed], shift[np.flatnonzero(fixed), best[fixed]]
-    h.position[moving] += offset
-    h.standoff[moving] += offset
+    local, half = _hand_frame_parts(h, ctx.hand)
+    planned = np.einsum("ij,ij->i", h.position - h.standoff, h.approach)
+    need = np.minimum(MIN_GRIP, h.depth / 2)  # a thin object is gripped by its half
+    advance, grip, by_floor = _reach(h, rows, np.zeros((len(rows), 3)), local, half, planned,
+                                     points, floor, ctx)
+    good = grip >= need[rows] - 1e-9
+    offset = np.zeros((len(rows), 3))
+    if ctx.up is not None and (~good).any():
+        lifted, lift_offset, lift_advance, lift_grip = _lifted(h, rows[~good], local, half,
+                                                               planned, need, points, floor,
+                                                               ctx)
+        bad = np.flatnonzero(~good)
+        offset[bad[lifted]] = lift_offset[lifted]
+        advance[bad[lifted]] = lift_advance[lifted]
+        grip[bad[lifted]] = lift_grip[lifted]
+        good[bad[lifted]] = True
+    # Short of a grip: the plane stopped it (left as planned, for the support filter) or the
+    # object did (stopped there, for the collision filter).
+    keep = ~good & by_floor
+    advance[keep] = planned[rows[keep]]
+    ctx.stopped[rows[~good & ~by_floor]] = True
+    moved = advance < planned[rows] - 1e-9
+    shift = offset + h.approach[rows] * (advance - planned[rows])[:, None]
+    h.position[rows] += shift
+    h.standoff[rows] += shift
+    ctx.grip[rows] = grip
     ctx._hand_parts = None
-    return int(fixed.sum())
+    moved |= np.abs(offset).sum(axis=1) > 0
+    if ctx.obstacles and s.collision.enabled:
+        moved[good] |= _withdraw_from_obstacles(h, rows[good], need, ctx)
+    return int(moved.sum())
+
+
+def _object_points(ctx: Context) -> np.ndarray:
+    """The object's points the hand must not run into: :attr:`Context.points`, or — without
+    them — points on the faces of the decomposition's parts (not the whole box nor edge parts,
+    which only repeat them), at :data:`POINT_SPACING`."""
+    if ctx.points is not None:
+        return ctx.points
+    parents = np.full(len(ctx.boxes), -1) if ctx.parents is None else np.asarray(ctx.parents)
+    samples = []
+    for b, box in enumerate(ctx.boxes):
+        if b == ctx.whole or parents[b] >= 0:
+            continue
+        for face in box.faces:
+            counts = np.maximum(np.ceil(face.lengths / POINT_SPACING).astype(int), 1) + 1
+            u, v = np.meshgrid(np.linspace(-0.5, 0.5, counts[0]),
+                               np.linspace(-0.5, 0.5, counts[1]), indexing="ij")
+            samples.append(face.center + u.reshape(-1, 1) * face.edges[0] * face.lengths[0]
+                           + v.reshape(-1, 1) * face.edges[1] * face.lengths[1])
+    return np.concatenate(samples).astype(np.float32) if samples else np.zeros((0, 3),
+                                                                              np.float32)
+
+
+def _reach(h: Hypotheses, rows: np.ndarray, offset: np.ndarray, local: np.ndarray,
+           half: np.ndarray, planned: np.ndarray, points: np.ndarray, floor: float | None,
+           ctx: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For hypotheses ``rows`` (their stand-off moved by ``offset (R, 3)``): how far the hand
+    comes in along the approach (at most as ``planned``; stopped :data:`STOP_SHORT` before
+    the first of ``points`` in its way, and above ``floor`` along ``up``), the grip there (m
+    of material between the fingers, measured from the fingertips back) and whether the
+    floor, not a point, was what stopped it; each ``(R,)``."""
+    frames = h.rotation[rows]  # columns x, y (closing), z (approach)
+    origin = h.standoff[rows] + offset
+    limit = planned[rows].copy()
+    if floor is not None:
+        world = origin[:, None] + np.einsum("rij,rpj->rpi", frames, local[rows])
+        radius = np.einsum("rpj,rpj->rp", np.abs(np.einsum("rij,i->rj", frames, ctx.up))[:, None],
+                           half[rows])
+        lowest = (world @ ctx.up - radius).min(axis=1)
+        down = -(h.approach[rows] @ ctx.up)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            to_floor = np.where(down > 1e-9, (lowest - floor) / down,
+                                np.where(lowest >= floor, np.inf, -np.inf))
+    else:
+        to_floor = np.full(len(rows), np.inf)
+    advance = np.minimum(limit, to_floor)
+    grip = np.zeros(len(rows))
+    if len(points):
+        # Points in each hypothesis's frame at its stand-off: (R, M, 3), float32.
+        seen = np.einsum("rmj,rjk->rmk", (points[None] - origin[:, None].astype(np.float32)),
+                         frames.astype(np.float32))
+        x, y, z = seen[..., 0], seen[..., 1], seen[..., 2]
+        first = np.full(len(rows), np.inf)
+        for part in range(3):
+            c = local[rows, part].astype(np.float32)[:, None]
+            e = half[rows, part].astype(np.float32)[:, None]
+            ahead = ((np.abs(x - c[..., 0]) <= e[..., 0]) & (np.abs(y - c[..., 1]) <= e[..., 1])
+                     & (z >= c[..., 2] - e[..., 2]))
+            gap = np.where(ahead, z - (c[..., 2] + e[..., 2]), np.inf).min(axis=1)
+            first = np.minimum(first, gap)
+        advance = np.minimum(advance, first - STOP_SHORT)
+        # Between the fingers at that depth: the pad's width across, the opening along the
+        # closing, from the palm face to the fingertips.
+        pad = np.float32(ctx.hand.finger_width / 2)
+        opening = (h.opening[rows] / 2).astype(np.float32)[:, None]
+        tips = advance.astype(np.float32)[:, None]
+        between = ((np.abs(x) <= pad) & (np.abs(y) <= opening) & (z <= tips)
+                   & (z >= tips - np.float32(ctx.hand.finger_length)))
+        depth = np.where(between, z, np.inf)
+        third = np.partition(depth, 2, axis=1)[:, 2] if depth.shape[1] > 2 else np.full(
+            len(rows), np.inf)  # the material's top, past two stray points
+        grip = np.where(np.isfinite(third), advance - third, 0.0)
+    by_floor = (to_floor <= advance + STOP_SHORT + 1e-9) & (to_floor < np.inf)
+    grip = np.where(np.isfinite(advance), np.clip(grip, 0, None), 0.0)
+    return advance, grip, by_floor
+
+
+def _lifted(h: Hypotheses, rows: np.ndarray, local, half, planned, need, points, floor,
+            ctx: Context):
+    """Side grasps among ``rows`` tried lifted along ``up`` by :data:`SHIFT_STEPS` fractions of
+    the most that leaves the fingers on the face: which grip (the least lift), their offset,
+    advance and grip ``(R,)`` each."""
+    lift_dir = ctx.up - (h.approach[rows] @ ctx.up)[:, None] * h.approach[rows]
+    norm = np.linalg.norm(lift_dir, axis=1)
+    side = norm > 0.7  # approach within 45° of horizontal
+    lift_dir = lift_dir / np.maximum(norm, 1e-12)[:, None]
+    boxes = ctx.boxes
+    extents = np.array([boxes[b].half_extents for b in h.box[rows]])
+    frames = np.array([boxes[b].rotation for b in h.box[rows]])
+    face_half = np.einsum("ik,ik->i", np.abs(np.einsum("ij,ijk->ik", lift_dir, frames)),
+                          extents)
+    most = np.where(side, np.clip(face_half + ctx.hand.finger_width / 2
+                                  - np.minimum(MIN_GRIP, face_half), 0, None), 0.0)
+    steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
+    count = len(steps)
+    shift = (lift_dir[:, None] * (most[:, None] * steps)[:, :, None]).reshape(-1, 3)
+    repeated = np.repeat(rows, count)
+    advance, grip, _ = _reach(h, repeated, shift, local, half, planned, points, floor, ctx)
+    ok = (grip >= need[repeated] - 1e-9).reshape(-1, count) & side[:, None] & (
+        most[:, None] > 0)
+    best = np.argmax(ok, axis=1)  # the least lift that grips
+    pick = np.arange(len(rows)) * count + best
+    return ok.any(axis=1), shift[pick], advance[pick], grip[pick]
+
+
+def _withdraw_from_obstacles(h: Hypotheses, rows: np.ndarray, need: np.ndarray,
+                             ctx: Context) -> np.ndarray:
+    """Hypotheses ``rows`` whose hand meets another object's box, withdrawn along the
+    approach by :data:`SHIFT_STEPS` fractions of the grip they can spare, the least that
+    clears winning; returns which of ``rows`` moved."""
+    moved = np.zeros(len(rows), dtype=bool)
+    centers, half, rotations = ctx.hand_parts(h)
+    clearance = ctx.settings.collision.clearance
+    none = np.zeros((len(h), len(ctx.obstacles)), dtype=bool)
+    hit = _collides(centers[rows], half[rows], rotations[rows], ctx.obstacles, clearance,
+                    none[rows]).any(axis=(1, 2))
+    stuck = rows[hit]
+    if not len(stuck):
+        return moved
+    spare = np.clip(ctx.grip[stuck] - need[stuck], 0, None)
+    steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
+    back = -h.approach[stuck][:, None] * (spare[:, None] * steps)[:, :, None]  # (C, S, 3)
+    repeated = np.repeat(stuck, len(steps))
+    clear = ~_collides(centers[repeated] + back.reshape(-1, 1, 3), half[repeated],
+                       rotations[repeated], ctx.obstacles, clearance,
+                       none[repeated]).any(axis=(1, 2)).reshape(len(stuck), len(steps))
+    fixed = clear.any(axis=1)
+    best = np.argmax(clear, axis=1)
+    offset = back[np.flatnonzero(fixed), best[fixed]]
+    h.position[stuck[fixed]] += offset
+    h.standoff[stuck[fixed]] += offset
+    ctx.grip[stuck[fixed]] -= spare[fixed] * steps[best[fixed]]
+    ctx._hand_parts = None
+    moved[np.flatnonzero(hit)[fixed]] = True
+    return moved
 
 
 def support(h: Hypotheses, ctx: Context) -> Verdict:
@@ -394,7 +557,7 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
     below = upward > settings.max_upward_cos + 1e-9  # a level approach is not from below
     lowest = _lowest(*ctx.hand_parts(h), ctx.up)
     floor = ctx.support_height + settings.clearance
-    deep = lowest < floor
+    deep = lowest < floor - 1e-6  # a hand stopped at the floor is on it, not under it
     degrees = np.degrees(np.arcsin(np.clip(upward, -1, 1)))
     for i in np.flatnonzero(below):
         verdict.codes[i] = "approach_from_below"
@@ -461,28 +624,37 @@ def _obb_overlap(ca, ha, ra, cb, hb, rb) -> np.ndarray:
 
 
 def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> Verdict:
-    """The hand at the grasp (palm and fingers as boxes, fingers opened past the width) must not
-    intersect the object's other boxes or other objects' boxes — after :func:`clear_hand` has
-    tried shorter and higher poses. ``which (H,)`` bool: the hypotheses to test (default all;
-    :func:`run_all` tests those the pose-free filters keep)."""
+    """The hand (palm and fingers as boxes, fingers opened to the hypothesis's opening) must
+    get to a grip without running into the object itself (:func:`clear_hand`: its points, or
+    its parts' faces) and must not intersect another object's box at the grasp pose.
+    ``which (H,)`` bool: the hypotheses to test (default all; :func:`run_all` tests those the
+    pose-free filters keep)."""
     removed = np.zeros(len(h), dtype=bool)
     verdict = Verdict(removed)
-    others = ctx.boxes + ctx.obstacles
-    if not others or not len(h):
+    if not len(h):
         return verdict
     rows = np.arange(len(h)) if which is None else np.flatnonzero(which)
-    centers, half, rotations = ctx.hand_parts(h)
-    hit = _collides(centers[rows], half[rows], rotations[rows], others,
-                    ctx.settings.collision.clearance, ctx.ignored()[h.box[rows]])
-    names = ("palm", "a finger", "a finger")
-    removed[rows] = hit.any(axis=(1, 2))
-    for j in np.flatnonzero(hit.any(axis=(1, 2))):
-        i = rows[j]
-        p, k = np.argwhere(hit[j])[0]
-        what = f"box {k}" if k < len(ctx.boxes) else f"scene box {k - len(ctx.boxes)}"
-        verdict.codes[i] = "hand_collision"
-        verdict.reasons[i] = (f"{names[p]} would intersect {what} at the grasp pose, even "
-                              f"withdrawn to {MIN_GRIP:.3f} m of grip")
+    if ctx.stopped is not None:
+        for i in rows[ctx.stopped[rows]]:
+            removed[i] = True
+            verdict.codes[i] = "object_in_the_way"
+            verdict.reasons[i] = (f"the hand meets the object itself with "
+                                  f"{max(ctx.grip[i], 0.0):.3f} m of it between the fingers; "
+                                  f"a grip needs {min(MIN_GRIP, h.depth[i] / 2):.3f} m")
+    if ctx.obstacles:
+        centers, half, rotations = ctx.hand_parts(h)
+        none = np.zeros((len(rows), len(ctx.obstacles)), dtype=bool)
+        hit = _collides(centers[rows], half[rows], rotations[rows], ctx.obstacles,
+                        ctx.settings.collision.clearance, none)
+        names = ("palm", "a finger", "a finger")
+        for j in np.flatnonzero(hit.any(axis=(1, 2)) & ~removed[rows]):
+            i = rows[j]
+            p, k = np.argwhere(hit[j])[0]
+            removed[i] = True
+            verdict.codes[i] = "hand_collision"
+            verdict.reasons[i] = (f"{names[p]} would intersect scene box {k} (another object) "
+                                  f"at the grasp pose, even withdrawn to "
+                                  f"{MIN_GRIP:.3f} m of grip")
     verdict.removed = removed
     return verdict
 

@@ -34,8 +34,10 @@ class Hypotheses:
     Arrays: ``box, face, orientation, closing_axis (H,)`` int; ``contact (H, 2)`` int, the faces
     the fingers touch; ``approach, closing, target, position, standoff (H, 3)`` (target: the face
     centre; position: the TCP at the grasp; standoff: the TCP of the pre-grasp pose);
-    ``rotation (H, 3, 3)`` the hand frame; ``width`` (opening needed) and ``depth`` (box extent
-    along the approach) ``(H,)``.
+    ``rotation (H, 3, 3)`` the hand frame; ``width`` (what the fingers close on: the box's
+    extent along the closing direction), ``opening`` (how far the hand opens for it: the width
+    and a clearance each side, at most the hand's opening) and ``depth`` (box extent along the
+    approach) ``(H,)``.
     """
 
     box: np.ndarray
@@ -50,6 +52,7 @@ class Hypotheses:
     standoff: np.ndarray
     rotation: np.ndarray
     width: np.ndarray
+    opening: np.ndarray
     depth: np.ndarray
     preshape: str
 
@@ -74,9 +77,12 @@ def generate(
     finger_length: float,
     preshape: str = "backup",
     standoff: float = 0.1,
+    max_opening: float = np.inf,
+    clearance: float = 0.0,
 ) -> Hypotheses:
     """All ``24 · len(boxes)`` hypotheses of ``boxes``, for a hand with fingers of
-    ``finger_length`` (m) and the pre-shape ``backup`` or ``pincher``.
+    ``finger_length`` (m) that opens ``max_opening`` at most, keeping ``clearance`` each side
+    of what it closes on where it can, in the pre-shape ``backup`` or ``pincher``.
 
     TCP depth below the face: ``pincher`` reaches the face's central depth (half the box's depth
     along the approach, at most the finger length); ``backup`` goes in until the palm would touch
@@ -119,6 +125,6 @@ def generate(
     return Hypotheses(
         box=box, face=face, orientation=orientation, closing_axis=closing_axis, contact=contact,
         approach=approach, closing=closing, target=target, position=position,
-        standoff=position - approach * standoff, rotation=hand, width=width, depth=depth,
-        preshape=preshape,
+        standoff=position - approach * standoff, rotation=hand, width=width,
+        opening=np.minimum(width + 2 * clearance, max_opening), depth=depth, preshape=preshape,
     )

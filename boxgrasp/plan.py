@@ -29,6 +29,7 @@ from boxgrasp.decompose import Decomposition, Part, fit_and_split
 from boxgrasp.errors import InputError
 from boxgrasp.filters import Context, order_boxes, run_all, task
 from boxgrasp.hypotheses import generate
+from boxgrasp.points import MIN_POINTS
 from boxgrasp.ranking import model_version
 from boxgrasp.schema import Calibration, Plan, PlanRequest
 
@@ -150,12 +151,14 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     extended and returned in the plan. ``whole_box``: the whole object's box (default: the
     decomposition's root box)."""
     lap = _Stopwatch(timings)
-    parts, whole = candidates(decomposition, request, whole_box)
+    parts, whole, parents = candidates(decomposition, points, request, whole_box)
     boxes = [part.box for part in parts]
     hypotheses = generate(boxes, finger_length=request.hand.finger_length,
-                          preshape=request.chosen_preshape(), standoff=request.standoff)
+                          preshape=request.chosen_preshape(), standoff=request.standoff,
+                          max_opening=request.hand.max_opening,
+                          clearance=request.filters.size.clearance)
     lap("hypotheses")
-    context = Context.of(boxes, request, whole)
+    context = Context.of(boxes, request, whole, points=points, parents=parents)
     if context.up is not None and context.support_height is None:
         context.support_height = float((points @ context.up).min())  # not from a scene
     criterion = request.criterion()
@@ -174,7 +177,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     lap("rank")
     counts = {**(counts or {}), "used": len(points)}
     result = answer.plan(hypotheses, verdicts, selection, scored, ranked, parts=parts,
-                         whole=whole, decomposition=decomposition, ctx=context,
+                         whole=whole, parents=parents, decomposition=decomposition, ctx=context,
                          request=request, counts=counts, filter_ms=filter_ms,
                          timings=lap.timings, scene=scene)
     lap("answer")
@@ -184,20 +187,59 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     return result
 
 
-def candidates(decomposition: Decomposition, request: PlanRequest, whole_box: Box | None
-               ) -> tuple[list[Part], int | None]:
-    """The boxes hypotheses are taken from: the decomposition's parts and — with
-    ``whole_object``, when there are several parts — the whole object's box (its index is the
-    second value): the upright box a single view was filled in (``whole_box``: an object at
-    rest stands on its support, so its top takes top-down grasps and its sides level ones;
-    the root MVBB of a noisy view leans), else the decomposition's root box."""
+#: The band (m) an edge part takes off each end of a box too wide for the hand, and how many
+#: boxes (the largest) get edge parts.
+EDGE_BAND = 0.025
+EDGE_SOURCES = 4
+
+
+def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRequest,
+               whole_box: Box | None) -> tuple[list[Part], int | None, np.ndarray]:
+    """The boxes hypotheses are taken from, the index of the whole object's box among them
+    (None: there is none) and each box's source ``(B,)`` (-1, or the box an edge part was cut
+    from):
+
+    * the decomposition's parts;
+    * with ``whole_object``, when there are several parts, the whole object's box: the upright
+      box a single view was filled in (``whole_box``: an object at rest stands on its support,
+      so its top takes top-down grasps and its sides level ones; the root MVBB of a noisy view
+      leans), else the decomposition's root box;
+    * with ``edge_parts``, for the :data:`EDGE_SOURCES` largest of those that are wider than
+      the hand opens along an axis across ``up`` (any axis without it): the band of
+      :data:`EDGE_BAND` at each end of that axis, fitted to the points in it in the box's
+      frame — the rim of a cup or a bowl, a plate's edge, the end of a tool's handle. The hand
+      comes down over the band with a finger each side, and the reach test
+      (:func:`boxgrasp.filters.clear_hand`) tells a wall with room beside it (a rim) from the
+      edge of a solid (no room for the inner finger)."""
     parts = list(decomposition.boxes)
-    if not (request.whole_object and len(parts) > 1 and decomposition.root is not None):
-        return parts, None
-    root = decomposition.root
-    if whole_box is not None:
-        root = Part(root.node, whole_box, root.indices)
-    return [*parts, root], len(parts)
+    whole = None
+    if request.whole_object and len(parts) > 1 and decomposition.root is not None:
+        root = decomposition.root
+        if whole_box is not None:
+            root = Part(root.node, whole_box, root.indices)
+        parts.append(root)
+        whole = len(parts) - 1
+    parents = [-1] * len(parts)
+    if request.edge_parts:
+        usable = request.hand.max_opening - 2 * request.filters.size.min_clearance
+        up = None if request.up is None else np.asarray(request.up, float) / np.linalg.norm(
+            request.up)
+        sources = sorted(range(len(parts)), key=lambda b: (b != whole, -parts[b].box.volume))
+        for b in sources[:EDGE_SOURCES]:
+            box, indices = parts[b].box, parts[b].indices
+            local = box.to_local(points[indices])
+            for axis in range(3):
+                if box.extents[axis] <= usable or (
+                        up is not None and abs(box.rotation[:, axis] @ up) > np.sqrt(0.5)):
+                    continue
+                for end in (-1.0, 1.0):
+                    inside = end * local[:, axis] >= box.half_extents[axis] - EDGE_BAND
+                    if inside.sum() < MIN_POINTS:
+                        continue
+                    band = indices[inside]
+                    parts.append(Part(-1, Box.enclosing(points[band], box.rotation), band))
+                    parents.append(b)
+    return parts, whole, np.asarray(parents)
 
 
 class _Stopwatch:

@@ -171,7 +171,7 @@ def geometric_scores(h: Hypotheses, which: np.ndarray, grids: dict[int, np.ndarr
 
     * ``view``: cosine between the face normal and the direction to the camera (seen faces are
       measured, unseen ones inferred);
-    * ``fit``: opening left over, ``1 - (width + 2·clearance) / max_opening``;
+    * ``fit``: opening left over, ``1 - (width + 2·min_clearance) / max_opening``;
     * ``fill``: share of the face's projection-grid cells that hold points (data behind it);
     * ``geometric = fill · (0.5 + 0.5·view) · (0.5 + 0.5·fit)``.
     """
@@ -180,7 +180,7 @@ def geometric_scores(h: Hypotheses, which: np.ndarray, grids: dict[int, np.ndarr
     normal = -h.approach[which]
     ray = ctx.viewpoint - h.target[which]
     view = np.clip(np.einsum("ij,ij->i", normal, ray) / np.linalg.norm(ray, axis=1), 0, 1)
-    need = h.width[which] + 2 * ctx.settings.size.clearance
+    need = h.width[which] + 2 * ctx.settings.size.min_clearance
     fit = np.clip(1 - need / ctx.hand.max_opening, 0, 1)
     fill = np.array([(grids[int(h.box[i])][int(h.face[i])] < EMPTY).mean() for i in which])
     return {"geometric": fill * (0.5 + 0.5 * view) * (0.5 + 0.5 * fit), "view": view,

@@ -107,8 +107,12 @@ class Switch(Model):
 
 
 class SizeFilter(Switch):
-    clearance: float = Field(0.005, ge=0, le=0.1,
-                             description="opening kept free around the object, m")
+    clearance: float = Field(0.01, ge=0, le=0.1, description=(
+        "opening kept free each side of what the fingers close on, where the hand opens that "
+        "far (the pre-grasp's opening), m"))
+    min_clearance: float = Field(0.002, ge=0, le=0.1, description=(
+        "the least opening free each side: a face wider than the hand's opening less twice "
+        "this goes, m"))
 
 
 class VisibilityFilter(Switch):
@@ -294,6 +298,9 @@ class PlanRequest(Model):
         "with the parts: it is the largest box). For a single view filled behind with `up`, "
         "that box stands upright (one axis along up), as an object at rest does; otherwise "
         "it is the decomposition's root box"))
+    edge_parts: bool = Field(True, description=(
+        "for the largest boxes wider than the hand opens, also take hypotheses from the band "
+        "at each end (2.5 cm, across `up`): a rim, a plate's edge, the end of a handle"))
     fill_behind: bool | None = Field(None, description=(
         "treat the object's points as one camera's view: fill the volume behind the surface "
         "before the decomposition (default: yes for images and organized clouds; for other "
@@ -395,7 +402,10 @@ class Pregrasp(Model):
         description="hand orientation [x, y, z, w]: z approach, y closing")
     approach: Vector
     closing: Vector
-    width: float = Field(description="opening the object needs along the closing direction, m")
+    width: float = Field(description="what the fingers close on along the closing direction, m")
+    opening: float = Field(description=(
+        "how far to open the hand before the approach: the width and the clearance each side, "
+        "at most the hand's opening, m (the planner checked the hand at this opening)"))
     target: Vector = Field(description="face centre")
     standoff: Vector = Field(description="tool centre point of the pre-grasp pose")
     contact_faces: list[str]
@@ -430,6 +440,9 @@ class BoxOut(Model):
     whole: bool = Field(False, description=(
         "the box around the whole object (upright for a single view filled behind with `up`, "
         "else the decomposition's root box), not one of its parts"))
+    parent: int | None = Field(None, description=(
+        "an edge part: the box (id) whose end it is, a band where a finger goes each side of "
+        "a rim or an edge; None for the decomposition's parts and the whole"))
 
 
 class StepOut(Model):

@@ -35,6 +35,7 @@ import numpy as np
 
 from boxgrasp.teacher.evaluate import mean_interval
 from boxgrasp.teacher.hands import HANDS, Outcome, execute, pregrasp_field
+from boxgrasp.teacher.objects import resolve
 from boxgrasp.teacher.render import TABLE_CAMERA as CAMERA
 from boxgrasp.teacher.render import TABLE_RANGE as RANGE
 from boxgrasp.teacher.render import Scene
@@ -84,9 +85,14 @@ class Planner:
         else:
             self.client = HttpClient(via)
 
-    def plan(self, images: dict[str, np.ndarray], **options):
-        """Plan from ``images``: ``{"depth": uint16 mm}`` or ``{"left": …, "right": …}``."""
-        return self.client.plan_images(CAMERA.world_calibration(), **images, up=[0, 0, 1],
+    def plan(self, observation: dict[str, np.ndarray], **options):
+        """Plan from what the camera saw: images (``{"depth": uint16 mm}`` or ``{"left": …,
+        "right": …}``, with the calibration) or ``{"points": (N, 3)}`` in the world frame
+        (with the camera's position as the viewpoint), ``up`` always."""
+        if "points" in observation:
+            return self.client.plan(observation["points"], viewpoint=list(CAMERA.eye),
+                                    up=[0, 0, 1], **options)
+        return self.client.plan_images(CAMERA.world_calibration(), **observation, up=[0, 0, 1],
                                        stereo=RANGE, **options)
 
     def close(self) -> None:
@@ -126,11 +132,36 @@ def centroid_grasp(depth: np.ndarray) -> dict | None:
             "preshape": "backup"}
 
 
+#: What the simulated camera sends the service (``--input``).
+INPUTS = ("depth", "stereo", "cloud", "object")
+
+
+def observe(scene: Scene, depth: np.ndarray, body: int, source: str) -> dict[str, np.ndarray]:
+    """What a robot's controller sends for ``source``: the depth image (``depth``), a stereo
+    pair (``stereo``), the camera's whole cloud, table and all, as world-frame points
+    (``cloud``, what a driver's PointCloud2 carries), or the object's own points, cut out of
+    that cloud by the renderer's segmentation (``object``)."""
+    if source == "stereo":
+        left, right, _, _ = scene.stereo(CAMERA)
+        return {"left": left, "right": right}
+    if source == "depth":
+        return {"depth": depth}
+    from boxgrasp.stereo import points_from_depth
+
+    c = CAMERA.calibration()
+    cloud = points_from_depth(depth, c["fx"], c["fy"], c["cx"], c["cy"], depth_scale=0.001,
+                              camera_to_world=CAMERA.camera_to_world())
+    if source == "object":
+        _, _, mask = scene.render(CAMERA)
+        return {"points": cloud.points[mask.ravel()[cloud.pixels] == body]}
+    return {"points": cloud.points}
+
+
 def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task: str = "pick",
           seed: int = 0, tries: int = 3, pictures: list | None = None,
           source: str = "depth", clutter: int = 0, hand_kind: str = "panda") -> Trial:
     """One trial of ``method`` (boxgrasp, centroid, root_box, random) on object ``name`` among
-    ``clutter`` distractors, the service sent the ``source`` (``depth`` or ``stereo``); with
+    ``clutter`` distractors, the service sent the ``source`` (one of :data:`INPUTS`); with
     ``pictures``, the scene at grasp time (boxes and approach drawn) is appended to it. In
     clutter, a grasp counts for the object nearest its target (the service chooses which
     object to plan for). ``hand_kind``: ``panda`` or ``three_finger`` (the service is told
@@ -139,11 +170,7 @@ def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task:
     hand = HANDS[hand_kind](scene.client)
     try:
         depth = scene.depth_image(CAMERA)
-        if source == "stereo":
-            left, right, _, _ = scene.stereo(CAMERA)
-            images = {"left": left, "right": right}
-        else:
-            images = {"depth": depth}
+        images = observe(scene, depth, body, source)
         start = time.perf_counter()
         explanation, boxes = None, []
         if method == "centroid":
@@ -330,11 +357,17 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--png", type=Path, default=Path("grasp.png"))
     evaluate = commands.add_parser("eval", help="success rates per object and method")
-    evaluate.add_argument("--objects", default="block,bar,cube,flat")
+    evaluate.add_argument("--objects", default="block,bar,cube,flat",
+                          help="comma-separated object names (household/blue_cup, random/010, "
+                               "duck, block), folders of URDFs, or groups: household, "
+                               "household-training, household-validation, "
+                               "household-confirmation, sim-validation, confirmation, …")
     evaluate.add_argument("--trials", type=int, default=5)
     evaluate.add_argument("--methods", default="boxgrasp,no_fc_filter,centroid,root_box,random",
                           help=f"comma-separated, of {', '.join(METHODS)}")
     evaluate.add_argument("--json", type=Path)
+    evaluate.add_argument("--jobs", type=int, default=1,
+                          help="trials run side by side, each process with its own connection")
     evaluate.add_argument("--sheet", type=Path, help="a contact-sheet PNG of every trial")
     report = commands.add_parser("report", help="the table and comparison of a saved eval")
     report.add_argument("json", type=Path, help="what eval --json wrote")
@@ -346,8 +379,9 @@ def main(argv: list[str] | None = None) -> int:
                              help="http://host:port or zenoh:tcp/host:port")
         command.add_argument("--task", default="pick")
         command.add_argument("--tries", type=int, default=3)
-        command.add_argument("--input", choices=("depth", "stereo"), default="depth",
-                             help="what the camera sends: a depth image or a stereo pair")
+        command.add_argument("--input", choices=INPUTS, default="depth",
+                             help="what the camera sends: a depth image, a stereo pair, its "
+                                  "whole cloud, or the object's own points (see observe)")
         command.add_argument("--clutter", type=int, default=0,
                              help="distractor objects around the target")
         command.add_argument("--hand", choices=tuple(HANDS), default="panda")
@@ -360,43 +394,84 @@ def main(argv: list[str] | None = None) -> int:
         if args.out:
             write_results(args.out, rows, versus, saved)
         return 0
-    planner = Planner(args.via)
-    try:
-        if args.command == "run":
-            import cv2
+    if args.command == "run":
+        import cv2
 
+        planner = Planner(args.via)
+        try:
             shots: list = []
             result = trial(args.object, planner, task=args.task, seed=args.seed,
                            tries=args.tries, pictures=shots, source=args.input,
                            clutter=args.clutter, hand_kind=args.hand)
-            cv2.imwrite(str(args.png), shots[0])
-            print(json.dumps(asdict(result), indent=2))
-            print(f"{result.object}: {'lifted' if result.success else 'failed'} after "
-                  f"{result.tries} tries; planning {result.plan_ms:.0f} ms; picture {args.png}")
-            return 0 if result.success else 1
-        trials, shots = [], [] if args.sheet else None
-        objects, methods = args.objects.split(","), args.methods.split(",")
-        total = len(objects) * len(methods) * args.trials
-        for name in objects:
-            for method in methods:
-                for seed in range(args.trials):
-                    trials.append(trial(name, planner, method=method, task=args.task,
-                                        seed=seed, tries=args.tries, pictures=shots,
-                                        source=args.input, clutter=args.clutter,
-                                        hand_kind=args.hand))
-                    print(f"\r{len(trials)}/{total} trials", end="", file=sys.stderr)
-        print(file=sys.stderr)
-        rows, versus = table(trials), compare(trials)
-        print_table(rows)
-        print_comparison(versus)
-        if args.json:
-            write_results(args.json, rows, versus, trials)
-        if args.sheet:
-            contact_sheet(shots, [f"{t.object} {t.method} {'ok' if t.success else 'fail'}"
-                                  for t in trials], args.sheet)
-        return 0
-    finally:
-        planner.close()
+        finally:
+            planner.close()
+        cv2.imwrite(str(args.png), shots[0])
+        print(json.dumps(asdict(result), indent=2))
+        print(f"{result.object}: {'lifted' if result.success else 'failed'} after "
+              f"{result.tries} tries; planning {result.plan_ms:.0f} ms; picture {args.png}")
+        return 0 if result.success else 1
+    options = {"task": args.task, "tries": args.tries, "source": args.input,
+               "clutter": args.clutter, "hand_kind": args.hand}
+    jobs = [(name, method, seed) for name in resolve(args.objects)
+            for method in args.methods.split(",") for seed in range(args.trials)]
+    trials, shots = run_trials(jobs, args.via, options, workers=args.jobs,
+                               pictures=bool(args.sheet))
+    rows, versus = table(trials), compare(trials)
+    print_table(rows)
+    print_comparison(versus)
+    if args.json:
+        write_results(args.json, rows, versus, trials)
+    if args.sheet:
+        contact_sheet(shots, [f"{t.object} {t.method} {'ok' if t.success else 'fail'}"
+                              for t in trials], args.sheet)
+    return 0
+
+
+_WORKER: dict = {}
+
+
+def _start_worker(via: str, options: dict, pictures: bool) -> None:
+    _WORKER.update(planner=Planner(via), options=options, pictures=pictures)
+
+
+def _run_job(job: tuple[str, str, int]) -> tuple[Trial, np.ndarray | None]:
+    name, method, seed = job
+    shots: list | None = [] if _WORKER["pictures"] else None
+    result = trial(name, _WORKER["planner"], method=method, seed=seed, pictures=shots,
+                   **_WORKER["options"])
+    return result, (shots[0] if shots else None)
+
+
+def run_trials(jobs: list[tuple[str, str, int]], via: str, options: dict, *, workers: int = 1,
+               pictures: bool = False) -> tuple[list[Trial], list | None]:
+    """Every ``(object, method, seed)`` trial of ``jobs`` with :func:`trial`'s ``options``,
+    in ``workers`` processes (each with its own connection to the service), in the order of
+    ``jobs``; with ``pictures``, each trial's picture too."""
+    import multiprocessing as mp
+
+    results: list = [None] * len(jobs)
+    arguments = (via, options, pictures)
+    if workers > 1:
+        with mp.get_context("spawn").Pool(workers, _start_worker, arguments) as pool:
+            for done, (index, out) in enumerate(pool.imap_unordered(_indexed, enumerate(jobs))):
+                results[index] = out
+                print(f"\r{done + 1}/{len(jobs)} trials", end="", file=sys.stderr)
+    else:
+        _start_worker(*arguments)
+        try:
+            for index, job in enumerate(jobs):
+                results[index] = _run_job(job)
+                print(f"\r{index + 1}/{len(jobs)} trials", end="", file=sys.stderr)
+        finally:
+            _WORKER.pop("planner").close()
+    print(file=sys.stderr)
+    trials = [t for t, _ in results]
+    return trials, ([shot for _, shot in results] if pictures else None)
+
+
+def _indexed(item: tuple[int, tuple[str, str, int]]):
+    index, job = item
+    return index, _run_job(job)
 
 
 if __name__ == "__main__":

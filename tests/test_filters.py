@@ -19,9 +19,15 @@ def context(boxes, *, viewpoint=(1.0, 0.0, 0.0), up=None, support=None, obstacle
                    whole)
 
 
+def hypotheses(boxes, ctx, preshape="backup"):
+    """The hypotheses of ``boxes`` for the context's hand, as plan() makes them."""
+    return generate(boxes, finger_length=ctx.hand.finger_length, preshape=preshape,
+                    max_opening=ctx.hand.max_opening, clearance=ctx.settings.size.clearance)
+
+
 def verdicts(boxes, preshape="backup", **kwargs):
     ctx = context(boxes, **kwargs)
-    h = generate(boxes, finger_length=ctx.hand.finger_length, preshape=preshape)
+    h = hypotheses(boxes, ctx, preshape)
     found, _ = run_all(h, ctx)
     return h, found
 
@@ -92,7 +98,7 @@ def test_support_plane():
     # A power grasp would go in to the block's full depth, fingertips on the table: it is
     # raised along its approach instead, keeping its grip.
     ctx = context(flat, up=(0, 0, 1), support=0.0, viewpoint=(0.3, 0.0, 1.0))  # sees the top
-    h = generate(flat, finger_length=ctx.hand.finger_length, preshape="backup")
+    h = hypotheses(flat, ctx, "backup")
     deep = h.position[top_down].copy()
     found, _ = run_all(h, ctx)
     assert not found["support"].removed[top_down]
@@ -120,19 +126,21 @@ def test_collision_with_a_neighbour():
     squeezed = pick(h, 0, 4, 0)  # top-down, closing along x: a finger lands in the neighbour
     free = pick(h, 0, 4, 90)  # closing along y
     assert v["collision"].removed[squeezed]
-    assert "would intersect box 1" in v["collision"].reasons[squeezed]
+    assert v["collision"].codes[squeezed] == "object_in_the_way"
+    assert "meets the object itself with 0.000 m of it" in v["collision"].reasons[squeezed]
     assert not v["collision"].removed[free]
     # A scene box of another object counts the same way.
     h, v = verdicts(near[:1], obstacles=[near[1]], viewpoint=above)
     assert v["collision"].removed[squeezed]
-    assert "scene box 0" in v["collision"].reasons[squeezed]
+    assert v["collision"].codes[squeezed] == "hand_collision"
+    assert "scene box 0 (another object)" in v["collision"].reasons[squeezed]
 
 
 def test_a_side_grasp_of_a_low_object_is_lifted_clear_of_the_table():
     # 4.5 cm tall: at its middle height the 6.5 cm thick palm would reach under the table.
     low = [Box([0, 0, 0.0225], EYE, [0.05, 0.05, 0.045])]
     ctx = context(low, up=(0, 0, 1), support=0.0)
-    h = generate(low, finger_length=ctx.hand.finger_length, preshape="pincher")
+    h = hypotheses(low, ctx, "pincher")
     side = pick(h, 0, 0, 0)  # +x face, closing along y: horizontal
     before = h.position[side].copy()
     found, _ = run_all(h, ctx)
@@ -146,7 +154,7 @@ def test_a_side_grasp_of_a_low_object_is_lifted_clear_of_the_table():
     # of a block too low for the palm.
     assert found["support"].codes[pick(h, 0, 0, 90)] == "fingers_below_support"
     flat = [Box([0, 0, 0.015], EYE, [0.05, 0.05, 0.03])]
-    h = generate(flat, finger_length=ctx.hand.finger_length, preshape="pincher")
+    h = hypotheses(flat, ctx, "pincher")
     found, _ = run_all(h, context(flat, up=(0, 0, 1), support=0.0))
     assert found["support"].codes[side] == "fingers_below_support"
 
@@ -157,7 +165,7 @@ def test_a_grasp_is_withdrawn_clear_of_a_neighbour_before_it_is_rejected():
     parts = [Box([0, 0, 0.02], EYE, [0.06, 0.06, 0.04]),
              Box([0, 0, 0.055], EYE, [0.03, 0.03, 0.03])]
     ctx = context(parts, viewpoint=(0.3, 0.0, 1.0))  # sees the tops
-    h = generate(parts, finger_length=ctx.hand.finger_length, preshape="backup")
+    h = hypotheses(parts, ctx, "backup")
     top = pick(h, 1, 4, 0)  # top-down on the bump
     before = h.position[top].copy()
     found, _ = run_all(h, ctx)
@@ -170,7 +178,7 @@ def test_a_grasp_is_withdrawn_clear_of_a_neighbour_before_it_is_rejected():
     ctx = context([*parts, whole], whole=2, viewpoint=(0.3, 0.0, 1.0))
     assert ctx.ignored().tolist() == [[True, False, True], [False, True, True],
                                       [True, True, True]]
-    h = generate([*parts, whole], finger_length=ctx.hand.finger_length)
+    h = hypotheses([*parts, whole], ctx)
     found, _ = run_all(h, ctx)
     assert not found["collision"].removed[h.box == 2].any()
     assert not found["occlusion"].removed[h.box == 2].any()

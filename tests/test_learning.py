@@ -8,15 +8,9 @@ import pytest
 from boxgrasp import plan
 from boxgrasp.quality import QualityModel, shipped
 from boxgrasp.teacher.clouds import view_cloud
-from boxgrasp.teacher.dataset import (
-    PRESHAPES,
-    catalogue,
-    confirmation,
-    generate,
-    is_validation,
-    load,
-)
+from boxgrasp.teacher.dataset import PRESHAPES, generate, load
 from boxgrasp.teacher.evaluate import EMPTY, evaluate, mean_interval, planner_choices, roc_auc
+from boxgrasp.teacher.objects import catalogue, confirmation, is_validation
 from boxgrasp.teacher.train import HIDDEN, folds, train
 
 import shapes

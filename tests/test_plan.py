@@ -100,7 +100,7 @@ def test_fallback_to_the_next_box_when_the_first_yields_nothing():
              shapes.cuboid([0, 0, 0.14], [0.03, 0.03, 0.08])]
     points, _ = shapes.union_surface(parts, 8000, np.random.default_rng(0))
     result = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick",
-                  hand={"max_opening": 0.05})
+                  hand={"max_opening": 0.05}, edge_parts=False)
     assert len(result.boxes) == 3 and result.boxes[2].whole
     assert result.pregrasps and {g.box for g in result.pregrasps} == {1}
     # The whole object (10 cm) and the cube come first; neither fits a 5 cm opening.
@@ -115,7 +115,7 @@ def test_nothing_left_explains_the_smallest_change():
     result = plan(points, viewpoint=[0.5, 0.4, 0.6], hand={"max_opening": 0.04})
     assert result.pregrasps == []
     assert "size filter removed the last 24 hypotheses" in result.explanation
-    assert "smallest required opening is 0.070 m" in result.explanation
+    assert "smallest required opening is 0.064 m" in result.explanation  # 6 cm + 2 x 2 mm
     assert "the hand opens 0.040 m" in result.explanation
 
 

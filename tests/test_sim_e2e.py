@@ -24,11 +24,12 @@ def service():
     stop(running["process"])
 
 
-#: (transport, input, objects, seeds, least lifted): a primitive, a composition, the duck and
-#: two held-out random_urdfs objects over HTTP; the primitives over zenoh and from stereo.
+#: (transport, input, objects, seeds, least lifted): a primitive, a composition, a cup and a
+#: plate wider than the hand (grasped by the rim) and a held-out random_urdfs object, at their
+#: true size, over HTTP; the primitives over zenoh and from stereo.
 CASES = {
-    "http-depth": ("http", "depth", ("block", "mug_like", "duck", "random/010", "random/020"),
-                   2, 9),
+    "http-depth": ("http", "depth", ("block", "mug_like", "household/orange_cup",
+                                     "household/square_plate_1", "random/010"), 2, 9),
     "zenoh-depth": ("zenoh", "depth", ("block", "cube"), 2, 4),
     "http-stereo": ("http", "stereo", ("block", "can"), 2, 3),
 }
@@ -55,12 +56,18 @@ def test_planned_grasps_lift_the_objects(service, case):
                              for t in trials]
 
 
-def test_an_object_the_service_cannot_see_is_a_failed_trial_not_a_crash(service):
-    """random/350 lies flat, within the table plane's threshold: the service answers 422
-    (nothing left after segmentation), and an evaluation of many objects goes on."""
+def test_an_object_the_service_cannot_see_is_a_failed_trial_not_a_crash(service, tmp_path):
+    """A 2 mm card lies within the table plane's threshold: the service answers 422 (nothing
+    left after segmentation), and an evaluation of many objects goes on."""
+    card = tmp_path / "card.urdf"
+    card.write_text(
+        '<robot name="card"><link name="card"><inertial><mass value="0.01"/><inertia ixx="1e-6"'
+        ' ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/></inertial><collision><geometry>'
+        '<box size="0.06 0.04 0.002"/></geometry></collision><visual><geometry>'
+        '<box size="0.06 0.04 0.002"/></geometry></visual></link></robot>')
     planner = Planner(service["base"])
     try:
-        result = trial("random/350", planner, seed=0)
+        result = trial(str(card), planner, seed=0)
     finally:
         planner.close()
     assert not result.success and result.tries == 0 and not result.outcomes

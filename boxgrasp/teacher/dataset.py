@@ -1,8 +1,8 @@
 """Teacher data: the planner's hypotheses on simulated scenes, executed with the simulated hand.
 
-For each scene (an object of the catalogue dropped at a seeded random pose on the table), a
-depth image from an oblique camera, with a depth sensor's noise and millimetre steps, goes
-through the steps of :func:`boxgrasp.plan.plan_images` once
+For each scene (an object of :mod:`~boxgrasp.teacher.objects`, at its true size, dropped at a
+seeded random pose on the table), a depth image from an oblique camera, with a depth sensor's
+noise and millimetre steps, goes through the steps of :func:`boxgrasp.plan.plan_images` once
 (:func:`~boxgrasp.plan.prepare`: points, segmentation, decomposition); every box (the
 parts and the whole object) is then selected from once per pre-shape with the physical
 filters only — size, support and collision, with the hand moved clear as the planner does —
@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from boxgrasp.teacher.render import PRIMITIVES, TABLE_CAMERA, TABLE_RANGE
+from boxgrasp.teacher.objects import groups, is_validation, resolve
+from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE
 
 LABELS = ("eps", "vol", "force_closure", "success")
 PRESHAPES = ("backup", "pincher")
@@ -40,29 +41,6 @@ RELAXED = {"occlusion": {"enabled": False}, "blocking": {"enabled": False},
 #: The default plan's filters, without a learned model's: the pool a model is judged on.
 HEURISTIC = {"quality": {"enabled": False}}
 COLUMNS = ("features", "preshape", "pool", "box", *LABELS)
-
-
-def catalogue(random_objects: int = 100, validation_to: int = 200) -> list[str]:
-    """The default objects: the procedural primitives and compositions, the first
-    ``random_objects`` random_urdfs (those ending in 0 are the validation split, which goes on
-    to ``validation_to``: the simulated-hand client's validation objects), the duck, the mug
-    and the teddy."""
-    randoms = [f"random/{i:03d}" for i in range(1, random_objects + 1)]
-    more = [f"random/{i:03d}" for i in range(random_objects + 10 - random_objects % 10,
-                                            validation_to + 1, 10)]
-    return [*PRIMITIVES, *randoms, *more, "duck", "mug", "teddy"]
-
-
-def confirmation() -> list[str]:
-    """The held-out random_urdfs objects beyond the catalogue's (210, 220, …, 990: 79
-    objects): no model was trained, stopped or chosen on them, so a model chosen on the
-    catalogue's validation objects is confirmed on these."""
-    return [f"random/{i:03d}" for i in range(210, 1000, 10)]
-
-
-def is_validation(name: str) -> bool:
-    """random_urdfs objects whose number ends in 0 are never trained on."""
-    return name.startswith("random/") and name.endswith("0")
 
 
 def scene_file(out: Path, name: str, seed: int) -> Path:
@@ -199,8 +177,9 @@ def stored_scenes(out: Path, *, validation: bool | None = None):
         if path.name.endswith(".tmp.npz"):
             continue
         name, seed = path.stem.rsplit("-", 1)
-        if name.startswith("random_"):
-            name = "random/" + name.removeprefix("random_")
+        for group in ("random", "household"):  # scene_file wrote their "/" as "_"
+            if name.startswith(group + "_"):
+                name = f"{group}/{name.removeprefix(group + '_')}"
         if validation is not None and is_validation(name) != validation:
             continue
         yield index, path, name, int(seed)
@@ -232,8 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--objects", default="all",
-                        help="comma-separated names, or 'all', 'training' or 'validation' (of "
-                             "catalogue()), or 'confirmation' (held-out objects beyond it)")
+                        help="comma-separated object names, folders of URDFs or groups: "
+                             f"{', '.join(groups())} (see boxgrasp.teacher.objects)")
     parser.add_argument("--seeds", default="0-5")
     parser.add_argument("--validation-seeds",
                         help="the held-out objects' seeds, where they differ from --seeds")
@@ -242,12 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hand", default="panda", choices=("panda", "three_finger"),
                         help="the simulated hand (and the planner's hand parameters)")
     args = parser.parse_args(argv)
-    everything = catalogue()
-    splits = {"all": everything,
-              "training": [o for o in everything if not is_validation(o)],
-              "validation": [o for o in everything if is_validation(o)],
-              "confirmation": confirmation()}
-    objects = splits.get(args.objects) or args.objects.split(",")
+    objects = resolve(args.objects)
     summary = generate(objects, _seeds(args.seeds), args.out, args.workers, args.hand,
                        _seeds(args.validation_seeds) if args.validation_seeds else None)
     for key, value in summary.items():

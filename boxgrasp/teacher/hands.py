@@ -166,17 +166,20 @@ class FloatingHand:
                                                            physicsClientId=self.client)
         return np.asarray(position) + self.frame()[:, 2] * self.tcp_offset
 
-    def reset(self, tcp, quaternion, preshape: str = "backup") -> None:
-        """Teleport the hand (TCP and orientation ``[x, y, z, w]``), fingers in ``preshape``."""
+    def reset(self, tcp, quaternion, preshape: str = "backup",
+              opening: float | None = None) -> None:
+        """Teleport the hand (TCP and orientation ``[x, y, z, w]``), fingers in ``preshape``
+        (a parallel jaw opened ``opening`` m, at most its widest; None: its widest)."""
         base, quaternion = self.base_pose(tcp, quaternion)
         self.quaternion = quaternion
         self.preshape = preshape
         self.p.resetBasePositionAndOrientation(self.body, base.tolist(), quaternion,
                                                physicsClientId=self.client)
-        for joint, angle in self.shape(preshape).items():
+        shape = self.shape(preshape, opening)
+        for joint, angle in shape.items():
             self.p.resetJointState(self.body, joint, angle, physicsClientId=self.client)
         self.hold(base)
-        self.drive(self.shape(preshape), self.holding())
+        self.drive(shape, self.holding())
 
     def hold(self, base: np.ndarray) -> None:
         self.p.changeConstraint(self.anchor, jointChildPivot=list(base),
@@ -185,8 +188,9 @@ class FloatingHand:
 
     # --- fingers ------------------------------------------------------------------------------
 
-    def shape(self, preshape: str) -> dict[int, float]:
-        """Joint positions of the open hand in ``preshape``."""
+    def shape(self, preshape: str, opening: float | None = None) -> dict[int, float]:
+        """Joint positions of the open hand in ``preshape`` (``opening``: how far a parallel
+        jaw opens; hands with set pre-shapes ignore it)."""
         raise NotImplementedError
 
     def holding(self) -> dict[int, float] | None:
@@ -320,8 +324,9 @@ class PandaHand(FloatingHand):
         p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50,
                            physicsClientId=self.client)
 
-    def shape(self, preshape: str) -> dict[int, float]:
-        return {joint: self.max_opening / 2 for joint in self.fingers}
+    def shape(self, preshape: str, opening: float | None = None) -> dict[int, float]:
+        wide = self.max_opening if opening is None else min(opening, self.max_opening)
+        return {joint: wide / 2 for joint in self.fingers}
 
     def close(self) -> None:
         self.drive({joint: 0.0 for joint in self.fingers})
@@ -353,7 +358,7 @@ class ThreeFingerHand(FloatingHand):
                "finger_width": 0.066, "palm_width": 0.11, "palm_depth": 0.04,
                "palm_thickness": 0.09}
 
-    def shape(self, preshape: str) -> dict[int, float]:
+    def shape(self, preshape: str, opening: float | None = None) -> dict[int, float]:
         base, tip = self.power if preshape == "backup" else self.precision
         return {j: base if j % 2 == 0 else tip for j in self.fingers}
 
@@ -428,7 +433,8 @@ def execute(hand: FloatingHand, body: int, pregrasp, *, lift: float = 0.15, hold
             shake_s: float = 1.0, retreat: float = 0.01,
             friction: float | None = None) -> Outcome:
     """Run one pre-grasp (a :class:`~boxgrasp.schema.Pregrasp` or a dict with ``position``,
-    ``quaternion``, ``approach``, ``standoff``, ``preshape``) on the object ``body``. The
+    ``quaternion``, ``approach``, ``standoff``, ``preshape`` and maybe ``opening``) on the
+    object ``body``, the hand opened as the plan says. The
     quality measures use the simulation's own finger-object friction unless ``friction`` is
     given, and the object's :func:`object_radius`."""
     p = hand.p
@@ -438,7 +444,8 @@ def execute(hand: FloatingHand, body: int, pregrasp, *, lift: float = 0.15, hold
     standoff = np.asarray(get("standoff"), float)
     quaternion = list(get("quaternion"))
     start_z = p.getBasePositionAndOrientation(body, physicsClientId=hand.client)[0][2]
-    hand.reset(standoff, quaternion, get("preshape"))
+    opening = get("opening")  # absent from a baseline's dict: the hand opens its widest
+    hand.reset(standoff, quaternion, get("preshape"), opening)
     hand.step(2)
     if hand.colliding():
         return Outcome(False, "start_in_collision", "the hand collides at the stand-off pose")

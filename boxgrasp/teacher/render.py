@@ -67,14 +67,6 @@ class StereoCamera:
 #: depth range it plans in.
 TABLE_CAMERA = StereoCamera(eye=(0.38, -0.3, 0.37))
 TABLE_RANGE = {"near": 0.3, "far": 1.5}
-#: Boxes that fit the Panda hand's 8 cm (extents, m).
-#: Scene objects are scaled to the Panda hand's 8 cm opening, as grasp benchmarks scale their
-#: object sets to the gripper: pybullet_data's random_urdfs are mostly 8-10 cm across where they
-#: rest (2/3 brings them to 5-7 cm), the catalogue duck is the paper's 14 cm (0.7: 10 cm long,
-#: 6 cm wide) and the mug 8 cm wide (0.75: a 6 cm cup). The meshes keep their own sizes in the
-#: decomposition tests (:mod:`boxgrasp.teacher.clouds`) and when added by
-#: :meth:`Scene.add_mesh` or :meth:`Scene.add_urdf` directly.
-SCENE_SCALE = {"random": 2 / 3, "duck": 0.7, "mug": 0.75, "teddy": 0.7, "bunny": 1.0}
 #: Lateral friction of every object: with the finger pads' 1.0, mu = 0.5 between finger and
 #: object (Bullet multiplies the two), the value the quality labels use.
 OBJECT_FRICTION = 0.5
@@ -243,11 +235,17 @@ class Scene:
 
     def add_urdf(self, name: str, path: str, position=(0.0, 0.0), yaw: float = 0.0,
                  scale: float = 1.0) -> int:
-        """Drop a URDF object (e.g. pybullet_data's ``random_urdfs/123/123.urdf``)."""
+        """Drop a URDF object (a path, or one relative to pybullet_data such as
+        ``random_urdfs/123/123.urdf``) at ``position`` (x, y) and ``yaw``, its lowest point
+        1 cm above the table, so that it settles where it is put."""
         p = self.p
-        body = p.loadURDF(os.path.join(data_path(), path), [*position, 0.15],
+        body = p.loadURDF(os.path.join(data_path(), path), [*position, 0.5],
                           p.getQuaternionFromEuler([0, 0, yaw]), globalScaling=scale,
                           physicsClientId=self.client)
+        low, _ = p.getAABB(body, physicsClientId=self.client)
+        where, orientation = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        p.resetBasePositionAndOrientation(body, [where[0], where[1], where[2] - low[2] + 0.01],
+                                          orientation, physicsClientId=self.client)
         self._texture(body)
         self.objects[name if name not in self.objects else f"{name}#{body}"] = body
         return body
@@ -296,18 +294,19 @@ class Scene:
         return left, right, depth, segmentation
 
     def add_object(self, name: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
-        """A primitive (:data:`PRIMITIVES`), ``random/NNN`` (pybullet_data's random_urdfs) or
-        a catalogue mesh (``duck``, ``mug``, …), at its :data:`SCENE_SCALE`, with the friction
-        of :data:`OBJECT_FRICTION`."""
+        """An object of :mod:`boxgrasp.teacher.objects` at its true size — a primitive
+        (:data:`PRIMITIVES`, at a seeded scale of :data:`SIZE_RANGE`), a URDF
+        (``household/<name>``, ``random/NNN``, a path) or a catalogue mesh (``duck``, ``mug``,
+        …) — with the friction of :data:`OBJECT_FRICTION`."""
+        from boxgrasp.teacher.objects import urdf_path
+
         if name in PRIMITIVES:
             scale = float(self.rng.uniform(*SIZE_RANGE))
             body = self.add_parts(name, PRIMITIVES[name], position, yaw, scale)
-        elif name.startswith("random/"):
-            number = name.split("/")[1]
-            body = self.add_urdf(name, f"random_urdfs/{number}/{number}.urdf", position, yaw,
-                                 SCENE_SCALE["random"])
+        elif (path := urdf_path(name)) is not None:
+            body = self.add_urdf(name, str(path), position, yaw)
         else:
-            body = self.add_mesh(name, position, yaw, SCENE_SCALE.get(name, 1.0))
+            body = self.add_mesh(name, position, yaw)
         # Rolling friction keeps balls and cans from rolling off the table.
         self.p.changeDynamics(body, -1, lateralFriction=OBJECT_FRICTION, rollingFriction=0.001,
                               spinningFriction=0.001, physicsClientId=self.client)
