@@ -50,8 +50,12 @@ def plan(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection, scor
                   {k: float(v[rank]) for k, v in ranked.scores.items()})
         for rank, i in enumerate(ranked.hypotheses.tolist())
     ]
+    rule = "none"
+    if pregrasps and scored.model is not None and request.filters.quality.enabled:
+        rule = "fallback" if scored.relaxed is not None else "threshold"
     answer = Plan(
         pregrasps=pregrasps,
+        quality_rule=rule,
         scene=scene,
         rejected=rejections(h, verdicts, selection, request),
         stages=stages,

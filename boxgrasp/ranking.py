@@ -4,9 +4,10 @@
 The hypotheses the heuristic filters keep get their boxes' 15 × 15 projection grids
 (:mod:`boxgrasp.projection`) and the shipped network's scores (:func:`boxgrasp.quality.shipped`),
 box by box in the task's order until one box keeps a hypothesis past the **quality** filter:
-as in the paper, a predicted force-closure probability under 0.5 removes it. With
-``filters.quality.fallback``, when that leaves no box anything, the task's first box answers
-below the threshold and the plan says so (the paper's rule, the default: an empty plan). The
+as in the paper, a predicted force-closure probability under 0.5 removes it. When that leaves
+no box anything, the task's first box answers below the threshold and the plan says so
+(``filters.quality.fallback``, on by default: a robot needs an answer; off, the paper's rule
+gives an empty plan; ``Plan.quality_rule`` says which answered). The
 survivors are ranked by the predicted ``vol`` (the paper), or by ``rank_by``; for a parallel
 jaw a pre-grasp's 180° twin comes after every distinct one (``twins_last``).
 """

@@ -151,11 +151,12 @@ class CollisionFilter(Switch):
 class QualityFilter(Switch):
     min_force_closure: float = Field(0.5, ge=0, le=1, description=(
         "the learned model's force-closure probability a hypothesis needs (the paper: 0.5)"))
-    fallback: bool = Field(False, description=(
+    fallback: bool = Field(True, description=(
         "when the threshold leaves no hypothesis in any box, answer with those of the task's "
-        "first box that the other filters keep, ranked as usual, instead of nothing (the "
-        "paper: nothing); the plan's explanation says so, and each pre-grasp's scores carry "
-        "its force-closure probability"))
+        "first box that the other filters keep, ranked as usual, instead of nothing (a robot "
+        "needs an answer; false: the paper's strict rule, an empty plan); the plan's "
+        "quality_rule and explanation say which rule answered, and each pre-grasp's scores "
+        "carry its force-closure probability"))
 
 
 class Filters(Model):
@@ -476,6 +477,11 @@ class Plan(Model):
     explanation: str | None = Field(None, description=(
         "when no pre-grasp is left: which filter removed the last hypotheses and what would "
         "change it; when filters.quality.fallback answered below the threshold: that it did"))
+    quality_rule: Literal["threshold", "fallback", "none"] = Field("none", description=(
+        "which rule chose the pre-grasps: `threshold` (the paper's: force closure at least "
+        "filters.quality.min_force_closure), `fallback` (nothing reached it: the task's first "
+        "box, ranked without it; see filters.quality.fallback), `none` (no learned model "
+        "judged them, or nothing was left)"))
     boxes: list[BoxOut]
     decomposition: list[StepOut]
     points: dict[str, int] = Field(description="input, nonfinite, used, dropped_as_noise")

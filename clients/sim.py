@@ -14,8 +14,8 @@ teacher's :func:`execute`, the same implementation — and reports whether the o
 lifted, held and shaken. ``--clutter N`` drops N distractors around the object.
 Methods of ``eval``: ``boxgrasp`` (the service's defaults), ``no_fc_filter`` (the learned
 ranking without the paper's force-closure threshold), ``by_success`` (the threshold, then
-ranked by the predicted lift-and-shake success instead of vol), ``fc_fallback`` (the threshold,
-but when it leaves nothing the task's first box answers: ``filters.quality.fallback``), and
+ranked by the predicted lift-and-shake success instead of vol), ``paper_rule`` (the threshold
+strictly: when it leaves nothing, no grasp; the default falls back to the task's first box), and
 baselines that ask the same service differently or not at all: ``centroid`` (a top-down
 grasp at the centroid of the segmented object points, closing along their smaller horizontal
 principal axis), ``root_box`` (no decomposition: the whole object's box, ``box=whole``, and
@@ -44,11 +44,11 @@ from clients.client import PlanError
 
 #: The request options of each planned method (``centroid`` asks no planner).
 METHODS: dict[str, dict] = {
-    "boxgrasp": {},  # the service's defaults: the paper's rule, force closure >= 0.5, by vol
+    "boxgrasp": {},  # the service's defaults: force closure >= 0.5 (else the fallback), by vol
     "no_fc_filter": {"filters": {"quality": {"enabled": False}}},  # the learned ranking only
     "by_success": {"rank_by": "success"},  # the paper's threshold, ranked by lift-and-shake
-    # The paper's rule, but when its threshold leaves nothing, the task's first box answers.
-    "fc_fallback": {"filters": {"quality": {"fallback": True}}},
+    # The paper's strict rule: when its threshold leaves nothing, nothing.
+    "paper_rule": {"filters": {"quality": {"fallback": False}}},
     "root_box": {"box": "whole"},
     "random": {"filters": {"quality": {"enabled": False}}},
     "centroid": {},

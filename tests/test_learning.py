@@ -86,16 +86,16 @@ def test_the_planners_own_first_choice_is_found_among_the_labelled_rows(teacher)
     answers = [a for scene in choices.values() for planner in scene.values()
                for a in planner.values()]
     assert len(answers) == 24 and set(answers) <= {EMPTY, 0.0, 1.0}  # no NaN: all matched
-    for scene in choices.values():  # the fallback only answers where the defaults do not
+    for scene in choices.values():  # the fallback only answers where the paper's rule does not
         for preshape in PRESHAPES:
-            if scene["planner"][preshape] != EMPTY:
-                assert scene["planner_fallback"][preshape] == scene["planner"][preshape]
+            if scene["planner_strict"][preshape] != EMPTY:
+                assert scene["planner"][preshape] == scene["planner_strict"][preshape]
     result = evaluate(out, shipped(), validation=None, planner=choices)
     for preshape in PRESHAPES:
         row = result[preshape]
-        assert row["planner_unmatched"] == 0 and 0 <= row["planner_empty"] <= row["scenes"]
-        assert row["planner_fallback_empty"] <= row["planner_empty"]
-        assert 0 <= row["top1_planner"] <= row["top1_planner_fallback"] <= row["oracle"]
+        assert row["planner_unmatched"] == 0 and 0 <= row["planner_strict_empty"] <= row["scenes"]
+        assert row["planner_empty"] <= row["planner_strict_empty"]
+        assert 0 <= row["top1_planner_strict"] <= row["top1_planner"] <= row["oracle"]
         assert row["planner_gain"] == pytest.approx(row["top1_planner"] - row["random"])
 
 
@@ -194,17 +194,20 @@ def test_the_planner_ranks_with_the_shipped_model():
     assert {g.hypothesis for g in by_success.pregrasps} == {g.hypothesis for g in
                                                              result.pregrasps}
     # Hypotheses the model doubts are rejected with the probability that decided it.
-    strict = plan(block, filters={"quality": {"min_force_closure": 1.0}}, **options)
-    assert strict.pregrasps == []
+    assert result.quality_rule == "threshold"
+    strict = plan(block, filters={"quality": {"min_force_closure": 1.0, "fallback": False}},
+                  **options)
+    assert strict.pregrasps == [] and strict.quality_rule == "none"
     doubted = [r for r in strict.rejected if r.filter == "quality"]
     assert doubted and all(r.code == "low_force_closure" for r in doubted)
     assert "predicted force-closure probability" in doubted[0].reason
     assert "filters.quality.min_force_closure" in strict.explanation
-    # With the fallback, the task's first box answers anyway, below the threshold, ranked by
-    # vol, and the explanation says why; each pre-grasp carries the probability it has.
-    kept = plan(block, filters={"quality": {"min_force_closure": 1.0, "fallback": True}},
-                **options)
+    # With the fallback (the default), the task's first box answers anyway, below the
+    # threshold, ranked by vol, and the plan says why; each pre-grasp carries the probability
+    # it has.
+    kept = plan(block, filters={"quality": {"min_force_closure": 1.0}}, **options)
     assert kept.pregrasps and "fallback" in kept.explanation
+    assert kept.quality_rule == "fallback"
     assert all(g.scores.force_closure < 1.0 for g in kept.pregrasps)
     # ... the very hypotheses, in the same order, the plan gives with the filter off.
     off = plan(block, filters={"quality": {"enabled": False}}, **options)

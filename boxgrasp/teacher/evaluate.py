@@ -48,9 +48,9 @@ def _scores(model: QualityModel, data: dict) -> dict[str, np.ndarray]:
 
 #: What :func:`planner_choices` gives a scene whose plan is empty.
 EMPTY = -1.0
-#: The planners :func:`planner_choices` scores: the shipped defaults, and with the quality
-#: filter's fallback (the task's first box answers when the threshold leaves no box anything).
-PLANNERS = {"planner": {}, "planner_fallback": {"filters": {"quality": {"fallback": True}}}}
+#: The planners :func:`planner_choices` scores: the shipped defaults (where the threshold leaves
+#: no box anything, the task's first box answers below it), and the paper's strict rule.
+PLANNERS = {"planner": {}, "planner_strict": {"filters": {"quality": {"fallback": False}}}}
 
 
 def _planner_choice(job: tuple[str, int, str, str]) -> dict[str, dict[str, float]]:
