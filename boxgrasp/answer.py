@@ -10,7 +10,7 @@ from pydantic import TypeAdapter
 
 from boxgrasp.box import FACE_NAMES
 from boxgrasp.decompose import Decomposition, Part
-from boxgrasp.filters import ORDER, Context, Selection, Verdict, cone_angles
+from boxgrasp.filters import ORDER, Context, Selection, Verdict, cone_angles, lowest_point
 from boxgrasp.hypotheses import Hypotheses
 from boxgrasp.ranking import Ranked, Scored, version
 from boxgrasp.schema import (
@@ -137,8 +137,19 @@ def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str
                 f"{np.degrees(np.arccos(np.clip(cos.max(), -1, 1))):.0f}°; it must be below "
                 f"{np.degrees(np.arccos(s.visibility.min_cos)):.0f}°")
     elif last == "support":
-        hint = ("every remaining approach comes from below the support plane or puts a "
-                "fingertip under it; check `up` and filters.support.height")
+        upward = h.approach[seen] @ ctx.up
+        level = seen[upward <= s.support.max_upward_cos + 1e-9]
+        if len(level):
+            lowest = lowest_point(*(part[level] for part in ctx.hand_parts(h)), ctx.up)
+            floor = ctx.support_height + s.support.clearance
+            hint = (f"every remaining approach comes from below the support plane or puts the "
+                    f"hand under it: the least by {float((floor - lowest).min()):.3f} m (a "
+                    f"fingertip {s.support.clearance:.3f} m above the plane at "
+                    f"{ctx.support_height:.3f} m along `up`); check `up` and "
+                    "filters.support.height")
+        else:
+            hint = (f"every remaining approach points upward, from below the support plane "
+                    f"(the least by {np.degrees(np.arcsin(np.clip(upward.min(), -1, 1))):.0f}°)")
     elif last == "quality":
         hint = (f"the learned model gives every remaining hypothesis a force-closure "
                 f"probability below {s.quality.min_force_closure:.2f}; lower "
@@ -148,9 +159,12 @@ def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str
         hint = (f"the closest approach is {closest:.0f}° from the cone axis; the cone allows "
                 f"{s.approach_cone.max_angle_deg:.0f}°")
     else:
-        hint = ("the hand runs into the object before it grips, or into another object, at "
-                "every remaining pose; a smaller hand or filters.collision.clearance would "
-                "change that")
+        grips = ctx.grip[seen] if ctx.grip is not None else np.zeros(0)
+        most = f" (the most any grips is {np.nanmax(grips):.3f} m)" if (
+            len(grips) and np.isfinite(grips).any()) else ""
+        hint = (f"the hand runs into the object before it grips, or into another object, at "
+                f"every remaining pose{most}; a smaller hand or filters.collision.clearance "
+                "would change that")
     return f"{head}; {hint}"
 
 

@@ -310,7 +310,7 @@ def _hand_frame_parts(h: Hypotheses, hand: Hand) -> tuple[np.ndarray, np.ndarray
 MIN_GRIP = 0.01
 
 
-def _lowest(centers, half, rotations, up: np.ndarray) -> np.ndarray:
+def lowest_point(centers, half, rotations, up: np.ndarray) -> np.ndarray:
     """The lowest point along ``up`` ``(P,)`` of each hand pose's palm and fingers (parts as
     from :func:`_finger_boxes`)."""
     radius = np.einsum("hpj,hpj->hp", np.abs(np.einsum("hpij,i->hpj", rotations, up)), half)
@@ -555,7 +555,7 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
     settings = ctx.settings.support
     upward = h.approach @ ctx.up
     below = upward > settings.max_upward_cos + 1e-9  # a level approach is not from below
-    lowest = _lowest(*ctx.hand_parts(h), ctx.up)
+    lowest = lowest_point(*ctx.hand_parts(h), ctx.up)
     floor = ctx.support_height + settings.clearance
     deep = lowest < floor - 1e-6  # a hand stopped at the floor is on it, not under it
     degrees = np.degrees(np.arcsin(np.clip(upward, -1, 1)))

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydantic import ValidationError
+from scipy.ndimage import grey_erosion
 
 from boxgrasp.box import Box
 from boxgrasp.errors import InputError
@@ -361,5 +362,60 @@ def fill_behind(points: np.ndarray, viewpoint, layers: int = 2, max_seeds: int =
                            np.where(rays < 0, (-half - local) / rays, np.inf))
     depth = np.clip(exit_at.min(axis=1), 0.0, None)  # distance to the box's far side
     steps = depth[:, None] * (np.arange(1, layers + 1) / layers)  # (N, layers)
-    behind = local[:, None] + rays[:, None] * steps[:, :, None]
-    return np.concatenate([points, box.to_world(behind.reshape(-1, 3))])
+    behind = box.to_world((local[:, None] + rays[:, None] * steps[:, :, None]).reshape(-1, 3))
+    if up is not None:
+        behind = behind[~in_cavity(points, behind, up)]
+    return np.concatenate([points, behind])
+
+
+#: A cavity: cells of the view's height map (seen along ``up``, :data:`CAVITY_CELL` square)
+#: at least :data:`CAVITY_DEPTH` below the rim that encloses them.
+CAVITY_CELL = 0.005
+CAVITY_DEPTH = 0.015
+
+
+def in_cavity(seen: np.ndarray, filled: np.ndarray, up) -> np.ndarray:
+    """``(F,)`` bool: which of the ``filled (F, 3)`` points lie in the open cavity of a
+    container the view ``seen (N, 3)`` looks into. An oblique camera sees over a cup's rim
+    into it: seen from above (along ``up``), the inside is a basin of the view's height map,
+    cells at least :data:`CAVITY_DEPTH` below the rim around them (those it saw, at the bottom
+    or the far wall, and those the near wall hid). The camera saw the air above what it saw
+    at the bottom, and a cup is open above its bottom, so filled points above the basin's
+    floor are air; filling the view behind its surface would have made the cup solid."""
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    helper = np.eye(3)[int(np.argmin(np.abs(up)))]
+    first = np.cross(up, helper)
+    first /= np.linalg.norm(first)
+    plane = np.stack([first, np.cross(up, first)], axis=1)
+    flat = seen @ plane
+    low = flat.min(axis=0) - 2 * CAVITY_CELL  # a margin of outside cells all round
+    cells = ((flat - low) / CAVITY_CELL).astype(np.int64)
+    shape = tuple(cells.max(axis=0) + 3)
+    if np.prod(shape) > 1 << 20:  # larger than a table: not one container
+        return np.zeros(len(filled), dtype=bool)
+    key = cells[:, 0] * shape[1] + cells[:, 1]
+    height = np.full(np.prod(shape), -np.inf)
+    np.maximum.at(height, key, seen @ up)
+    height = height.reshape(shape)
+    seen_cell = np.isfinite(height)
+    # The rim level around each cell: flood the map from its border (morphological
+    # reconstruction by erosion), what is not seen counting as low as the table.
+    level = np.where(seen_cell, height, -np.inf)
+    flood = np.full(shape, np.inf)
+    flood[[0, -1], :], flood[:, [0, -1]] = -np.inf, -np.inf
+    for _ in range(sum(shape)):
+        spread = np.maximum(level, np.minimum(flood, grey_erosion(flood, size=3)))
+        if np.array_equal(spread, flood):
+            break
+        flood = spread
+    with np.errstate(invalid="ignore"):  # -inf - -inf: outside, no basin
+        basin = flood - np.where(seen_cell, height, -np.inf) >= CAVITY_DEPTH
+    if not basin.any():
+        return np.zeros(len(filled), dtype=bool)
+    bottom = height[basin & seen_cell].min() if (basin & seen_cell).any() else -np.inf
+    floor = np.where(seen_cell, height, bottom)
+    where = ((filled @ plane - low) / CAVITY_CELL).astype(np.int64)
+    inside = ((where >= 0) & (where < shape)).all(axis=1)
+    index = np.where(inside[:, None], where, 0)
+    cell = index[:, 0] * shape[1] + index[:, 1]
+    return inside & basin.ravel()[cell] & (filled @ up > floor.ravel()[cell] + CAVITY_CELL)

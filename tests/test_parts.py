@@ -1,0 +1,102 @@
+"""Grasps of real objects at their true size, from one rendered depth view (issue 14): the rim
+of a cup wider than the hand, a can a few millimetres narrower than the hand's opening, an
+upright cup with the fingers kept above the table, and empty plans that say which filter and
+by how much."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from boxgrasp.plan import plan_images
+from boxgrasp.schema import Hand
+from boxgrasp.teacher.hands import PandaHand, execute
+from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE, drop
+from boxgrasp.teacher.render import Scene as World
+
+
+def depth_plan(world, **options):
+    """What the simulated robot's camera sees of ``world``, planned with `up` and the defaults."""
+    depth = world.depth_image(TABLE_CAMERA)
+    return plan_images(depth=depth, calibration=TABLE_CAMERA.world_calibration(), up=[0, 0, 1],
+                       stereo=TABLE_RANGE, **options)
+
+
+def hand_corners(grasp, hand: Hand) -> np.ndarray:
+    """The corners ``(24, 3)`` of the palm and the two open fingers of a pre-grasp, as the
+    planner models the hand."""
+    frame = Rotation.from_quat(grasp.quaternion).as_matrix()
+    fw, fl = hand.finger_width, hand.finger_length
+    side = grasp.opening / 2 + fw / 2
+    parts = [((0, 0, -(fl + hand.palm_depth / 2)),
+              (hand.palm_thickness / 2, hand.palm_width / 2, hand.palm_depth / 2)),
+             ((0, side, -fl / 2), (fw / 2, fw / 2, fl / 2)),
+             ((0, -side, -fl / 2), (fw / 2, fw / 2, fl / 2))]
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+    local = np.concatenate([np.asarray(c) + signs * np.asarray(e) for c, e in parts])
+    return np.asarray(grasp.position) + local @ frame.T
+
+
+@pytest.fixture(scope="module")
+def cup():
+    """An upright cup wider than the 8 cm hand (10.6 x 8 cm with its handle), and its plan."""
+    world, body = drop("household/orange_cup", seed=0)
+    result = depth_plan(world)
+    yield world, body, result
+    world.close()
+
+
+def test_a_cup_wider_than_the_hand_is_grasped_by_its_rim_or_handle(cup):
+    world, body, result = cup
+    assert result.pregrasps, result.explanation
+    first = result.pregrasps[0]
+    box = result.boxes[first.box]
+    whole = [b for b in result.boxes if b.whole][0]
+    assert min(whole.extents[:2]) > 0.08  # nothing fits around the cup itself
+    # A part: an edge band (the rim) or a part much smaller than the cup (the handle).
+    assert box.parent is not None or box.volume < 0.3 * whole.volume
+    assert first.width < 0.04  # a wall between the fingers, not the cup
+    outcome = execute(PandaHand(world.client), body, first)
+    assert outcome.success, outcome.reason
+
+
+def test_an_upright_cup_keeps_the_fingers_above_the_table(cup):
+    _, _, result = cup
+    floor = result.scene["support_height"] + 0.005  # filters.support.clearance
+    for grasp in result.pregrasps:
+        assert hand_corners(grasp, Hand())[:, 2].min() >= floor - 1e-6
+
+
+def test_a_can_a_little_narrower_than_the_hand_is_grasped():
+    """7.5 cm across: 5 mm less than the Panda opens. The clearance the hand keeps shrinks to
+    what it needs (2 mm each side) instead of refusing it."""
+    world = World(seed=1)
+    body = world.add_parts("can", [("cylinder", (0.0375, 0.12), (0, 0, 0), 0)])
+    world.settle()
+    try:
+        result = depth_plan(world)
+        assert result.pregrasps, result.explanation
+        first = result.pregrasps[0]
+        assert 0.07 < first.width <= 0.08 - 2 * 0.002
+        assert first.opening == pytest.approx(0.08)  # as far as it opens
+        outcome = execute(PandaHand(world.client), body, first)
+    finally:
+        world.close()
+    assert outcome.success, outcome.reason
+
+
+def test_an_empty_plan_names_the_filter_and_the_numbers():
+    """A 9 x 11 x 4 cm carton lying flat is too wide for the 8 cm hand everywhere but across
+    its height, and there the lower finger would go under the table."""
+    world = World(seed=0)
+    world.add_box("carton", (0.09, 0.114, 0.039))
+    world.settle()
+    try:
+        result = depth_plan(world, filters={"quality": {"enabled": False}})
+    finally:
+        world.close()
+    assert result.pregrasps == []
+    explanation = result.explanation
+    assert "the support filter removed the last" in explanation, explanation
+    least = float(explanation.split("the least by ")[1].split(" m")[0])
+    assert 0 < least < 0.15  # how far under the table the hand (its 20 cm palm) would go
+    assert "0.005 m above the plane" in explanation
