@@ -22,7 +22,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from boxgrasp.errors import InputError
 from boxgrasp.points import MIN_POINTS
@@ -47,7 +46,9 @@ class Plane:
     inliers: int
 
     def height(self, points: np.ndarray) -> np.ndarray:
-        return points @ self.normal - self.offset
+        """Signed heights ``(N,)`` above the plane, in the points' precision (a float32 scene
+        stays float32: its depth noise is far above the rounding)."""
+        return points @ self.normal.astype(points.dtype) - points.dtype.type(self.offset)
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,7 @@ class Segmentation:
 
 
 def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float = 0.004,
-              iterations: int = 256, max_tilt_deg: float = 20.0, sample: int = 4000,
+              iterations: int = 256, max_tilt_deg: float = 20.0, sample: int = 2000,
               candidates: int = 8, seed: int = 0) -> Plane | None:
     """The support plane of ``points (N, 3)`` by RANSAC (vectorised over hypotheses), or None.
 
@@ -86,8 +87,8 @@ def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float =
     if len(points) < 3:
         return None
     rng = np.random.default_rng(seed)
-    scoring = points[rng.choice(len(points), min(sample, len(points)), replace=False)]
-    scoring = scoring.astype(np.float64)
+    # A draw with repeats: without, numpy would shuffle all N to pick a few thousand.
+    scoring = points[rng.integers(0, len(points), min(sample, len(points)))].astype(np.float64)
     triples = points[rng.integers(0, len(points), (iterations, 3))].astype(np.float64)
     normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
     length = np.linalg.norm(normals, axis=1)
@@ -168,30 +169,36 @@ def _refine(points, height, normal, offset, threshold) -> Plane:
 
 
 def cluster(points: np.ndarray, tolerance: float = 0.01) -> np.ndarray:
-    """Euclidean-cluster labels ``(N,)``: points chained by gaps under ``tolerance`` (m) share
-    a label. Works on cells of ``tolerance / 2`` so the cost follows the occupied volume."""
+    """Euclidean-cluster labels ``(N,)``: points chained by gaps under ``tolerance`` (m)
+    share a label. The points fall into cubic cells of ``tolerance``; cells that touch (a
+    face, an edge or a corner) are linked, and the connected components (scipy.sparse.csgraph)
+    are the clusters: two points closer than the tolerance always share a label (and points
+    up to twice the cell's diagonal apart may), and the cost follows the occupied cells, not
+    the points."""
     if not len(points):
         return np.zeros(0, dtype=np.int64)
-    cell = tolerance / 2
-    grid = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
-    size = grid.max(axis=0) + 1
+    cell = tolerance
+    grid = ((points - points.min(axis=0)) * (1 / cell)).astype(np.int64) + 1  # a margin of 1
+    size = grid.max(axis=0) + 2
     keys = (grid[:, 0] * size[1] + grid[:, 1]) * size[2] + grid[:, 2]  # one int per cell
     total = int(np.prod(size))
     if total <= DENSE_CELLS:  # number the occupied cells by a dense count, without a sort
         occupied = np.bincount(keys, minlength=total) > 0
+        cells = np.flatnonzero(occupied)
         inverse = (np.cumsum(occupied) - 1)[keys]
-        count = int(occupied.sum())
     else:
-        inverse = np.unique(keys, return_inverse=True)[1].ravel()
-        count = int(inverse.max()) + 1
-    centers = np.zeros((count, 3))
-    for axis in range(3):
-        centers[:, axis] = np.bincount(inverse, weights=points[:, axis], minlength=count)
-    centers /= np.bincount(inverse, minlength=count)[:, None]
-    cells = centers
-    # Cells whose centres lie within tolerance + a cell diagonal can hold points < tolerance apart.
-    pairs = cKDTree(centers).query_pairs(tolerance + cell * np.sqrt(3), output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+        cells, inverse = np.unique(keys, return_inverse=True)
+        inverse = inverse.ravel()
+    # The 13 neighbours ahead of each cell (the other 13 are behind it, seen from them); the
+    # margin keeps a neighbour's key from wrapping onto another row.
+    steps = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
+                      if (i, j, k) > (0, 0, 0)])
+    offsets = (steps[:, 0] * size[1] + steps[:, 1]) * size[2] + steps[:, 2]
+    ahead = cells[None, :] + offsets[:, None]  # (13, C)
+    found = np.minimum(np.searchsorted(cells, ahead), len(cells) - 1)
+    linked = cells[found] == ahead
+    first = np.broadcast_to(np.arange(len(cells)), ahead.shape)[linked]
+    graph = coo_matrix((np.ones(len(first)), (first, found[linked])),
                        shape=(len(cells), len(cells)))
     _, labels = connected_components(graph, directed=False)
     return labels[inverse]
