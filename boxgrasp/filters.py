@@ -455,10 +455,12 @@ def _reach(h: Hypotheses, rows: np.ndarray, offset: np.ndarray, local: np.ndarra
     advance = np.minimum(limit, to_floor)
     grip = np.zeros(len(rows))
     if len(points):
-        # Points in each hypothesis's frame at its stand-off: (R, M, 3), float32.
-        seen = np.einsum("rmj,rjk->rmk", (points[None] - origin[:, None].astype(np.float32)),
-                         frames.astype(np.float32))
-        x, y, z = seen[..., 0], seen[..., 1], seen[..., 2]
+        # The points in each hypothesis's frame at its stand-off, an axis at a time: one
+        # matrix product (R, 3) x (3, M) each.
+        axes = frames.astype(np.float32)
+        x, y, z = ((axes[:, :, k] @ points.T) - np.einsum("ri,ri->r", axes[:, :, k],
+                                                          origin)[:, None].astype(np.float32)
+                   for k in range(3))
         first = np.full(len(rows), np.inf)
         for part in range(3):
             c = local[rows, part].astype(np.float32)[:, None]
