@@ -13,13 +13,17 @@ class InputError(ValueError):
     Attributes:
         field: the name of the offending argument or request field (``"points"``, ``"gain"``…).
         code: a short machine code (``"too_few_points"``, ``"bad_shape"``…).
+        status: the HTTP status a service answers with: 422 (bad), 413 (too large).
     """
 
-    def __init__(self, message: str, *, field: str, code: str = "invalid_input") -> None:
+    def __init__(self, message: str, *, field: str, code: str = "invalid_input",
+                 status: int = 422) -> None:
         super().__init__(message)
         self.message = message
         self.field = field
         self.code = code
+        self.status = status
 
-    def to_dict(self) -> dict[str, str]:
-        return {"code": self.code, "message": self.message, "field": self.field}
+    def to_dict(self) -> dict:
+        return {"code": self.code, "message": self.message, "field": self.field,
+                "status": self.status}

@@ -32,6 +32,9 @@ MIN_DEADLINE_MS = 100.0
 Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE,
                                     allow_inf_nan=False)]
 Vector = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
+#: A vector of an answer: what the planner computed, not checked against the input's bounds
+#: (the box of a cloud at the bound reaches past it).
+Point = Annotated[list[float], Field(min_length=3, max_length=3)]
 Extents = Annotated[list[Annotated[float, Field(gt=0, le=MAX_COORDINATE)]],
                     Field(min_length=3, max_length=3)]
 
@@ -189,6 +192,14 @@ class SceneBox(Model):
 
 
 Matrix3 = Annotated[list[Vector], Field(min_length=3, max_length=3)]
+#: The largest focal length or principal point offset (pixels) a calibration may give.
+MAX_PIXELS = 1e6
+Matrix3Bounded = Annotated[list[Annotated[list[Annotated[float, Field(
+    ge=-MAX_PIXELS, le=MAX_PIXELS, allow_inf_nan=False)]], Field(min_length=3, max_length=3)]],
+    Field(min_length=3, max_length=3)]
+#: OpenCV's distortion models: 4, 5, 8, 12 or 14 coefficients.
+Distortion = Annotated[list[Annotated[float, Field(ge=-1e3, le=1e3, allow_inf_nan=False)]],
+                       Field(min_length=4, max_length=14)]
 
 
 class Calibration(Model):
@@ -199,23 +210,53 @@ class Calibration(Model):
     ``camera_to_world`` (4 × 4) points and poses are in the world frame, else in the left
     (rectified) camera frame: x right, y down, z forward."""
 
-    fx: float | None = Field(None, gt=0, description="focal length in pixels (x)")
-    fy: float | None = Field(None, gt=0, description="focal length in pixels (y)")
-    cx: float | None = Field(None, description="principal point x, pixels")
-    cy: float | None = Field(None, description="principal point y, pixels")
-    baseline: float | None = Field(None, gt=0, le=2, description="stereo baseline, m")
+    fx: float | None = Field(None, gt=0, le=MAX_PIXELS, allow_inf_nan=False,
+                             description="focal length in pixels (x)")
+    fy: float | None = Field(None, gt=0, le=MAX_PIXELS, allow_inf_nan=False,
+                             description="focal length in pixels (y)")
+    cx: float | None = Field(None, ge=-MAX_PIXELS, le=MAX_PIXELS, allow_inf_nan=False,
+                             description="principal point x, pixels")
+    cy: float | None = Field(None, ge=-MAX_PIXELS, le=MAX_PIXELS, allow_inf_nan=False,
+                             description="principal point y, pixels")
+    baseline: float | None = Field(None, gt=0, le=2, allow_inf_nan=False,
+                                   description="stereo baseline, m")
     width: int | None = Field(None, gt=0, le=16384)
     height: int | None = Field(None, gt=0, le=16384)
-    K1: Matrix3 | None = None
-    D1: list[float] | None = Field(None, max_length=14)
-    K2: Matrix3 | None = None
-    D2: list[float] | None = Field(None, max_length=14)
-    R: Matrix3 | None = None
+    K1: Matrix3Bounded | None = None
+    D1: Distortion | None = None
+    K2: Matrix3Bounded | None = None
+    D2: Distortion | None = None
+    R: Matrix3Bounded | None = None
     T: Vector | None = None
-    depth_scale: float | None = Field(None, gt=0, description=(
+    depth_scale: float | None = Field(None, gt=0, le=1, allow_inf_nan=False, description=(
         "metres per depth unit (default 0.001 for 16-bit images, 1 for float images)"))
-    camera_to_world: Annotated[list[Annotated[list[float], Field(min_length=4, max_length=4)]],
-                               Field(min_length=4, max_length=4)] | None = None
+    camera_to_world: Annotated[list[Annotated[list[Coordinate], Field(min_length=4,
+                                                                      max_length=4)]],
+                               Field(min_length=4, max_length=4)] | None = Field(
+        None, description="4 x 4 rigid transform of the left camera in the world frame")
+
+    @model_validator(mode="after")
+    def _rigid(self) -> Calibration:
+        for name in ("R", "camera_to_world"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            matrix = np.asarray(value, float)
+            rotation = matrix[:3, :3]
+            if np.abs(rotation.T @ rotation - np.eye(3)).max() > 1e-3 or np.linalg.det(
+                    rotation) < 0:
+                raise ValueError(f"{name}: the rotation must be orthonormal and right-handed")
+            if name == "camera_to_world" and not np.allclose(matrix[3], [0, 0, 0, 1],
+                                                             atol=1e-6):
+                raise ValueError("camera_to_world: the last row must be 0, 0, 0, 1")
+        for name in ("D1", "D2"):
+            value = getattr(self, name)
+            if value is not None and len(value) not in (4, 5, 8, 12, 14):
+                raise ValueError(f"{name}: OpenCV takes 4, 5, 8, 12 or 14 distortion "
+                                 f"coefficients, not {len(value)}")
+        if self.T is not None and np.linalg.norm(self.T) < 1e-6:
+            raise ValueError("T: the cameras must be apart (the baseline is |T|)")
+        return self
 
     def full(self) -> bool:
         return all(v is not None for v in (self.K1, self.D1, self.K2, self.D2, self.R, self.T))
@@ -233,8 +274,10 @@ class StereoOptions(Model):
     StereoSGBM's parameters (``blockSize``, ``uniquenessRatio``, …)."""
 
     model_config = ConfigDict(extra="allow")
-    near: float = Field(0.2, gt=0, description="nearest depth of interest, m")
-    far: float = Field(2.0, gt=0, description="farthest depth of interest, m")
+    near: float = Field(0.2, ge=0.01, le=100, allow_inf_nan=False,
+                        description="nearest depth of interest, m")
+    far: float = Field(2.0, gt=0, le=100, allow_inf_nan=False,
+                       description="farthest depth of interest, m")
     edge_radius: int = Field(2, ge=0, le=10, description=(
         "drop disparities within this many pixels of a depth edge (where block matching "
         "smears the nearer surface over the farther one); 0 keeps them"))
@@ -398,17 +441,17 @@ class Pregrasp(Model):
     face: str
     orientation_deg: int
     preshape: str
-    position: Vector = Field(description="tool centre point at the grasp")
+    position: Point = Field(description="tool centre point at the grasp")
     quaternion: Annotated[list[float], Field(min_length=4, max_length=4)] = Field(
         description="hand orientation [x, y, z, w]: z approach, y closing")
-    approach: Vector
-    closing: Vector
+    approach: Point
+    closing: Point
     width: float = Field(description="what the fingers close on along the closing direction, m")
     opening: float = Field(description=(
         "how far to open the hand before the approach: the width and the clearance each side, "
         "at most the hand's opening, m (the planner checked the hand at this opening)"))
-    target: Vector = Field(description="face centre")
-    standoff: Vector = Field(description="tool centre point of the pre-grasp pose")
+    target: Point = Field(description="face centre")
+    standoff: Point = Field(description="tool centre point of the pre-grasp pose")
     contact_faces: list[str]
     scores: Scores
 
@@ -433,9 +476,9 @@ class Stage(Model):
 
 class BoxOut(Model):
     id: int
-    center: Vector
-    rotation: list[Vector]
-    extents: Vector
+    center: Point
+    rotation: list[Point]
+    extents: Point
     volume: float
     points: int
     whole: bool = Field(False, description=(

@@ -44,13 +44,33 @@ class Cloud:
         return self.depth**2 * np.float32(disparity_sigma / (fx * baseline))
 
 
+#: The most disparities the matcher may search (SGBM's cost volume grows with them: 256 at
+#: VGA is about 160 MB).
+MAX_DISPARITIES = 256
+#: The StereoSGBM parameters a request may override: (type, least, most).
+SGBM_PARAMETERS = {
+    "minDisparity": (int, -MAX_DISPARITIES, 4 * MAX_DISPARITIES),
+    "numDisparities": (int, 16, MAX_DISPARITIES),
+    "blockSize": (int, 1, 31),
+    "P1": (int, 0, 1 << 24),
+    "P2": (int, 0, 1 << 24),
+    "disp12MaxDiff": (int, -1, 1024),
+    "uniquenessRatio": (int, 0, 100),
+    "speckleWindowSize": (int, 0, 1000),
+    "speckleRange": (int, 0, 64),
+    "preFilterCap": (int, 1, 255),
+}
+
+
 def matcher_parameters(width: int, fx: float, baseline: float, channels: int = 1, *,
                        near: float = NEAR, far: float = FAR, block_size: int | None = None,
                        **overrides) -> dict:
     """StereoSGBM parameters for images ``width`` wide, from the depth range ``[near, far]``:
-    the disparity search spans ``fx·B/far … fx·B/near`` (``numDisparities`` a multiple of 16),
-    the block size grows with the image, ``P1 = 8·c·b²`` and ``P2 = 32·c·b²`` as OpenCV
-    recommends, uniqueness 10 %, speckle filtering, and a 1-pixel left–right check."""
+    the disparity search spans ``fx·B/far … fx·B/near`` (``numDisparities`` a multiple of 16,
+    at most :data:`MAX_DISPARITIES`), the block size grows with the image, ``P1 = 8·c·b²`` and
+    ``P2 = 32·c·b²`` as OpenCV recommends, uniqueness 10 %, speckle filtering, and a 1-pixel
+    left–right check. ``overrides`` are checked against :data:`SGBM_PARAMETERS` (type and
+    range) before the matcher allocates anything."""
     if not 0 < near < far:
         raise InputError(f"the depth range must have 0 < near < far, got {near}, {far}",
                          field="stereo.near", code="out_of_range")
@@ -61,6 +81,12 @@ def matcher_parameters(width: int, fx: float, baseline: float, channels: int = 1
     low = int(np.floor(fx * baseline / far))
     high = int(np.ceil(fx * baseline / near))
     count = max(16, int(np.ceil((high - low) / 16)) * 16)
+    if count > MAX_DISPARITIES and "numDisparities" not in overrides:
+        least = fx * baseline / (low + MAX_DISPARITIES)
+        raise InputError(f"stereo.near {near:g} m asks for {count} disparities with this "
+                         f"calibration (fx·B = {fx * baseline:.1f} px·m); at most "
+                         f"{MAX_DISPARITIES}: near {least:.3f} m or farther", field="stereo.near",
+                         code="out_of_range")
     parameters = {
         "minDisparity": low, "numDisparities": count, "blockSize": block,
         "P1": 8 * channels * block**2, "P2": 32 * channels * block**2,
@@ -71,7 +97,23 @@ def matcher_parameters(width: int, fx: float, baseline: float, channels: int = 1
     if unknown:
         raise InputError(f"unknown stereo parameters {sorted(unknown)}; known: "
                          f"{sorted(parameters)}", field="stereo", code="unknown_value")
+    for name, value in overrides.items():
+        kind, least, most = SGBM_PARAMETERS[name]
+        if isinstance(value, bool) or not isinstance(value, int) or not least <= value <= most:
+            raise InputError(f"stereo.{name} must be an integer from {least} to {most}, got "
+                             f"{str(value)[:40]!r}", field=f"stereo.{name}",
+                             code="out_of_range")
     parameters.update(overrides)
+    if parameters["numDisparities"] % 16:
+        raise InputError(f"stereo.numDisparities must be a multiple of 16, got "
+                         f"{parameters['numDisparities']}", field="stereo.numDisparities",
+                         code="out_of_range")
+    if parameters["blockSize"] % 2 == 0:
+        raise InputError(f"stereo.blockSize must be odd, got {parameters['blockSize']}",
+                         field="stereo.blockSize", code="out_of_range")
+    if parameters["P2"] <= parameters["P1"]:
+        raise InputError(f"stereo.P2 ({parameters['P2']}) must exceed stereo.P1 "
+                         f"({parameters['P1']})", field="stereo.P2", code="out_of_range")
     return parameters
 
 

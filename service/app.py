@@ -9,6 +9,8 @@ pair or a depth image, calibration and request); it answers the
 
 from __future__ import annotations
 
+import asyncio
+import time
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
@@ -21,7 +23,8 @@ from boxgrasp.plan import model_version
 from boxgrasp.schema import Calibration, HandType, Plan, PlanRequest
 from boxgrasp.version import __version__
 from service import decoders
-from service.core import Service, ServiceError, new_request_id
+from service.core import ClientGone, Service, ServiceError, new_request_id
+from service.pool import Job
 from service.settings import Settings
 
 ERROR_SCHEMA = {
@@ -35,7 +38,8 @@ ERROR_SCHEMA = {
 ERRORS = {
     status: {"description": text, "content": {"application/json": {"schema": ERROR_SCHEMA}}}
     for status, text in [
-        (413, "body or point count over the limit"), (415, "unsupported media type"),
+        (408, "the body did not arrive in time"),
+        (413, "body, points or pixels over the limit"), (415, "unsupported media type"),
         (422, "bad input: the field and the limit"), (500, "a worker died"),
         (503, "busy: all workers taken and the queue full (see Retry-After)"),
         (504, "the deadline passed")]
@@ -107,7 +111,17 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
 
     @app.exception_handler(InputError)
     async def input_error(_: Request, error: InputError) -> JSONResponse:
-        return JSONResponse(ServiceError.from_input(error).body(), status_code=422)
+        answer = ServiceError.from_input(error)
+        return JSONResponse(answer.body(), status_code=answer.status)
+
+    @app.exception_handler(ClientGone)
+    async def client_gone(_: Request, __: ClientGone) -> Response:
+        return Response(status_code=499)  # nobody reads it; the log and metrics say 499
+
+    @app.exception_handler(Exception)
+    async def any_error(request: Request, error: Exception) -> JSONResponse:
+        answer = ServiceError.of(error, request.headers.get("x-request-id") or "-")
+        return JSONResponse(answer.body(), status_code=answer.status)
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(_: Request, error: RequestValidationError) -> JSONResponse:
@@ -130,25 +144,36 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
         },
     )
     async def plan(request: Request) -> Response:
+        arrived = time.monotonic()
         request_id = request.headers.get("x-request-id") or new_request_id()
-        kind = decoders.media_type(request.headers.get("content-type"))
-        if kind not in decoders.MEDIA_TYPES:
-            raise ServiceError(415, "unsupported_media_type",
-                               f"content type {kind or '(none)'!r} is not one of "
-                               f"{', '.join(decoders.MEDIA_TYPES)}", "content-type")
-        body = await _read_body(request, settings.max_body_bytes)
-        if kind == decoders.MULTIPART:
-            images, calibration, options = await decoders.from_multipart(request.headers, body)
-            plan_json = await service.plan(None, options, request_id=request_id, route="http",
-                                           images=images, calibration=calibration)
-            return Response(plan_json, media_type="application/json",
-                            headers={"X-Request-ID": request_id})
-        if kind == decoders.JSON:
-            points, options = decoders.from_json(body)
-        else:
-            points = decoders.decode_body(kind, body)
-            options = decoders.options_from_query(request.query_params.multi_items())
-        plan_json = await service.plan(points, options, request_id=request_id, route="http")
+        async with service.track("http", request_id) as tracked:
+            kind = decoders.media_type(request.headers.get("content-type"))
+            if kind not in decoders.MEDIA_TYPES:
+                raise ServiceError(415, "unsupported_media_type",
+                                   f"content type {kind[:80] or '(none)'!r} is not one of "
+                                   f"{', '.join(decoders.MEDIA_TYPES)}", "content-type")
+            query = request.query_params.multi_items()
+            # A binary body's options are the query: a bad one is a 422 now, before the body.
+            options = decoders.options_from_query(query) if kind != decoders.JSON else {}
+            deadline = service.deadline(arrived, options.get("deadline_ms"))
+            # A place in the queue before the body is read: a full service says so at once.
+            reservation = service.reserve(deadline)
+            try:
+                body = await _read_body(request, settings.max_body_bytes,
+                                        settings.body_timeout_s)
+                if kind == decoders.MULTIPART:
+                    parts = await decoders.multipart_parts(request.headers, body)
+                    for name in decoders.IMAGE_PARTS:
+                        if name in parts:
+                            decoders.admit_image(name, parts[name], service.limits)
+                    job = Job(request_id, parts=parts)
+                else:
+                    tracked.points = decoders.admit(kind, body, service.limits)
+                    job = Job(request_id, kind=kind, body=body, query=query)
+                plan_json = await service.plan(job, deadline, arrived, reservation,
+                                               gone=request.is_disconnected)
+            finally:
+                reservation.release()
         return Response(plan_json, media_type="application/json",
                         headers={"X-Request-ID": request_id})
 
@@ -177,18 +202,29 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
     return app
 
 
-async def _read_body(request: Request, limit: int) -> bytes:
+async def _read_body(request: Request, limit: int, timeout: float) -> bytes:
+    """The body, at most ``limit`` bytes (413) and within ``timeout`` s (408); a client that
+    hangs up half way is a disconnect, not an error."""
+    from starlette.requests import ClientDisconnect
+
     length = request.headers.get("content-length")
     if length and length.isdigit() and int(length) > limit:
         raise ServiceError(413, "too_large", f"body of {length} bytes exceeds the limit of "
                            f"{limit}", "body")
     chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > limit:
-            raise ServiceError(413, "too_large", f"body exceeds the limit of {limit} bytes",
-                               "body")
-        chunks.append(chunk)
+    try:
+        async with asyncio.timeout(timeout):
+            async for chunk in request.stream():
+                size += len(chunk)
+                if size > limit:
+                    raise ServiceError(413, "too_large",
+                                       f"body exceeds the limit of {limit} bytes", "body")
+                chunks.append(chunk)
+    except TimeoutError:
+        raise ServiceError(408, "body_timeout", f"the body did not arrive within {timeout:g} s "
+                           f"({size} bytes came)", "body") from None
+    except ClientDisconnect:
+        raise ClientGone from None
     return b"".join(chunks)
 
 

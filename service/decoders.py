@@ -1,108 +1,348 @@
-"""What arrives at ``POST /plan``, turned into points and plan options.
+"""What arrives at ``POST /plan`` (or the zenoh queryable), turned into points and options, in
+two halves so that no request stalls another:
 
-Each decoder takes the body bytes and returns an ``(N, 3)`` float array; formats are parsed with
-the libraries made for them (numpy's ``.npy`` reader, pypcd4 for PCD, plyfile for PLY), never by
-hand. Anything malformed raises :class:`~boxgrasp.errors.InputError` naming what is wrong.
-Options of binary bodies come as query parameters, vectors written ``x,y,z`` and nested fields
-with dots (``hand.max_opening=0.1``, ``filters.visibility.enabled=false``).
+* :func:`admit`, on the event loop, reads only what a body declares — its size, the points a
+  binary format's header announces (float32 length, ``.npy`` shape, PCD ``POINTS`` and its
+  compressed sizes, PLY ``element vertex``), the points a JSON body can hold (its brackets),
+  the pixels an image's header says (Pillow reads the header, not the image) — and refuses what
+  is over the limits (413) or malformed (422) before anything is parsed;
+* :func:`decode`, in a planner process, parses: JSON with orjson and the points straight to a
+  float array (numeric JSON as fast as binary), ``.npy`` with numpy's reader, PCD with pypcd4,
+  PLY's header with plyfile and its vertices with numpy, ROS 2 PointCloud2 (CDR) with rosbags,
+  PNG/JPEG with OpenCV; the options of binary bodies are query parameters (vectors ``x,y,z``,
+  nested fields with dots: ``hand.max_opening=0.1``).
+
+Anything malformed raises :class:`~boxgrasp.errors.InputError` naming what is wrong and the
+limit (``status`` 413 for what is too large); no library's internals reach the caller.
 """
 
 from __future__ import annotations
 
+import base64
+import binascii
 import io
+import struct
 from collections.abc import Iterable
+from dataclasses import dataclass
 
 import numpy as np
-from pydantic import ValidationError
 
 from boxgrasp.errors import InputError
 from boxgrasp.plan import parse_request
-from boxgrasp.schema import PlanRequest
 
 JSON = "application/json"
 OCTET = "application/octet-stream"
 NPY = "application/x-npy"
 PCD = ("application/pcd", "application/x-pcd", "text/x-pcd")
 PLY = ("application/ply", "application/x-ply", "model/ply", "text/ply")
+CDR = ("application/cdr", "application/x-cdr")
 MULTIPART = "multipart/form-data"
 MEDIA_TYPES = (JSON, OCTET, NPY, *PCD, *PLY, MULTIPART)
+#: The parts of a ``multipart/form-data`` plan request.
+IMAGE_PARTS = ("left", "right", "depth")
+#: JSON nested deeper than this is refused (no request needs more than a few levels).
+MAX_JSON_DEPTH = 32
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What one request may carry: points, image pixels (each image)."""
+
+    max_points: int
+    max_image_pixels: int
 
 
 def media_type(header: str | None) -> str:
     return (header or "").split(";")[0].strip().lower()
 
 
-def from_json(body: bytes) -> tuple[np.ndarray, dict]:
-    """A JSON :class:`PlanRequest` → its points and the remaining options."""
-    try:
-        request = PlanRequest.model_validate_json(body)
-    except ValidationError as error:
-        first = error.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "body"
-        message = first["msg"]
-        if first["type"] == "json_invalid":
-            where, message = "body", f"the body is not valid JSON: {first['msg']}"
-        raise InputError(f"{where}: {message}", field=where, code="invalid") from None
-    points = request.require_cloud()
-    options = request.model_dump(exclude={"points", "points_b64"}, exclude_unset=True)
-    return points, options
+def too_large(what: str, count: int, limit: int, field: str = "body") -> InputError:
+    return InputError(f"{what}: {count} exceed the limit of {limit}", field=field,
+                      code="too_large", status=413)
 
 
-def from_float32(body: bytes) -> np.ndarray:
+def _short(error: Exception) -> str:
+    """The first line of a library's error, without its internals (paths, reprs)."""
+    text = str(error).strip().splitlines()
+    return (text[0] if text else type(error).__name__)[:200]
+
+
+# --- on the event loop: what the body declares ----------------------------------------------
+
+def admit(kind: str, body: bytes, limits: Limits) -> int:
+    """The points ``body`` of media type ``kind`` declares (an upper bound for JSON), checked
+    against ``limits`` before it is parsed; :class:`InputError` (413, 422) otherwise."""
+    if kind == OCTET:
+        count = _float32_count(body)
+    elif kind == NPY:
+        count = _npy_header(body)[0]
+    elif kind in PCD:
+        count = _pcd_header(body, limits)[1]
+    elif kind in PLY:
+        count = _ply_header(body)[1].count
+    elif kind in CDR:
+        count = len(body) // 12  # 12 bytes a point at least (rosbags decodes the rest)
+    elif kind == JSON:
+        # Every point is a bracketed triple; base64 points are 16 characters each.
+        count = max(body.count(b"["), len(body) // 16 if b"points_b64" in body else 0)
+    else:
+        raise ValueError(kind)
+    if count > limits.max_points + 2:
+        raise too_large("the points it holds", count, limits.max_points, "points")
+    return count
+
+
+def _float32_count(body: bytes) -> int:
     if len(body) % 12:
         raise InputError(f"the body holds {len(body)} bytes, not a whole number of "
                          "little-endian float32 xyz triples (12 bytes each)", field="body",
                          code="bad_encoding")
-    return np.frombuffer(body, dtype="<f4").reshape(-1, 3)
+    return len(body) // 12
 
 
-def from_npy(body: bytes) -> np.ndarray:
+def _npy_header(body: bytes) -> tuple[int, np.dtype, tuple, int]:
+    """Points, dtype, shape and data offset of a ``.npy`` body, from its header only."""
+    from numpy.lib import format as npy
+
+    stream = io.BytesIO(body)
     try:
-        array = np.load(io.BytesIO(body), allow_pickle=False)
-    except (ValueError, OSError, EOFError) as error:
-        raise InputError(f"the body is not a .npy array: {error}", field="body",
+        major, _ = npy.read_magic(stream)
+        reader = npy.read_array_header_1_0 if major == 1 else npy.read_array_header_2_0
+        shape, fortran, dtype = reader(stream, max_header_size=10_000)
+    except Exception as error:  # noqa: BLE001 - numpy raises several kinds on a bad header
+        raise InputError(f"the body is not a .npy array: {_short(error)}", field="body",
                          code="bad_encoding") from None
-    if array.dtype.names:  # a structured array with x, y, z fields
-        return _xyz_fields(array, array.dtype.names)
-    if array.ndim not in (2, 3) or array.shape[-1] < 3 or not np.issubdtype(array.dtype,
-                                                                            np.number):
-        raise InputError(f"the .npy array must be numeric (N, 3), or (H, W, 3) organized, got "
-                         f"{array.dtype} {array.shape}", field="body", code="bad_shape")
-    return array[..., :3]
-
-
-def from_pcd(body: bytes) -> np.ndarray:
-    from pypcd4 import PointCloud
-
-    try:
-        cloud = PointCloud.from_fileobj(io.BytesIO(body))
-        fields = cloud.fields
-        missing = [f for f in "xyz" if f not in fields]
+    if fortran:
+        raise InputError("the .npy array is in Fortran order; send it C-ordered",
+                         field="body", code="bad_encoding")
+    if dtype.names:  # a structured array with x, y, z fields
+        missing = [f for f in "xyz" if f not in dtype.names]
         if missing:
-            raise InputError(f"the PCD has fields {list(fields)}, no {', '.join(missing)}",
-                             field="body", code="bad_encoding")
-        return _organized(cloud.numpy(("x", "y", "z")), cloud.metadata.height,
-                          cloud.metadata.width)
-    except InputError:
-        raise
-    except Exception as error:  # noqa: BLE001 - pypcd4 raises many kinds on bad input
+            raise InputError(f"the .npy array has fields {list(dtype.names)}, no "
+                             f"{', '.join(missing)}", field="body", code="bad_encoding")
+        for name in "xyz":
+            field = dtype.fields[name][0]
+            if field.shape or field.kind not in "fiu":
+                raise InputError(f"the .npy field {name} is {field}, not a number",
+                                 field="body", code="bad_encoding")
+        count = int(np.prod(shape, dtype=np.float64))
+    else:
+        if dtype.kind not in "fiu" or dtype.subdtype is not None or len(shape) not in (2, 3) \
+                or shape[-1] < 3:
+            raise InputError(f"the .npy array must be numbers (N, 3), or (H, W, 3) organized, "
+                             f"got {dtype} {shape}", field="body", code="bad_shape")
+        count = int(np.prod(shape[:-1], dtype=np.float64))
+    size = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+    if stream.tell() + size > len(body):
+        raise InputError(f"the .npy header says {shape} of {dtype} ({size} bytes) but the body "
+                         f"holds {len(body) - stream.tell()}", field="body", code="bad_encoding")
+    return count, dtype, shape, stream.tell()
+
+
+def _pcd_header(body: bytes, limits: Limits):
+    """pypcd4's metadata of a PCD body, its points, and the offset of its data."""
+    from pypcd4.pypcd4 import MetaData
+
+    lines, offset = [], 0
+    stream = io.BytesIO(body)
+    try:
+        for raw in stream:
+            offset += len(raw)
+            line = raw.decode("ascii").strip()
+            if not line or line.startswith("#"):
+                continue
+            lines.append(line)
+            if line.startswith("DATA") or len(lines) >= 10:
+                break
+        metadata = MetaData.parse_header(lines)
+    except Exception as error:  # noqa: BLE001 - pypcd4 and pydantic raise many kinds
         raise InputError(f"the body is not a readable PCD file: {_short(error)}",
                          field="body", code="bad_encoding") from None
+    count = int(metadata.points)
+    if count > limits.max_points:
+        raise too_large("the points the PCD header declares", count, limits.max_points,
+                        "points")
+    if metadata.data.value == "binary_compressed":
+        if len(body) < offset + 8:
+            raise InputError("the compressed PCD has no sizes after its header", field="body",
+                             code="bad_encoding")
+        _, expanded = struct.unpack("<II", body[offset:offset + 8])
+        point_bytes = sum(s * c for s, c in zip(metadata.size, metadata.count, strict=True))
+        if expanded != count * point_bytes:
+            raise InputError(f"the compressed PCD would expand to {expanded} bytes, not the "
+                             f"{count} points x {point_bytes} bytes its header declares",
+                             field="body", code="bad_encoding")
+    return metadata, count, offset
 
 
-def from_ply(body: bytes) -> np.ndarray:
-    from plyfile import PlyData
+def _ply_header(body: bytes):
+    """plyfile's header of a PLY body, its vertex element (scalar x, y, z) and the offset of
+    its data."""
+    from plyfile import PlyData, PlyListProperty
 
+    stream = io.BytesIO(body)
     try:
-        data = PlyData.read(io.BytesIO(body))
+        data = PlyData._parse_header(stream)  # the header only (plyfile's own parser)
+    except Exception as error:  # noqa: BLE001 - plyfile raises several kinds
+        raise InputError(f"the body is not a readable PLY file: {_short(error)}",
+                         field="body", code="bad_encoding") from None
+    try:
         vertex = data["vertex"]
     except KeyError:
         raise InputError("the PLY file has no vertex element", field="body",
                          code="bad_encoding") from None
-    except Exception as error:  # noqa: BLE001 - plyfile raises many kinds on bad input
-        raise InputError(f"the body is not a readable PLY file: {_short(error)}",
+    names = [p.name for p in vertex.properties]
+    missing = [f for f in "xyz" if f not in names]
+    if missing:
+        raise InputError(f"the PLY vertex has properties {names}, no {', '.join(missing)}",
+                         field="body", code="bad_encoding")
+    for prop in vertex.properties:
+        if prop.name in "xyz" and isinstance(prop, PlyListProperty):
+            raise InputError(f"the PLY vertex property {prop.name} is a list, not a number",
+                             field="body", code="bad_encoding")
+    if data.elements[0].name != "vertex" and not data.text:
+        raise InputError("the binary PLY's first element must be vertex", field="body",
+                         code="bad_encoding")
+    return data, vertex, stream.tell()
+
+
+# --- in the worker: the parse ---------------------------------------------------------------
+
+def decode(kind: str, body: bytes, query: Iterable[tuple[str, str]] = (),
+           limits: Limits | None = None) -> tuple[np.ndarray | None, dict, dict | None]:
+    """``(points, options, images)`` of a body of media type ``kind``: points ``(N, 3)`` or
+    ``(H, W, 3)``, the plan options (validated), and for images ``{"images": {name: bytes},
+    "calibration": {...}}`` (points None)."""
+    if kind == JSON:
+        message = _json(body, "body")
+        if isinstance(message, dict) and "images" in message:
+            return (None, *_json_images(message))
+        points, options = _json_request(message)
+    elif kind == MULTIPART:
+        raise ValueError("multipart bodies arrive as parts (see from_parts)")
+    else:
+        options = options_from_query(query)
+        points = decode_body(kind, body, limits)
+    if limits is not None:
+        count = int(np.prod(points.shape[:-1]))
+        if count > limits.max_points:
+            raise too_large("points", count, limits.max_points, "points")
+    return points, options, None
+
+
+def _json(text: bytes | str, field: str):
+    """A JSON document, or :class:`InputError` naming ``field``: malformed, NaN or infinite
+    numbers (not JSON), or nested past :data:`MAX_JSON_DEPTH`."""
+    import orjson
+
+    if _too_deep(text):
+        raise InputError(f"{field} nests deeper than {MAX_JSON_DEPTH} levels", field=field,
+                         code="bad_encoding")
+    try:
+        return orjson.loads(text)
+    except orjson.JSONDecodeError as error:
+        raise InputError(f"{field} is not valid JSON: {_short(error)}", field=field,
+                         code="bad_encoding") from None
+
+
+def _too_deep(text: bytes | str) -> bool:
+    """Whether brackets and braces nest past :data:`MAX_JSON_DEPTH` (counted on the bytes, in
+    numpy: a string's brackets are counted too, which only errs on the safe side)."""
+    raw = np.frombuffer(text.encode() if isinstance(text, str) else text, np.uint8)
+    step = (np.isin(raw, (91, 123)).astype(np.int32) - np.isin(raw, (93, 125)))
+    return bool(len(step)) and int(np.cumsum(step).max()) > MAX_JSON_DEPTH
+
+
+def _json_request(message) -> tuple[np.ndarray, dict]:
+    """A PlanRequest's points as a float array (numeric JSON is not validated number by
+    number: the planner's door checks the array) and its other fields validated by
+    pydantic."""
+    if not isinstance(message, dict):
+        raise InputError("the body must be a JSON object (a PlanRequest)", field="body",
+                         code="bad_type")
+    points = message.pop("points", None)
+    request = parse_request(message)
+    options = request.model_dump(exclude={"points_b64"}, exclude_unset=True)
+    if points is None:
+        return request.require_cloud(), options
+    if request.points_b64 is not None:
+        raise InputError("give either points or points_b64, not both", field="points",
+                         code="invalid")
+    try:
+        array = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError("points must be [[x, y, z], ...] numbers", field="points",
+                         code="bad_type") from None
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise InputError(f"points must be [[x, y, z], ...], got shape {array.shape}",
+                         field="points", code="bad_shape")
+    return array, options
+
+
+def from_json(body: bytes) -> tuple[np.ndarray, dict]:
+    """A JSON :class:`PlanRequest` → its points and the remaining options."""
+    points, options, images = decode(JSON, body)
+    if images is not None:
+        raise InputError("images go to multipart/form-data or the zenoh images payload",
+                         field="images", code="invalid")
+    return points, options
+
+
+def from_float32(body: bytes) -> np.ndarray:
+    _float32_count(body)
+    return np.frombuffer(body, dtype="<f4").reshape(-1, 3)
+
+
+def from_npy(body: bytes) -> np.ndarray:
+    _, dtype, shape, offset = _npy_header(body)
+    array = np.frombuffer(body, dtype=dtype, count=int(np.prod(shape)), offset=offset)
+    array = array.reshape(shape)
+    if dtype.names:
+        return _xyz_fields(array, dtype.names)
+    return array[..., :3]
+
+
+def from_pcd(body: bytes, limits: Limits | None = None) -> np.ndarray:
+    from pypcd4.pypcd4 import PointCloud, _parse_pc_data
+
+    metadata, _, offset = _pcd_header(body, limits or Limits(1 << 62, 1 << 62))
+    missing = [f for f in "xyz" if f not in metadata.fields]
+    if missing:
+        raise InputError(f"the PCD has fields {list(metadata.fields)}, no {', '.join(missing)}",
+                         field="body", code="bad_encoding")
+    try:
+        stream = io.BytesIO(body)
+        stream.seek(offset)
+        cloud = PointCloud(metadata, _parse_pc_data(stream, metadata))
+        points = cloud.numpy(("x", "y", "z"))
+    except Exception as error:  # noqa: BLE001 - pypcd4 raises many kinds on bad data
+        raise InputError(f"the body is not a readable PCD file: {_short(error)}",
                          field="body", code="bad_encoding") from None
-    return _xyz_fields(vertex.data, vertex.data.dtype.names)
+    return _organized(points, metadata.height, metadata.width)
+
+
+def from_ply(body: bytes) -> np.ndarray:
+    data, vertex, offset = _ply_header(body)
+    if data.text:
+        lines = body[offset:].split(b"\n", vertex.count)[:vertex.count]
+        names = [p.name for p in vertex.properties]
+        try:
+            values = np.loadtxt(lines, dtype=np.float64, usecols=[names.index(f) for f in "xyz"],
+                                ndmin=2)
+        except ValueError as error:
+            raise InputError(f"the PLY's vertices are not numbers: {_short(error)}",
+                             field="body", code="bad_encoding") from None
+        if len(values) != vertex.count:
+            raise InputError(f"the PLY declares {vertex.count} vertices but holds "
+                             f"{len(values)}", field="body", code="bad_encoding")
+        return values
+    dtype = vertex.dtype(data.byte_order)
+    if offset + vertex.count * dtype.itemsize > len(body):
+        raise InputError(f"the PLY declares {vertex.count} vertices of {dtype.itemsize} bytes "
+                         f"but holds {len(body) - offset} bytes", field="body",
+                         code="bad_encoding")
+    array = np.frombuffer(body, dtype=dtype, count=vertex.count, offset=offset)
+    return _xyz_fields(array, dtype.names)
 
 
 def _organized(points: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -121,24 +361,21 @@ def _xyz_fields(array: np.ndarray, names: Iterable[str]) -> np.ndarray:
     # float32 stays float32 (what cameras and the depth path give), anything else is float64.
     kind = np.result_type(*(array.dtype.fields[f][0] for f in "xyz"))
     dtype = np.float32 if kind == np.float32 else np.float64
-    return np.stack([np.asarray(array[f], dtype=dtype) for f in "xyz"], axis=1)
+    return np.stack([np.asarray(array[f], dtype=dtype) for f in "xyz"], axis=-1)
 
 
-def _short(error: Exception) -> str:
-    text = str(error).strip().splitlines()
-    return (text[0] if text else type(error).__name__)[:200]
-
-
-def decode_body(kind: str, body: bytes) -> np.ndarray:
+def decode_body(kind: str, body: bytes, limits: Limits | None = None) -> np.ndarray:
     """Points from a binary body of media type ``kind``."""
     if kind == OCTET:
         return from_float32(body)
     if kind == NPY:
         return from_npy(body)
     if kind in PCD:
-        return from_pcd(body)
+        return from_pcd(body, limits)
     if kind in PLY:
         return from_ply(body)
+    if kind in CDR:
+        return from_pointcloud2_cdr(body, limits)
     raise ValueError(kind)
 
 
@@ -149,6 +386,9 @@ def options_from_query(items: Iterable[tuple[str, str]]) -> dict:
     for key, value in items:
         target = options
         *parents, leaf = key.split(".")
+        if len(parents) > MAX_JSON_DEPTH:
+            raise InputError(f"{key[:80]}: nested deeper than {MAX_JSON_DEPTH}", field="query",
+                             code="invalid")
         for part in parents:
             target = target.setdefault(part, {})
             if not isinstance(target, dict):
@@ -157,8 +397,8 @@ def options_from_query(items: Iterable[tuple[str, str]]) -> dict:
             try:
                 target[leaf] = [float(v) for v in value.split(",")]
             except ValueError:
-                raise InputError(f"{key}: expected numbers x,y,z, got {value!r}", field=key,
-                                 code="invalid") from None
+                raise InputError(f"{key}: expected numbers x,y,z, got {value[:80]!r}",
+                                 field=key, code="invalid") from None
         else:
             target[leaf] = value
     return parse_request(options).model_dump(exclude_unset=True)
@@ -175,9 +415,11 @@ def _typestore():
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
-def from_pointcloud2_cdr(payload: bytes) -> np.ndarray:
+def from_pointcloud2_cdr(payload: bytes, limits: Limits | None = None) -> np.ndarray:
     """A ``sensor_msgs/msg/PointCloud2`` as rmw_zenoh publishes it (CDR, decoded with rosbags)
-    → its x, y, z fields as ``(N, 3)``."""
+    → its x, y, z fields: ``(N, 3)``, or ``(H, W, 3)`` for an organized cloud. Its declared
+    size (width × height, row and point steps, field offsets) is checked against its data and
+    the limits before the points are read."""
     try:
         message = _typestore().deserialize_cdr(payload, POINTCLOUD2)
     except Exception as error:  # noqa: BLE001 - rosbags raises many kinds on bad bytes
@@ -188,20 +430,31 @@ def from_pointcloud2_cdr(payload: bytes) -> np.ndarray:
     if missing:
         raise InputError(f"the PointCloud2 has fields {list(fields)}, no {', '.join(missing)}",
                          field="payload", code="bad_encoding")
+    count = int(message.width) * int(message.height)
+    if limits is not None and count > limits.max_points:
+        raise too_large("the points the PointCloud2 declares (width x height)", count,
+                        limits.max_points, "payload")
+    data = np.asarray(message.data, dtype=np.uint8)
+    step = int(message.point_step)
+    bad = [f for f in "xyz" if fields[f].datatype not in _POINT_FIELD_TYPES
+           or fields[f].offset + np.dtype(_POINT_FIELD_TYPES[fields[f].datatype]).itemsize
+           > step]
+    if bad or step < 1 or int(message.row_step) < step * int(message.width) \
+            or len(data) < int(message.row_step) * int(message.height):
+        raise InputError(f"the PointCloud2's layout does not fit its data (width "
+                         f"{message.width}, height {message.height}, point step {step}, row "
+                         f"step {message.row_step}, {len(data)} bytes)", field="payload",
+                         code="bad_encoding")
     order = ">" if message.is_bigendian else "<"
-    try:
-        dtype = np.dtype({
-            "names": list("xyz"),
-            "formats": [order + _POINT_FIELD_TYPES[fields[f].datatype] for f in "xyz"],
-            "offsets": [fields[f].offset for f in "xyz"],
-            "itemsize": message.point_step,
-        })
-        count = message.width * message.height
-        cloud = np.frombuffer(np.asarray(message.data, dtype=np.uint8).tobytes(), dtype=dtype,
-                              count=count)
-    except (KeyError, ValueError, TypeError) as error:
-        raise InputError(f"the PointCloud2 layout is inconsistent: {_short(error)}",
-                         field="payload", code="bad_encoding") from None
+    rows = data[: int(message.row_step) * int(message.height)].reshape(int(message.height), -1)
+    packed = np.ascontiguousarray(rows[:, : step * int(message.width)]).reshape(-1)
+    dtype = np.dtype({
+        "names": list("xyz"),
+        "formats": [order + _POINT_FIELD_TYPES[fields[f].datatype] for f in "xyz"],
+        "offsets": [fields[f].offset for f in "xyz"],
+        "itemsize": step,
+    })
+    cloud = np.frombuffer(packed.tobytes(), dtype=dtype, count=count)
     return _organized(_xyz_fields(cloud, cloud.dtype.names), message.height, message.width)
 
 
@@ -224,8 +477,27 @@ def pointcloud2_cdr(points: np.ndarray, frame_id: str = "camera") -> bytes:
     return bytes(store.serialize_cdr(message, POINTCLOUD2))
 
 
-#: The parts of a ``multipart/form-data`` plan request.
-IMAGE_PARTS = ("left", "right", "depth")
+# --- images -----------------------------------------------------------------------------------
+
+def admit_image(name: str, data: bytes, limits: Limits) -> tuple[int, int]:
+    """The width and height a PNG or JPEG declares (Pillow reads the header only), within
+    ``limits``; :class:`InputError` otherwise."""
+    from PIL import Image, UnidentifiedImageError
+
+    Image.MAX_IMAGE_PIXELS = None  # the limit is ours (below), on the header alone
+    try:
+        with Image.open(io.BytesIO(data)) as image:
+            if image.format not in ("PNG", "JPEG"):
+                raise InputError(f"{name} is {image.format}, not a PNG or JPEG image",
+                                 field=name, code="bad_encoding")
+            width, height = image.size
+    except (UnidentifiedImageError, OSError, ValueError):
+        raise InputError(f"{name} is not a readable PNG or JPEG image", field=name,
+                         code="bad_encoding") from None
+    if width * height > limits.max_image_pixels:
+        raise too_large(f"{name}'s pixels ({width}x{height})", width * height,
+                        limits.max_image_pixels, name)
+    return width, height
 
 
 def decode_image(name: str, data: bytes) -> np.ndarray:
@@ -243,11 +515,10 @@ def decode_image(name: str, data: bytes) -> np.ndarray:
     return image
 
 
-async def from_multipart(headers, body: bytes) -> tuple[dict, dict, dict]:
-    """``left``/``right`` or ``depth`` image parts, ``calibration`` and ``request`` JSON parts
-    → (images as bytes, calibration, options). The images are decoded by the worker."""
-    import json
-
+async def multipart_parts(headers, body: bytes) -> dict[str, bytes]:
+    """The parts of a ``multipart/form-data`` body (starlette's parser, on the already read
+    and bounded body): ``left``/``right`` or ``depth`` images, ``calibration`` and
+    ``request`` (JSON text, parsed in the worker)."""
     from starlette.formparsers import MultiPartException, MultiPartParser
 
     async def stream():
@@ -259,49 +530,39 @@ async def from_multipart(headers, body: bytes) -> tuple[dict, dict, dict]:
     except MultiPartException as error:
         raise InputError(f"the multipart body is malformed: {error}", field="body",
                          code="bad_encoding") from None
-    images = {}
-    for name in IMAGE_PARTS:
+    parts = {}
+    for name in (*IMAGE_PARTS, "calibration", "request"):
         part = form.get(name)
         if part is not None:
-            images[name] = await part.read() if hasattr(part, "read") else part.encode()
-    if "depth" not in images and not {"left", "right"} <= set(images):
+            parts[name] = await part.read() if hasattr(part, "read") else part.encode()
+    if "depth" not in parts and not {"left", "right"} <= set(parts):
         raise InputError("send parts left and right (a stereo pair) or depth, with "
                          "calibration", field="left", code="missing")
+    if "calibration" not in parts:
+        raise InputError("the calibration part is missing", field="calibration",
+                         code="missing")
+    return parts
 
-    async def json_part(name: str) -> dict:
-        part = form.get(name)
-        if part is None:
+
+def from_parts(parts: dict[str, bytes]) -> tuple[dict, dict, dict]:
+    """Multipart parts → (encoded images, calibration, options), in the worker."""
+    def json_part(name: str) -> dict:
+        if name not in parts:
             return {}
-        text = await part.read() if hasattr(part, "read") else part
-        try:
-            value = json.loads(text)
-        except ValueError as error:
-            raise InputError(f"{name} is not JSON: {error}", field=name,
-                             code="bad_encoding") from None
+        value = _json(parts[name], name)
         if not isinstance(value, dict):
             raise InputError(f"{name} must be a JSON object", field=name, code="bad_type")
         return value
 
-    calibration = await json_part("calibration")
-    if not calibration:
-        raise InputError("the calibration part is missing", field="calibration",
-                         code="missing")
-    options = parse_request(await json_part("request")).model_dump(exclude_unset=True)
+    images = {name: parts[name] for name in IMAGE_PARTS if name in parts}
+    calibration = json_part("calibration")
+    options = parse_request(json_part("request")).model_dump(exclude_unset=True)
     return images, calibration, options
 
 
-def from_json_images(payload: bytes) -> tuple[dict, dict, dict]:
+def _json_images(message: dict) -> tuple[dict, dict]:
     """``{"images": {"left", "right"} | {"depth"} (base64 PNG/JPEG), "calibration": {…},
-    "request": {…}}`` → (encoded images, calibration, options), as :func:`from_multipart`."""
-    import base64
-    import binascii
-    import json
-
-    try:
-        message = json.loads(payload)
-    except ValueError as error:
-        raise InputError(f"the payload is not JSON: {error}", field="payload",
-                         code="bad_encoding") from None
+    "request": {…}}`` (the zenoh images payload) → (options, {"images", "calibration"})."""
     images = message.get("images")
     if not isinstance(images, dict) or not (
             "depth" in images or {"left", "right"} <= set(images)):
@@ -322,4 +583,5 @@ def from_json_images(payload: bytes) -> tuple[dict, dict, dict]:
     request = message.get("request") or {}
     if not isinstance(request, dict):
         raise InputError("request must be a JSON object", field="request", code="bad_type")
-    return encoded, calibration, parse_request(request).model_dump(exclude_unset=True)
+    options = parse_request(request).model_dump(exclude_unset=True)
+    return options, {"images": encoded, "calibration": calibration}

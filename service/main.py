@@ -64,6 +64,48 @@ def parse_args(argv: list[str] | None) -> Settings:
                                for e in error.errors()))
 
 
+def head_timeout_protocol(timeout: float):
+    """uvicorn's httptools protocol, closing a connection that has not sent a whole request
+    head within ``timeout`` s of connecting or of starting a request (uvicorn's own keep-alive
+    timeout only starts after a response: idle and half-sent connections would stay open)."""
+    from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+    class HeadTimeout(HttpToolsProtocol):
+        _head_timer = None
+
+        def _arm(self) -> None:
+            if self._head_timer is None:
+                self._head_timer = self.loop.call_later(timeout, self._too_slow)
+
+        def _disarm(self) -> None:
+            if self._head_timer is not None:
+                self._head_timer.cancel()
+                self._head_timer = None
+
+        def _too_slow(self) -> None:
+            self._head_timer = None
+            if not self.transport.is_closing():
+                self.transport.close()
+
+        def connection_made(self, transport) -> None:
+            super().connection_made(transport)
+            self._arm()
+
+        def on_message_begin(self) -> None:
+            super().on_message_begin()
+            self._arm()
+
+        def on_headers_complete(self) -> None:
+            self._disarm()
+            super().on_headers_complete()
+
+        def connection_lost(self, exc) -> None:
+            self._disarm()
+            super().connection_lost(exc)
+
+    return HeadTimeout
+
+
 def serve(argv: list[str] | None = None) -> int:
     import uvicorn
 
@@ -73,8 +115,10 @@ def serve(argv: list[str] | None = None) -> int:
     configure_logging(settings.log_level)
     app = create_app(settings)
     # asyncio loop: the pool waits on worker pipes with loop.add_reader (uvloop answers
-    # differently there); httptools parses HTTP when installed (uvicorn[standard]).
+    # differently there); httptools parses HTTP. SIGINT (Ctrl-C) drains like SIGTERM: the
+    # workers ignore it and uvicorn shuts down gracefully on either.
     uvicorn.run(app, host=settings.host, port=settings.port, log_config=None, loop="asyncio",
+                http=head_timeout_protocol(settings.header_timeout_s),
                 timeout_graceful_shutdown=int(settings.shutdown_grace_s), access_log=False)
     return 0
 

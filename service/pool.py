@@ -1,18 +1,23 @@
-"""A pool of warm worker processes that run ``boxgrasp.plan``, behind a bounded queue.
+"""A pool of warm worker processes that decode and plan, behind a bounded queue.
 
-The event loop never plans: it hands a job (points + options) to an idle worker over a pipe
-and waits for the reply without blocking (``loop.add_reader`` on the pipe); a big cloud goes
-through a shared-memory block kept per worker instead, so that nothing is made, faulted in and
-unlinked per request. Each worker loads the planner once at start and plans one request at a
-time; the pool is stateless between requests, so any worker can take any job.
+The event loop never parses nor plans: it hands a job (a request's body as it arrived, or
+points, with the options) to an idle worker over a pipe and waits for the reply without
+blocking (``loop.add_reader`` on the pipe); a big body goes through a shared-memory block kept
+per worker instead (when ``/dev/shm`` has room for it), so that nothing is made, faulted in and
+unlinked per request. Each worker loads the planner once at start, decodes the body (see
+:func:`service.decoders.decode`), tells the parent the request's own deadline, and plans one
+request at a time; the pool is stateless between requests, so any worker can take any job.
 
 Failure handling, each answered at once with a clear error:
 
-* queue full → :class:`Busy` (503 with ``Retry-After``), never unbounded memory;
-* the job's deadline passes while queued or planning → :class:`DeadlineExceeded` (504); a worker
-  still planning is killed and replaced, so a runaway request costs nothing afterwards;
-* a worker dies (killed, segfault) → :class:`WorkerDied` (500) for that request; the pool starts
-  a replacement and later requests are served.
+* queue full, or the expected wait longer than the request's deadline → :class:`Busy` (503
+  with ``Retry-After``), never unbounded memory;
+* the deadline passes while queued or planning → :class:`DeadlineExceeded` (504); a worker
+  still planning is left to finish (its answer dropped) so that short deadlines cannot kill
+  workers faster than they start, and stopped and replaced only past ``hard_limit_s``;
+* a worker found dead when a job is handed to it is replaced and the job goes to another
+  (once); a worker that dies while planning (killed, segfault) → :class:`WorkerDied` (500) for
+  that request; the pool starts a replacement and later requests are served.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import dataclasses
 import logging
 import multiprocessing as mp
 import os
+import signal
 import time
 from dataclasses import dataclass
 from multiprocessing import resource_tracker
@@ -62,11 +68,17 @@ class NotRunning(PoolError):
 
 @dataclass
 class Job:
+    """What a worker plans: decoded ``points`` with their ``options``, or a request's ``body``
+    of media type ``kind`` (the options are inside it, or the ``query`` parameters), or the
+    ``parts`` of a multipart body (images, calibration and request JSON)."""
+
     request_id: str
-    points: np.ndarray | None  # (N, 3) float32 or float64; None for images
-    options: dict  # PlanRequest fields, without the points
-    images: dict | None = None  # encoded left/right or depth images (decoded by the worker)
-    calibration: dict | None = None
+    points: np.ndarray | None = None  # (N, 3) or (H, W, 3), float32 or float64
+    options: dict | None = None  # PlanRequest fields, without the points
+    kind: str | None = None
+    body: bytes | None = None
+    query: list[tuple[str, str]] | None = None
+    parts: dict[str, bytes] | None = None
 
 
 @dataclass(frozen=True)
@@ -105,6 +117,15 @@ SHARED_MEMORY_BYTES = 256 * 1024
 SHARED_MEMORY_STEP = 1 << 20
 
 
+def _shm_free() -> int:
+    """Bytes free in ``/dev/shm`` (0 where there is none)."""
+    try:
+        stat = os.statvfs("/dev/shm")
+    except OSError:
+        return 0
+    return stat.f_bavail * stat.f_frsize
+
+
 @dataclass
 class Reply:
     """What a worker sends back: ``kind`` is ``ok`` (``body``: the plan's JSON bytes, and its
@@ -116,13 +137,15 @@ class Reply:
     timings: dict | None = None
 
 
-def _worker_main(conn, warm: bool) -> None:
-    """A worker process: load the planner, say ready, then plan jobs until told to stop."""
+def _worker_main(conn, warm: bool, limits) -> None:
+    """A worker process: load the planner, say ready, then decode and plan jobs until told to
+    stop. Ctrl-C reaches the whole process group: the parent drains the requests in flight,
+    so a worker ignores it and finishes its own."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # One BLAS thread per worker: the pool is the parallelism.
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(name, "1")
-    from boxgrasp.errors import InputError
-    from boxgrasp.plan import plan, plan_images
+    from boxgrasp.plan import plan
     from boxgrasp.quality import shipped
     from boxgrasp.schema import HandType
 
@@ -140,36 +163,57 @@ def _worker_main(conn, warm: bool) -> None:
             return
         if job is None:
             return
-        try:
-            if job.images is not None:
-                from service.decoders import decode_image
-
-                images = {k: decode_image(k, v) for k, v in job.images.items()}
-                result = plan_images(**images, calibration=job.calibration,
-                                     request=job.options)
-            else:
-                points = (blocks.load(job.points) if isinstance(job.points, _SharedArray)
-                          else job.points)
-                result = plan(points, job.options)
-            result.request_id = job.request_id
-            reply = Reply("ok", result.model_dump_json().encode(), timings=result.timings)
-        except InputError as error:
-            reply = Reply("input_error", error=error.to_dict())
-        except Exception as error:  # noqa: BLE001 - the request fails, the worker lives on
-            log.exception("plan failed")
-            reply = Reply("error", error={"code": "internal", "message": repr(error)})
+        reply = _run(job, blocks, limits, conn)
         try:
             conn.send(reply)
         except (BrokenPipeError, OSError):
             return
 
 
+def _run(job: Job, blocks: _Blocks, limits, conn) -> Reply:
+    """Decode and plan one job; every failure is a :class:`Reply` with a code, nothing
+    internal in its message (the traceback goes to the log with the request id)."""
+    from boxgrasp.errors import InputError
+    from boxgrasp.plan import plan, plan_images
+    from service.decoders import admit_image, decode, decode_image, from_parts
+
+    try:
+        points, options, images = job.points, job.options or {}, None
+        if isinstance(points, _SharedArray):
+            points = blocks.load(points)
+        body = blocks.load(job.body).tobytes() if isinstance(job.body, _SharedArray) \
+            else job.body
+        if job.parts is not None:
+            encoded, calibration, options = from_parts(job.parts)
+            images = {"images": encoded, "calibration": calibration}
+        elif body is not None:
+            points, options, images = decode(job.kind, body, job.query or (), limits)
+        conn.send(("accepted", options.get("deadline_ms")))
+        if images is not None:
+            for name, data in images["images"].items():
+                admit_image(name, data, limits)
+            decoded = {k: decode_image(k, v) for k, v in images["images"].items()}
+            result = plan_images(**decoded, calibration=images["calibration"], request=options)
+        else:
+            result = plan(points, options)
+        result.request_id = job.request_id
+        return Reply("ok", result.model_dump_json().encode(), timings=result.timings)
+    except InputError as error:
+        return Reply("input_error", error=error.to_dict())
+    except Exception:  # noqa: BLE001 - the request fails, the worker lives on
+        log.exception("plan failed", extra={"request_id": job.request_id})
+        return Reply("error", error={"code": "internal", "message": (
+            f"the planner failed on this request (request id {job.request_id}); the "
+            "service's log has the details")})
+
+
 class Worker:
     """One worker process and the parent's end of its pipe."""
 
-    def __init__(self, context, warm: bool) -> None:
+    def __init__(self, context, warm: bool, limits=None) -> None:
         self.conn, child = context.Pipe()
-        self.process = context.Process(target=_worker_main, args=(child, warm), daemon=True)
+        self.process = context.Process(target=_worker_main, args=(child, warm, limits),
+                                       daemon=True)
         self.process.start()
         child.close()
         self.pid = self.process.pid
@@ -202,14 +246,19 @@ class Worker:
         if not (isinstance(message, tuple) and message[0] == "ready"):
             raise WorkerDied(f"worker {self.pid} sent {message!r} instead of ready")
 
-    def _share(self, points: np.ndarray) -> _SharedArray:
-        """Copy ``points`` into this worker's block (grown when too small)."""
-        if self.block is None or self.block.size < points.nbytes:
+    def _share(self, array: np.ndarray) -> _SharedArray | None:
+        """Copy ``array`` into this worker's block (grown when too small); None when
+        ``/dev/shm`` has no room for it (a container's is 64 MB: a block past it would kill the
+        process with SIGBUS at the first write), and the array goes through the pipe."""
+        if self.block is None or self.block.size < array.nbytes:
+            size = -(-array.nbytes // SHARED_MEMORY_STEP) * SHARED_MEMORY_STEP
+            held = self.block.size if self.block is not None else 0
+            if _shm_free() + held < 2 * size:  # leave room for the other workers' blocks
+                return None
             self._free_block()
-            size = -(-points.nbytes // SHARED_MEMORY_STEP) * SHARED_MEMORY_STEP
             self.block = SharedMemory(create=True, size=size)
-        np.ndarray(points.shape, points.dtype, buffer=self.block.buf)[:] = points
-        return _SharedArray(self.block.name, points.shape, points.dtype.str)
+        np.ndarray(array.shape, array.dtype, buffer=self.block.buf)[:] = array
+        return _SharedArray(self.block.name, array.shape, array.dtype.str)
 
     def _free_block(self) -> None:
         if self.block is not None:
@@ -218,15 +267,29 @@ class Worker:
                 self.block.unlink()
             self.block = None
 
-    async def call(self, job: Job, timeout: float) -> Reply:
+    def send(self, job: Job) -> None:
+        """Hand ``job`` over: big clouds and bodies through shared memory, not through the
+        pipe's small buffer. :class:`WorkerDied` when the worker is gone."""
         if job.points is not None and job.points.nbytes > SHARED_MEMORY_BYTES:
-            # Big clouds travel through shared memory, not through the pipe's small buffer.
-            job = dataclasses.replace(job, points=self._share(job.points))
+            job = dataclasses.replace(job, points=self._share(job.points) or job.points)
+        elif job.body is not None and len(job.body) > SHARED_MEMORY_BYTES:
+            shared = self._share(np.frombuffer(job.body, np.uint8))
+            job = dataclasses.replace(job, body=shared or job.body)
         try:
             self.conn.send(job)
         except (BrokenPipeError, OSError) as error:
             raise WorkerDied(f"worker {self.pid} is gone: {error!r}") from None
-        return await self._receive(timeout)
+
+    async def answer(self, deadline: float, arrived: float) -> Reply:
+        """The reply to the job sent, by ``deadline`` (``time.monotonic()``) or the request's
+        own deadline from when it ``arrived``, whichever is first (the worker says the
+        request's after decoding it); :class:`TimeoutError` past it."""
+        message = await self._receive(max(0.0, deadline - time.monotonic()))
+        if isinstance(message, tuple) and message[0] == "accepted":
+            if message[1]:
+                deadline = min(deadline, arrived + message[1] / 1e3)
+            message = await self._receive(max(0.0, deadline - time.monotonic()))
+        return message
 
     def alive(self) -> bool:
         return self.process.is_alive()
@@ -248,11 +311,27 @@ class Worker:
         self._free_block()
 
 
+class Reservation:
+    """A place in a pool's queue (counted in :attr:`Pool.waiting` until released)."""
+
+    def __init__(self, pool: Pool) -> None:
+        self.pool = pool
+        self.held = True
+        pool.waiting += 1
+
+    def release(self) -> None:
+        if self.held:
+            self.held = False
+            self.pool.waiting -= 1
+
+
 class Pool:
-    """``workers`` warm processes and a queue of at most ``queue_depth`` waiting jobs."""
+    """``workers`` warm processes and a queue of at most ``queue_depth`` waiting jobs; a
+    worker past a request's deadline is given up to ``hard_limit_s`` to finish before it is
+    stopped and replaced."""
 
     def __init__(self, workers: int, queue_depth: int, *, warm: bool = True,
-                 start_timeout: float = 120.0) -> None:
+                 start_timeout: float = 120.0, limits=None, hard_limit_s: float = 30.0) -> None:
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         if queue_depth < 0:
@@ -260,22 +339,53 @@ class Pool:
         self.size = workers
         self.queue_depth = queue_depth
         self.warm = warm
+        self.limits = limits
         self.start_timeout = start_timeout
+        self.hard_limit_s = hard_limit_s
         self.context = mp.get_context("spawn")
         self.idle: asyncio.Queue[Worker] = asyncio.Queue()
         self.workers: set[Worker] = set()
         self.waiting = 0
         self.busy = 0
+        self.overdue = 0  # workers finishing a request whose deadline passed
         self.restarts = 0
         self.running = False
-        self._replacing: set[asyncio.Task] = set()
+        #: A moving average of the time a job takes (s), for the expected wait.
+        self.service_s = 0.05
+        self._tasks: set[asyncio.Task] = set()
+
+    @property
+    def alive(self) -> int:
+        return sum(w.alive() for w in self.workers)
 
     @property
     def ready(self) -> bool:
-        return self.running and self.idle.qsize() + self.busy >= self.size
+        """Running with every worker alive and started (a worker killed while idle counts
+        as missing until its replacement is up)."""
+        return self.running and self.alive >= self.size
+
+    def expected_wait(self) -> float:
+        """How long a new job would wait for a worker (s): none when one is idle, else its
+        place in the queue over the workers, at the recent time per job."""
+        if not self.idle.empty():
+            return 0.0
+        return (self.waiting + 1) / self.size * self.service_s
+
+    def admit(self, deadline: float) -> None:
+        """:class:`Busy` at once when a job due by ``deadline`` cannot get a worker in time:
+        the queue is full, or the expected wait is past the deadline."""
+        if not self.running:
+            raise NotRunning("the service is not accepting requests")
+        if self.idle.empty() and self.waiting >= self.queue_depth:
+            raise Busy(f"all {self.size} workers are busy and {self.waiting} requests wait "
+                       f"(queue depth {self.queue_depth})")
+        wait = self.expected_wait()
+        if wait > deadline - time.monotonic():
+            raise Busy(f"the expected wait for a worker, {wait * 1e3:.0f} ms, is past the "
+                       f"request's deadline")
 
     async def start(self) -> None:
-        workers = [Worker(self.context, self.warm) for _ in range(self.size)]
+        workers = [Worker(self.context, self.warm, self.limits) for _ in range(self.size)]
         await asyncio.gather(*(w.ready(self.start_timeout) for w in workers))
         for worker in workers:
             self.workers.add(worker)
@@ -287,55 +397,95 @@ class Pool:
         self.workers.discard(dead)
         dead.kill()
         self.restarts += 1
-        worker = Worker(self.context, self.warm)
+        worker = Worker(self.context, self.warm, self.limits)
         try:
             await worker.ready(self.start_timeout)
         except Exception:  # noqa: BLE001 - try again rather than shrink the pool
             log.exception("replacement worker failed to start")
             worker.kill()
             if self.running:
-                self._spawn_replacement(worker)
+                self._spawn(self._replace(worker))
             return
         self.workers.add(worker)
         self.idle.put_nowait(worker)
 
-    def _spawn_replacement(self, dead: Worker) -> None:
-        task = asyncio.get_running_loop().create_task(self._replace(dead))
-        self._replacing.add(task)
-        task.add_done_callback(self._replacing.discard)
+    def _spawn(self, coroutine) -> None:
+        task = asyncio.get_running_loop().create_task(coroutine)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
 
-    async def submit(self, job: Job, deadline: float) -> Reply:
-        """Plan ``job`` before ``deadline`` (a ``time.monotonic()`` value)."""
-        if not self.running:
-            raise NotRunning("the service is not accepting requests")
-        if self.idle.empty() and self.waiting >= self.queue_depth:
-            raise Busy(f"all {self.size} workers are busy and {self.waiting} requests wait "
-                       f"(queue depth {self.queue_depth})")
-        self.waiting += 1
+    async def _take(self, deadline: float) -> Worker:
+        """An idle worker that is alive (dead ones found on the way are replaced)."""
+        while True:
+            worker = await asyncio.wait_for(self.idle.get(),
+                                            max(0.0, deadline - time.monotonic()))
+            if worker.alive():
+                return worker
+            log.warning("an idle worker had died", extra={"pid": worker.pid})
+            self._spawn(self._replace(worker))
+
+    def reserve(self, deadline: float) -> Reservation:
+        """A place in the queue for a job due by ``deadline``, held from admission (before
+        its body is read) until it gets a worker; :class:`Busy` when there is none."""
+        self.admit(deadline)
+        return Reservation(self)
+
+    async def submit(self, job: Job, deadline: float, arrived: float | None = None,
+                     reservation: Reservation | None = None) -> Reply:
+        """Plan ``job`` before ``deadline`` (a ``time.monotonic()`` value), or the request's
+        own deadline counted from when it ``arrived``, in the place ``reservation`` holds
+        (one is taken now when none is given)."""
+        reservation = reservation or self.reserve(deadline)
+        arrived = time.monotonic() if arrived is None else arrived
         try:
-            worker = await asyncio.wait_for(self.idle.get(), max(0.0, deadline - time.monotonic()))
+            worker = await self._take(deadline)
+            try:
+                worker.send(job)
+            except WorkerDied:  # gone between the check and the hand-over: once more
+                self._spawn(self._replace(worker))
+                worker = await self._take(deadline)
+                worker.send(job)
         except TimeoutError:
             raise DeadlineExceeded("the deadline passed while the request waited for a "
                                    "worker") from None
         finally:
-            self.waiting -= 1
+            reservation.release()
         self.busy += 1
+        started = time.monotonic()
         try:
-            reply = await worker.call(job, max(0.0, deadline - time.monotonic()))
+            reply = await worker.answer(deadline, arrived)
         except TimeoutError:
-            self._spawn_replacement(worker)
-            raise DeadlineExceeded(f"planning took longer than the deadline; worker "
-                                   f"{worker.pid} was stopped and replaced") from None
+            self.overdue += 1
+            self._spawn(self._finish(worker, started))
+            raise DeadlineExceeded("planning took longer than the deadline; the answer is "
+                                   "dropped") from None
         except WorkerDied:
-            self._spawn_replacement(worker)
+            self._spawn(self._replace(worker))
             raise
-        except BaseException:  # cancelled: the worker's state is unknown, replace it
-            self._spawn_replacement(worker)
+        except asyncio.CancelledError:  # the client hung up: finish, drop the answer
+            self.overdue += 1
+            self._spawn(self._finish(worker, started))
             raise
         finally:
             self.busy -= 1
+        self._took(time.monotonic() - started)
         self.idle.put_nowait(worker)
         return reply
+
+    def _took(self, seconds: float) -> None:
+        self.service_s += 0.2 * (seconds - self.service_s)
+
+    async def _finish(self, worker: Worker, started: float) -> None:
+        """Let an overdue worker finish (its answer dropped) and take jobs again; stop and
+        replace it past ``hard_limit_s`` from when it started."""
+        try:
+            await worker.answer(started + self.hard_limit_s, started)
+            self._took(time.monotonic() - started)
+            self.idle.put_nowait(worker)
+        except (TimeoutError, WorkerDied):
+            await self._replace(worker)
+        finally:
+            self.overdue -= 1
 
     async def close(self, grace: float = 30.0) -> None:
         """Stop taking requests, let the in-flight ones finish (up to ``grace`` s), stop."""
@@ -343,7 +493,7 @@ class Pool:
         end = time.monotonic() + grace
         while (self.busy or self.waiting) and time.monotonic() < end:
             await asyncio.sleep(0.02)
-        for task in list(self._replacing):
+        for task in list(self._tasks):
             task.cancel()
         for worker in list(self.workers):
             worker.stop()

@@ -22,6 +22,13 @@ class Settings(BaseSettings):
     deadline_ms: float = Field(10_000, gt=0, description="default and upper bound per request")
     max_body_bytes: int = Field(64 * 1024 * 1024, gt=0, description="413 above this")
     max_points: int = Field(2_000_000, gt=0, description="413 above this many points")
+    max_image_pixels: int = Field(20_000_000, gt=0, description=(
+        "413 for an image whose header declares more pixels (each image)"))
+    header_timeout_s: float = Field(10.0, gt=0, description=(
+        "a connection that has not sent a whole request head in this long is closed (idle "
+        "or half-sent)"))
+    body_timeout_s: float = Field(30.0, gt=0, description=(
+        "408 for a body that has not arrived in this long"))
     retry_after_s: int = Field(1, ge=0, description="Retry-After of a 503")
     shutdown_grace_s: float = Field(30.0, ge=0, description="time in-flight requests get")
     zenoh: bool = Field(True, description="open a zenoh session next to HTTP")

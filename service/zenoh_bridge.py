@@ -9,9 +9,10 @@
   (``boxgrasp/plan?task=show;up=0,0,1``). The reply is the plan's JSON, the same as HTTP;
   errors go through ``reply_err`` with the same ``{"error": ...}`` body.
 * Put clouds on ``<prefix>/<robot>/cloud`` (PointCloud2 CDR as rmw_zenoh publishes it, or any of
-  the encodings above) and each plan appears on ``<prefix>/<robot>/pregrasps``, for the robots
-  the ``zenoh_robots`` setting matches (all by default). A robot that streams faster than the
-  planner keeps only its latest cloud waiting.
+  the encodings above) and each plan appears on ``<prefix>/<robot>/pregrasps`` (a failure on
+  ``<prefix>/<robot>/errors``), for the robots the ``zenoh_robots`` setting matches (all by
+  default). A robot that streams faster than the planner keeps only its latest cloud
+  waiting.
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import time
 
 import zenoh
 
-from boxgrasp.errors import InputError
 from service import decoders
 from service.core import Service, ServiceError, new_request_id
+from service.pool import Job
 
 log = logging.getLogger("boxgrasp.service.zenoh")
 
@@ -42,27 +44,28 @@ def zenoh_config(settings) -> zenoh.Config:
     return config
 
 
-def decode(payload: bytes, encoding: str, parameters: str, *, default: str) -> dict:
-    """The :meth:`Service.plan` arguments (``points``, ``options``, maybe ``images`` and
-    ``calibration``) from a zenoh payload, its encoding and selector parameters."""
+def job(request_id: str, payload: bytes, encoding: str, parameters: str, *, default: str,
+        service: Service) -> tuple[Job, float | None]:
+    """The job of a zenoh payload — its encoding names the format (JSON, float32 xyz, npy,
+    PCD, PLY, CDR PointCloud2; ``default`` for none), the selector parameters are the options
+    of binary payloads — checked as HTTP bodies are before they are decoded (the worker
+    decodes), and the request's deadline_ms where it is known here."""
+    if len(payload) > service.settings.max_body_bytes:
+        raise ServiceError(413, "too_large", f"payload of {len(payload)} bytes exceeds the "
+                           f"limit of {service.settings.max_body_bytes}", "payload")
     kind = decoders.media_type(encoding.split(";")[0]) if encoding else ""
     if kind in ("", "zenoh/bytes"):
         kind = default
-    if kind in ("application/json", "text/json", "text/plain"):
-        if b'"images"' in payload[:4096]:
-            images, calibration, options = decoders.from_json_images(payload)
-            return {"points": None, "options": options, "images": images,
-                    "calibration": calibration}
-        points, options = decoders.from_json(payload)
-        return {"points": points, "options": options}
-    pairs = [tuple(p.split("=", 1)) for p in parameters.split(";") if "=" in p]
-    options = decoders.options_from_query(pairs)
-    if kind in CDR:
-        return {"points": decoders.from_pointcloud2_cdr(payload), "options": options}
-    if kind in (decoders.OCTET, decoders.NPY, *decoders.PCD, *decoders.PLY):
-        return {"points": decoders.decode_body(kind, payload), "options": options}
-    raise ServiceError(415, "unsupported_media_type", f"encoding {encoding!r} is not JSON, "
-                       "float32 xyz, npy, PCD, PLY or CDR PointCloud2", "encoding")
+    if kind in ("text/json", "text/plain"):
+        kind = decoders.JSON
+    if kind not in (decoders.JSON, decoders.OCTET, decoders.NPY, *decoders.PCD, *decoders.PLY,
+                    *decoders.CDR):
+        raise ServiceError(415, "unsupported_media_type", f"encoding {encoding[:80]!r} is not "
+                           "JSON, float32 xyz, npy, PCD, PLY or CDR PointCloud2", "encoding")
+    query = [tuple(p.split("=", 1)) for p in parameters.split(";") if "=" in p]
+    options = decoders.options_from_query(query) if kind != decoders.JSON else {}
+    decoders.admit(kind, payload, service.limits)
+    return Job(request_id, kind=kind, body=payload, query=query), options.get("deadline_ms")
 
 
 class ZenohBridge:
@@ -97,21 +100,20 @@ class ZenohBridge:
         self._schedule(self._answer(query))
 
     async def _answer(self, query) -> None:
+        arrived = time.monotonic()
         request_id = new_request_id()
         try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            encoding = str(query.encoding) if query.payload is not None else ""
-            arguments = decode(payload, encoding, str(query.parameters),
-                               default=decoders.OCTET)
-            body = await self.service.plan(**arguments, request_id=request_id, route="zenoh")
+            async with self.service.track("zenoh", request_id):
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                encoding = str(query.encoding) if query.payload is not None else ""
+                work, deadline_ms = job(request_id, payload, encoding, str(query.parameters),
+                                        default=decoders.OCTET, service=self.service)
+                deadline = self.service.deadline(arrived, deadline_ms)
+                body = await self.service.plan(work, deadline, arrived,
+                                               self.service.reserve(deadline))
             query.reply(query.key_expr, body, encoding="application/json")
-        except ServiceError as error:
-            query.reply_err(error.json(), encoding="application/json")
-        except InputError as error:
-            query.reply_err(ServiceError.from_input(error).json(), encoding="application/json")
         except Exception as error:  # noqa: BLE001 - answer, never leave the querier hanging
-            log.exception("zenoh query failed")
-            query.reply_err(ServiceError(500, "internal", repr(error)).json(),
+            query.reply_err(ServiceError.of(error, request_id).json(),
                             encoding="application/json")
         finally:
             query.drop()
@@ -131,20 +133,28 @@ class ZenohBridge:
             self._schedule(self._stream(robot))
 
     async def _stream(self, robot: str) -> None:
-        key = f"{self.settings.zenoh_prefix}/{robot}/pregrasps"
+        """Plan the latest cloud of ``robot`` until none waits: the plan goes to
+        ``<prefix>/<robot>/pregrasps``, a failure (whatever it is) to
+        ``<prefix>/<robot>/errors`` with the same ``{"error": …}`` body as HTTP."""
+        prefix = self.settings.zenoh_prefix
         try:
             while robot in self._latest:
                 payload, encoding, _ = self._latest.pop(robot)
+                arrived = time.monotonic()
                 request_id = new_request_id()
                 try:
-                    arguments = decode(payload, encoding, "", default=CDR[0])
-                    body = await self.service.plan(**arguments, request_id=request_id,
-                                                   route="zenoh_stream")
-                except ServiceError as error:
-                    body = error.json()
-                except InputError as error:
-                    body = ServiceError.from_input(error).json()
-                self.session.put(key, body, encoding="application/json")
+                    async with self.service.track("zenoh_stream", request_id):
+                        work, deadline_ms = job(request_id, payload, encoding, "",
+                                                default=decoders.CDR[0], service=self.service)
+                        deadline = self.service.deadline(arrived, deadline_ms)
+                        body = await self.service.plan(work, deadline, arrived,
+                                                       self.service.reserve(deadline))
+                    self.session.put(f"{prefix}/{robot}/pregrasps", body,
+                                     encoding="application/json")
+                except Exception as error:  # noqa: BLE001 - said on the robot's key, logged
+                    self.session.put(f"{prefix}/{robot}/errors",
+                                     ServiceError.of(error, request_id).json(),
+                                     encoding="application/json")
         finally:
             self._streaming.discard(robot)
 

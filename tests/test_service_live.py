@@ -31,26 +31,36 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def launch(workers: int = 1, queue_depth: int = 0) -> dict:
-    """Start `python -m service` on free loopback ports and wait (at most 90 s) until ready."""
+def launch(workers: int = 1, queue_depth: int = 0, **settings: str) -> dict:
+    """Start `python -m service` on free loopback ports and wait (at most 90 s) until ready;
+    ``settings`` become BOXGRASP_* variables (``header_timeout_s="1"``)."""
     http_port, zenoh_port = free_port(), free_port()
-    env = dict(os.environ, BOXGRASP_MAX_POINTS="1500000", BOXGRASP_ZENOH_ROBOTS="robot$*")
+    env = dict(os.environ, BOXGRASP_MAX_POINTS="1500000", BOXGRASP_ZENOH_ROBOTS="robot$*",
+               **{f"BOXGRASP_{name.upper()}": value for name, value in settings.items()})
     process = subprocess.Popen(
         [sys.executable, "-m", "service", "--port", str(http_port), "--workers", str(workers),
          "--queue-depth", str(queue_depth), "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}",
          "--no-zenoh-scouting", "--log-level", "info"],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        start_new_session=True)  # its own process group, as a shell gives `make run`
     base = f"http://127.0.0.1:{http_port}"
+    # The log is read as it comes: a full pipe would block the service's logging (and with it
+    # the event loop), which no deployment does.
+    log: list[str] = []
+    threading.Thread(target=lambda: log.extend(line.decode(errors="replace").rstrip("\n")
+                                               for line in process.stderr),
+                     daemon=True).start()
     deadline = time.monotonic() + 90
     while time.monotonic() < deadline:
         try:
             if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
                 return {"base": base, "zenoh": f"tcp/127.0.0.1:{zenoh_port}",
-                        "process": process}
+                        "process": process, "log": log}
         except httpx.HTTPError:
             pass
         if process.poll() is not None:
-            pytest.fail(f"service exited: {process.stderr.read().decode()[-2000:]}")
+            time.sleep(0.2)
+            pytest.fail("service exited: " + "\n".join(log)[-2000:])
         time.sleep(0.2)
     process.kill()
     pytest.fail("service did not become ready in 90 s")
@@ -150,16 +160,27 @@ def test_a_killed_worker_fails_its_request_and_the_pool_heals(server, small, slo
     assert again.status_code == 200
 
 
-def test_deadline_is_504_and_the_worker_is_reclaimed(server, small, slow):
+def test_a_deadline_is_504_and_the_worker_finishes_in_the_background(server, small, slow):
+    """Past its deadline a request is answered 504 at once; its worker finishes (the answer
+    dropped) and takes the next request: short deadlines cannot kill workers faster than they
+    start."""
     base = server["base"]
     before = wait_ready(base)
+    start = time.perf_counter()
     response = httpx.post(f"{base}/plan?deadline_ms=100", content=slow.tobytes(), headers=BINARY,
                           timeout=60)
-    assert response.status_code == 504
+    assert response.status_code == 504, response.text
     assert response.json()["error"]["code"] == "deadline_exceeded"
-    wait_ready(base, restarts=before["restarts"] + 1)
-    again = httpx.post(f"{base}/plan", content=small.tobytes(), headers=BINARY, timeout=30)
+    assert time.perf_counter() - start < 1.0  # the 1M-point plan takes longer than that
+    end = time.monotonic() + 30
+    while time.monotonic() < end:  # busy (503) while the worker finishes: retry, bounded
+        again = httpx.post(f"{base}/plan", content=small.tobytes(), headers=BINARY, timeout=30)
+        if again.status_code != 503:
+            break
+        time.sleep(float(again.headers["retry-after"]) / 4)
     assert again.status_code == 200
+    after = wait_ready(base)
+    assert after["restarts"] == before["restarts"] and after["pids"] == before["pids"]
 
 
 @pytest.fixture
@@ -318,10 +339,29 @@ def test_graceful_shutdown_finishes_the_request_in_flight(slow):
     assert result["value"].status_code == 200
     assert result["value"].json()["points"]["input"] == len(slow)
     # The log is JSON lines, and the request's line carries its id.
-    lines = [json.loads(line) for line in process.stderr.read().decode().splitlines()
-             if line.startswith("{")]
+    time.sleep(0.2)  # the last lines through the reader
+    lines = [json.loads(line) for line in running["log"] if line.startswith("{")]
     planned = [line for line in lines if line.get("message") == "plan"]
     assert planned and planned[-1]["status"] == 200 and len(planned[-1]["request_id"]) == 32
+
+
+def test_ctrl_c_drains_like_sigterm(slow):
+    """Ctrl-C in a terminal signals the whole process group, the workers too: they ignore it,
+    the request in flight is answered, and the service stops cleanly."""
+    running = launch()
+    base, process = running["base"], running["process"]
+    thread, result = in_background(lambda: httpx.post(
+        f"{base}/plan", content=slow.tobytes(), headers=BINARY, timeout=60))
+    wait_busy(base)
+    os.killpg(process.pid, signal.SIGINT)
+    try:
+        code = process.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        raise AssertionError("the service did not stop after SIGINT") from None
+    thread.join(timeout=60)
+    assert result["value"].status_code == 200, result["value"].text[:300]
+    assert code in (0, -signal.SIGINT, 130)
 
 
 def test_a_bridge_that_fails_to_start_does_not_keep_the_process_alive():

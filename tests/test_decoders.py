@@ -1,0 +1,68 @@
+"""The decoders against arbitrary bytes (hypothesis): whatever arrives, the answer is points
+or an InputError naming the field — never another exception, never an allocation the body
+did not pay for."""
+
+import io
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from boxgrasp.errors import InputError
+from service import decoders
+
+LIMITS = decoders.Limits(max_points=100_000, max_image_pixels=4_000_000)
+KINDS = (decoders.JSON, decoders.OCTET, decoders.NPY, decoders.PCD[0], decoders.PLY[0],
+         decoders.CDR[0])
+HEADERS = {
+    decoders.NPY: b"\x93NUMPY\x01\x00",
+    decoders.PCD[0]: b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n",
+    decoders.PLY[0]: b"ply\nformat binary_little_endian 1.0\nelement vertex ",
+    decoders.JSON: b'{"points": [[',
+}
+
+
+def survives(kind: str, body: bytes) -> None:
+    try:
+        decoders.admit(kind, body, LIMITS)
+        points, _, _ = decoders.decode(kind, body, (), LIMITS)
+    except InputError as error:
+        assert error.field and error.status in (413, 422)
+        return
+    assert points.shape[-1] == 3 and points.size <= 3 * LIMITS.max_points
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(KINDS), st.binary(max_size=400))
+def test_random_bytes_of_any_kind(kind, body):
+    survives(kind, body)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(list(HEADERS)), st.binary(max_size=300))
+def test_a_plausible_header_then_anything(kind, tail):
+    survives(kind, HEADERS[kind] + tail)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(min_value=0, max_value=2**40), min_size=1, max_size=3),
+       st.sampled_from(["<f4", "<f8", "|u1", "<i8", "|S4", "|O"]))
+def test_npy_headers_of_any_shape_and_type(shape, dtype):
+    text = repr({"descr": dtype, "fortran_order": False, "shape": tuple(shape)}).encode()
+    text += b" " * (63 - (10 + len(text)) % 64) + b"\n"
+    import struct
+
+    survives(decoders.NPY, b"\x93NUMPY\x01\x00" + struct.pack("<H", len(text)) + text
+             + bytes(48))
+
+
+def test_every_format_decodes_its_own_encoding():
+    cloud = np.random.default_rng(0).normal(size=(500, 3)).astype(np.float32)
+    buffer = io.BytesIO()
+    np.save(buffer, cloud)
+    for kind, body in ((decoders.OCTET, cloud.tobytes()), (decoders.NPY, buffer.getvalue()),
+                       (decoders.CDR[0], decoders.pointcloud2_cdr(cloud))):
+        assert decoders.admit(kind, body, LIMITS) >= len(cloud) - 2
+        points, options, images = decoders.decode(kind, body, [("up", "0,0,1")], LIMITS)
+        assert np.allclose(points, cloud) and options == {"up": [0.0, 0.0, 1.0]}
+        assert images is None
