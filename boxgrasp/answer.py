@@ -12,6 +12,7 @@ from boxgrasp.box import FACE_NAMES
 from boxgrasp.decompose import Decomposition, Part
 from boxgrasp.filters import ORDER, Context, Selection, Verdict, cone_angles, lowest_point
 from boxgrasp.hypotheses import Hypotheses
+from boxgrasp.quality import taught_with
 from boxgrasp.ranking import Ranked, Scored, version
 from boxgrasp.schema import (
     BoxOut,
@@ -71,7 +72,9 @@ def plan(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection, scor
                        for s in decomposition.steps],
         points={**counts, "dropped_as_noise": len(decomposition.dropped)},
         timings=timings,
-        versions={"boxgrasp": __version__, "model": version(scored.model)},
+        versions={"boxgrasp": __version__, "model": version(scored.model),
+                  "model_taught_with": (taught_with(request.hand.type) or "none")
+                  if scored.model is not None else "none"},
     )
     answer._features = ranked.rows
     return answer

@@ -119,6 +119,15 @@ def _load(path: Path) -> QualityModel:
     return QualityModel.load(path)
 
 
+def taught_with(hand: str = "parallel_jaw") -> str | None:
+    """The hand type whose simulated grasps taught the model a plan for ``hand`` uses: its
+    own where one is shipped, else the parallel jaw's (None: no model at all)."""
+    path = SHIPPED_BY_HAND.get(str(hand), SHIPPED)
+    if path.exists():
+        return str(hand) if str(hand) in SHIPPED_BY_HAND else "parallel_jaw"
+    return "parallel_jaw" if SHIPPED.exists() else None
+
+
 @functools.cache
 def shipped(hand: str = "parallel_jaw") -> QualityModel | None:
     """The model packaged for ``hand`` (a :class:`~boxgrasp.schema.HandType`); the parallel

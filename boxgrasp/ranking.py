@@ -24,7 +24,7 @@ from boxgrasp.errors import InputError
 from boxgrasp.filters import Context, Verdict
 from boxgrasp.hypotheses import Hypotheses
 from boxgrasp.projection import CELLS, EMPTY, face_grids, features
-from boxgrasp.quality import QualityModel, shipped
+from boxgrasp.quality import QualityModel, shipped, taught_with
 from boxgrasp.schema import HandType, PlanRequest
 
 GEOMETRIC_VERSION = "geometric-1"
@@ -33,6 +33,12 @@ GEOMETRIC_VERSION = "geometric-1"
 def model_version(hand: str = "parallel_jaw") -> str:
     """The version of the ranking model a plan for ``hand`` (a hand type) uses by default."""
     return version(shipped(hand))
+
+
+def model_versions(hand: str = "parallel_jaw") -> dict[str, str]:
+    """The model a plan for ``hand`` uses, and the hand whose grasps taught it (a hand with no
+    model of its own borrows the parallel jaw's: ``model_taught_with`` says so)."""
+    return {"model": model_version(hand), "model_taught_with": taught_with(hand) or "none"}
 
 
 def version(model: QualityModel | None) -> str:

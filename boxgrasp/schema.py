@@ -530,5 +530,8 @@ class Plan(Model):
     points: dict[str, int] = Field(description="input, nonfinite, used, dropped_as_noise")
     timings: dict[str, float] = Field(description="ms per stage of plan()")
     request_id: str | None = None
-    versions: dict[str, str] = {}
+    versions: dict[str, str] = Field({}, description=(
+        "boxgrasp's version, the ranking model's (`model`), and the hand whose simulated "
+        "grasps taught it (`model_taught_with`: a hand type without a model of its own is "
+        "ranked by the parallel jaw's)"))
 

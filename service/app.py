@@ -19,7 +19,7 @@ from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from boxgrasp.errors import InputError
-from boxgrasp.plan import model_version
+from boxgrasp.ranking import model_version, model_versions
 from boxgrasp.schema import Calibration, HandType, Plan, PlanRequest
 from boxgrasp.version import __version__
 from service import decoders
@@ -189,7 +189,7 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
                 "pids": sorted(w.pid for w in pool.workers), "idle": pool.idle.qsize(),
                 "busy": pool.busy, "waiting": pool.waiting, "restarts": pool.restarts,
                 "model": model_version(),
-                "models": {str(hand): model_version(hand) for hand in HandType}}
+                "models": {str(hand): model_versions(hand) for hand in HandType}}
         return JSONResponse(body, status_code=200 if pool.ready else 503)
 
     @app.get("/metrics", summary="Prometheus metrics", response_class=Response)

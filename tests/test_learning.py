@@ -247,10 +247,12 @@ def test_each_hand_type_is_ranked_by_its_own_model(tmp_path, monkeypatch):
                    "filters": {"quality": {"enabled": False}}}
         result = plan(block, hand=ThreeFingerHand.PLANNER, **options)
         assert result.versions["model"] == three.version and result.pregrasps
+        assert result.versions["model_taught_with"] == "three_finger"
         again = three.predict(result._features, result.pregrasps[0].preshape)
         assert np.allclose(again["vol"], [g.scores.vol for g in result.pregrasps])
         other = plan(block, hand={"type": "five_finger"}, **options)
         assert other.versions["model"] == jaw.version
+        assert other.versions["model_taught_with"] == "parallel_jaw"  # borrowed, and said
     finally:
         quality.shipped.cache_clear()
 

@@ -150,8 +150,10 @@ def test_operations_endpoints(client):
     assert ready.status_code == 200 and ready.json()["status"] == "ready"
     assert len(ready.json()["pids"]) == 1
     models = ready.json()["models"]
-    assert ready.json()["model"] == models["parallel_jaw"] and set(models) == {
+    assert ready.json()["model"] == models["parallel_jaw"]["model"] and set(models) == {
         "parallel_jaw", "three_finger", "five_finger"}
+    # No model of their own is shipped for the other hands: they say they borrow the jaw's.
+    assert all(m["model_taught_with"] == "parallel_jaw" for m in models.values())
     metrics = client.get("/metrics").text
     assert 'boxgrasp_requests_total{route="http",status="200"}' in metrics
     assert "boxgrasp_stage_seconds_bucket" in metrics
