@@ -8,8 +8,9 @@ as in the paper, a predicted force-closure probability under 0.5 removes it. Whe
 no box anything, the task's first box answers below the threshold and the plan says so
 (``filters.quality.fallback``, on by default: a robot needs an answer; off, the paper's rule
 gives an empty plan; ``Plan.quality_rule`` says which answered). The
-survivors are ranked by the predicted ``vol`` (the paper), or by ``rank_by``; for a parallel
-jaw a pre-grasp's 180° twin comes after every distinct one (``twins_last``).
+survivors are ranked by the predicted lift-and-shake ``success`` (the paper's ``vol`` on
+request, ``rank_by``); for a parallel jaw a pre-grasp's 180° twin comes after every distinct
+one (``twins_last``).
 """
 
 from __future__ import annotations
@@ -144,7 +145,11 @@ def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
     scores = geometric_scores(h, survivors, scored.grids, ctx)
     scores.update({k: v[at] for k, v in scored.learned.items()})
     model = scored.model
-    key = str(request.rank_by) if request.rank_by else ("vol" if model else "geometric")
+    # The lift-and-shake success where the model predicts it (what a robot wants held; on
+    # the household validation scenes its first choice beat a random offered hypothesis,
+    # vol's did not clearly), else the paper's vol, else the geometric score.
+    key = str(request.rank_by) if request.rank_by else (
+        "success" if "success" in scores else "vol" if model else "geometric")
     if key not in scores:
         why = ("no model is shipped" if model is None and request.projection_cells == CELLS
                else f"the model reads {CELLS}x{CELLS} grids" if model is None

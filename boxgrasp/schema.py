@@ -325,9 +325,9 @@ class PlanRequest(Model):
     gain: float = Field(GAIN, gt=0, le=1, description="decomposition volume-gain threshold")
     max_results: int = Field(10, ge=1, le=1000)
     rank_by: RankKey | None = Field(None, description=(
-        "the score the survivors are ranked by, highest first: the learned model's vol (the "
-        "paper; the default), eps, force_closure or dynamic success, or the geometric score "
-        "(the default where no model is loaded)"))
+        "the score the survivors are ranked by, highest first: the learned model's predicted "
+        "lift-and-shake success (the default), vol (the paper's), eps or force_closure, or "
+        "the geometric score (the default where no model is loaded)"))
     twins_last: bool = Field(True, description=(
         "for a parallel jaw, a pre-grasp's twin turned 180° about the approach (the same "
         "face, the fingers swapped: the same grasp) is ranked after every distinct pre-grasp, "

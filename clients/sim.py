@@ -13,8 +13,9 @@ order (up to ``--tries``) with the Panda hand or the three-finger hand (``--hand
 teacher's :func:`execute`, the same implementation — and reports whether the object was
 lifted, held and shaken. ``--clutter N`` drops N distractors around the object.
 Methods of ``eval``: ``boxgrasp`` (the service's defaults), ``no_fc_filter`` (the learned
-ranking without the paper's force-closure threshold), ``by_success`` (the threshold, then
-ranked by the predicted lift-and-shake success instead of vol), ``paper_rule`` (the threshold
+ranking without the paper's force-closure threshold), ``by_vol`` (the threshold, then
+ranked by the predicted vol, the paper's, instead of the lift-and-shake success),
+``paper_rule`` (the threshold
 strictly: when it leaves nothing, no grasp; the default falls back to the task's first box), and
 baselines that ask the same service differently or not at all: ``centroid`` (a top-down
 grasp at the centroid of the segmented object points, closing along their smaller horizontal
@@ -44,9 +45,9 @@ from clients.client import PlanError
 
 #: The request options of each planned method (``centroid`` asks no planner).
 METHODS: dict[str, dict] = {
-    "boxgrasp": {},  # the service's defaults: force closure >= 0.5 (else the fallback), by vol
+    "boxgrasp": {},  # the defaults: force closure >= 0.5 (else the fallback), by success
     "no_fc_filter": {"filters": {"quality": {"enabled": False}}},  # the learned ranking only
-    "by_success": {"rank_by": "success"},  # the paper's threshold, ranked by lift-and-shake
+    "by_vol": {"rank_by": "vol"},  # the paper's ranking: the threshold, then by vol
     # The paper's strict rule: when its threshold leaves nothing, nothing.
     "paper_rule": {"filters": {"quality": {"fallback": False}}},
     "root_box": {"box": "whole"},

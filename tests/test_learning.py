@@ -177,22 +177,22 @@ def test_the_planner_ranks_with_the_shipped_model():
     scores = [g.scores for g in result.pregrasps]
     assert all(s.eps is not None and s.vol is not None and s.success is not None
                for s in scores)
-    # The paper's rule: force closure >= 0.5, ranked by predicted vol — where the model knows
-    # boxes of that size.
+    # The paper's threshold, force closure >= 0.5 — where the model knows boxes of that size —
+    # then ranked by the predicted lift-and-shake success.
     known = [s.in_domain == 1 for s in scores]
     assert any(known)
     assert all(s.force_closure >= 0.5 for s, k in zip(scores, known, strict=True) if k)
-    vol = [s.vol for s in scores]
-    assert vol == sorted(vol, reverse=True)
+    success = [s.success for s in scores]
+    assert success == sorted(success, reverse=True)
     # The scores are the model's, for the answer's own features and pre-shape.
     again = model.predict(result._features, result.pregrasps[0].preshape)
-    assert np.allclose(again["vol"], vol)
-    # Another key ranks differently but keeps the same set.
-    by_success = plan(block, rank_by="success", **options)
-    assert [g.scores.success for g in by_success.pregrasps] == sorted(
-        (g.scores.success for g in by_success.pregrasps), reverse=True)
-    assert {g.hypothesis for g in by_success.pregrasps} == {g.hypothesis for g in
-                                                             result.pregrasps}
+    assert np.allclose(again["success"], success)
+    # The paper's key ranks differently but keeps the same set.
+    by_vol = plan(block, rank_by="vol", **options)
+    assert [g.scores.vol for g in by_vol.pregrasps] == sorted(
+        (g.scores.vol for g in by_vol.pregrasps), reverse=True)
+    assert {g.hypothesis for g in by_vol.pregrasps} == {g.hypothesis for g in
+                                                        result.pregrasps}
     # Hypotheses the model doubts are rejected with the probability that decided it.
     assert result.quality_rule == "threshold"
     strict = plan(block, filters={"quality": {"min_force_closure": 1.0, "fallback": False}},
@@ -203,8 +203,8 @@ def test_the_planner_ranks_with_the_shipped_model():
     assert "predicted force-closure probability" in doubted[0].reason
     assert "filters.quality.min_force_closure" in strict.explanation
     # With the fallback (the default), the task's first box answers anyway, below the
-    # threshold, ranked by vol, and the plan says why; each pre-grasp carries the probability
-    # it has.
+    # threshold, ranked as usual, and the plan says why; each pre-grasp carries the
+    # probability it has.
     kept = plan(block, filters={"quality": {"min_force_closure": 1.0}}, **options)
     assert kept.pregrasps and "fallback" in kept.explanation
     assert kept.quality_rule == "fallback"
@@ -212,7 +212,7 @@ def test_the_planner_ranks_with_the_shipped_model():
     # ... the very hypotheses, in the same order, the plan gives with the filter off.
     off = plan(block, filters={"quality": {"enabled": False}}, **options)
     assert [g.hypothesis for g in kept.pregrasps] == [g.hypothesis for g in off.pregrasps]
-    fallen = [g.scores.vol for g in kept.pregrasps]
+    fallen = [g.scores.success for g in kept.pregrasps]
     assert fallen == sorted(fallen, reverse=True)
     # Where the threshold leaves something, the fallback changes nothing.
     same = plan(block, filters={"quality": {"fallback": True}}, **options)

@@ -68,20 +68,21 @@ def test_pick_takes_the_largest_box_with_a_power_grasp(duck):
     assert result.pregrasps
     assert {g.box for g in result.pregrasps} == {whole.id}
     assert all(g.preshape == "backup" for g in result.pregrasps)
-    # Ranked by the learned model's vol, as in the paper; a grasp's 180° twin (the same face,
+    # Ranked by the learned model's lift-and-shake success; a grasp's 180° twin (the same face,
     # the parallel jaw's fingers swapped) only after every distinct one.
-    ranks = [g.scores.vol for g in result.pregrasps]
+    ranks = [g.scores.success for g in result.pregrasps]
     pair = [(g.box, g.face, g.orientation_deg % 180) for g in result.pregrasps]
     lead = [i for i, p in enumerate(pair) if p not in pair[:i]]
     assert lead == list(range(len(lead))) and 0 < len(lead) < len(pair)
     for part in (ranks[:len(lead)], ranks[len(lead):]):
         assert part == sorted(part, reverse=True)
     assert ranks[0] == max(ranks)
-    # The paper's plain order on request: the same grasps, by vol alone.
+    # The plain order on request: the same grasps, by the score alone.
     plain = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", hand=WIDE_HAND,
                  twins_last=False)
-    vol = [g.scores.vol for g in plain.pregrasps]
-    assert vol == sorted(vol, reverse=True) and plain.pregrasps[0] == result.pregrasps[0]
+    success = [g.scores.success for g in plain.pregrasps]
+    assert success == sorted(success, reverse=True)
+    assert plain.pregrasps[0] == result.pregrasps[0]
 
 
 def test_poses_are_consistent(duck):
