@@ -169,7 +169,8 @@ def order_boxes(criterion: str | int, boxes: Sequence[Box], centroid: np.ndarray
 def size(h: Hypotheses, ctx: Context) -> Verdict:
     """The opening the face needs along the closing direction, plus at least
     ``min_clearance`` each side, must lie within the hand's range (the hand opens
-    ``clearance`` past the face where it can: :attr:`Hypotheses.opening`)."""
+    ``clearance`` past the face where it can, more where a contact face was not seen:
+    :attr:`Hypotheses.opening`)."""
     least = ctx.settings.size.min_clearance
     need = h.width + 2 * least
     wide = need > ctx.hand.max_opening + 1e-12

@@ -36,8 +36,9 @@ class Hypotheses:
     centre; position: the TCP at the grasp; standoff: the TCP of the pre-grasp pose);
     ``rotation (H, 3, 3)`` the hand frame; ``width`` (what the fingers close on: the box's
     extent along the closing direction), ``opening`` (how far the hand opens for it: the width
-    and a clearance each side, at most the hand's opening) and ``depth`` (box extent along the
-    approach) ``(H,)``.
+    and a clearance each side, at most the hand's opening), ``depth`` (box extent along the
+    approach) and ``unseen`` (the opening added where a finger's contact face is turned away
+    from the camera: where the box's far side is a guess) ``(H,)``.
     """
 
     box: np.ndarray
@@ -55,6 +56,7 @@ class Hypotheses:
     opening: np.ndarray
     depth: np.ndarray
     preshape: str
+    unseen: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.box)
@@ -79,10 +81,15 @@ def generate(
     standoff: float = 0.1,
     max_opening: float = np.inf,
     clearance: float = 0.0,
+    viewpoint=None,
+    unseen: float = 0.0,
 ) -> Hypotheses:
     """All ``24 · len(boxes)`` hypotheses of ``boxes``, for a hand with fingers of
     ``finger_length`` (m) that opens ``max_opening`` at most, keeping ``clearance`` each side
-    of what it closes on where it can, in the pre-shape ``backup`` or ``pincher``.
+    of what it closes on where it can, in the pre-shape ``backup`` or ``pincher``. Seen from
+    ``viewpoint``, a grasp one of whose contact faces is turned away from it (more than 60°
+    past square to the view: the camera saw the near side, the far one is where the box's fill
+    ends) opens ``unseen`` more, for the depth one view underestimates.
 
     TCP depth below the face: ``pincher`` reaches the face's central depth (half the box's depth
     along the approach, at most the finger length); ``backup`` goes in until the palm would touch
@@ -122,9 +129,17 @@ def generate(
     x = cross(closing, approach)
     hand = np.stack([x, closing, approach], axis=2)
     contact = np.stack([2 * closing_axis, 2 * closing_axis + 1], axis=1)
+    margin = np.zeros(len(box))
+    if viewpoint is not None and unseen > 0:
+        # The contact faces' centres and outward normals are ±closing from the box centre.
+        to_eye = np.asarray(viewpoint, float) - centers[box]
+        to_eye /= np.maximum(np.linalg.norm(to_eye, axis=1, keepdims=True), 1e-12)
+        along = np.abs(np.einsum("ij,ij->i", closing, to_eye))
+        margin = np.where(along > 0.5, unseen, 0.0)
     return Hypotheses(
         box=box, face=face, orientation=orientation, closing_axis=closing_axis, contact=contact,
         approach=approach, closing=closing, target=target, position=position,
         standoff=position - approach * standoff, rotation=hand, width=width,
-        opening=np.minimum(width + 2 * clearance, max_opening), depth=depth, preshape=preshape,
+        opening=np.minimum(width + 2 * clearance + margin, max_opening), depth=depth,
+        preshape=preshape, unseen=margin,
     )

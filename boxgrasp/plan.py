@@ -156,7 +156,8 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     hypotheses = generate(boxes, finger_length=request.hand.finger_length,
                           preshape=request.chosen_preshape(), standoff=request.standoff,
                           max_opening=request.hand.max_opening,
-                          clearance=request.filters.size.clearance)
+                          clearance=request.filters.size.clearance,
+                          viewpoint=request.viewpoint, unseen=request.filters.size.unseen)
     lap("hypotheses")
     context = Context.of(boxes, request, whole, points=points, parents=parents)
     if context.up is not None and context.support_height is None:

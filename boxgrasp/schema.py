@@ -116,6 +116,10 @@ class SizeFilter(Switch):
     min_clearance: float = Field(0.002, ge=0, le=0.1, description=(
         "the least opening free each side: a face wider than the hand's opening less twice "
         "this goes, m"))
+    unseen: float = Field(0.01, ge=0, le=0.1, description=(
+        "the hand opens this much more (as far as it opens) where a finger's contact face is "
+        "turned away from the camera (the closing more than 60° from square to the view): one "
+        "view sees the near side, the far one is a guess that errs short, m"))
 
 
 class VisibilityFilter(Switch):

@@ -54,3 +54,20 @@ def test_preshape_depths(boxes):
     assert np.allclose(reach_b, np.minimum(0.05 - BACKUP_RETREAT, backup.depth))
     with pytest.raises(ValueError, match="preshape"):
         generate(boxes, finger_length=0.05, preshape="fist")
+
+
+def test_a_grasp_whose_far_finger_lands_on_an_unseen_face_opens_wider():
+    """Seen from +x, a box's -x face is a guess (one view underestimates depth): closing along
+    x opens ``unseen`` more; closing along y (both contact faces seen edge-on) does not."""
+    box = Box([0, 0, 0], np.eye(3), [0.04, 0.05, 0.06])
+    h = generate([box], finger_length=0.05, max_opening=0.08, clearance=0.01,
+                 viewpoint=[1.0, 0.0, 0.2], unseen=0.01)
+    along_x = (np.abs(h.closing[:, 0]) > 0.99)
+    along_y = (np.abs(h.closing[:, 1]) > 0.99)
+    assert np.allclose(h.unseen[along_x], 0.01) and np.allclose(h.opening[along_x], 0.07)
+    assert np.allclose(h.unseen[along_y], 0.0) and np.allclose(h.opening[along_y], 0.07)
+    wide = generate([Box([0, 0, 0], np.eye(3), [0.075, 0.05, 0.06])], finger_length=0.05,
+                    max_opening=0.08, clearance=0.01, viewpoint=[1.0, 0.0, 0.2], unseen=0.01)
+    assert np.allclose(wide.opening[np.abs(wide.closing[:, 0]) > 0.99], 0.08)  # as far as it opens
+    plain = generate([box], finger_length=0.05)  # no viewpoint, no clearance: as wide as the box
+    assert np.allclose(plain.opening, plain.width) and not plain.unseen.any()
