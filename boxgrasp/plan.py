@@ -111,9 +111,11 @@ class Prepared:
                 else:
                     data[key] = value
             request = parse_request(data)
-        return select(self.target.points, self.decomposition, request,
-                      counts=self.target.counts, timings=dict(self.timings),
-                      whole_box=self.target.whole_box, scene=self.target.scene)
+        result = select(self.target.points, self.decomposition, request,
+                        counts=self.target.counts, timings=dict(self.timings),
+                        whole_box=self.target.whole_box, scene=self.target.scene)
+        result.cloud = self.target.cloud
+        return result
 
 
 def prepare(points=None, request: PlanRequest | Mapping | None = None, *,

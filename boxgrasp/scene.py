@@ -75,6 +75,14 @@ class Target:
     whole_box: Box | None
     counts: dict[str, int]
     scene: dict
+    cloud: dict | None = None
+
+
+def sample(points: np.ndarray, count: int) -> list[list[float]]:
+    """At most ``count`` of ``points (N, 3)`` (an even stride), rounded to 0.1 mm, as lists."""
+    if count <= 0 or not len(points):
+        return []
+    return np.round(points[:: max(1, -(-len(points) // count))], 4).tolist()
 
 
 # --- the door ----------------------------------------------------------------------------------
@@ -284,7 +292,13 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
             detail["hidden_share"] = round(float(hidden), 4)
         if view.organized:
             detail["object_pixels"] = len(segmentation.objects[index])
-        out.append(Target(filled, one, box, counts, {**report, **detail}))
+        cloud = None
+        if request.return_points:  # for a viewer: what the camera saw, the object apart
+            rest = np.ones(len(view.points), dtype=bool)
+            rest[segmentation.objects[index]] = False
+            cloud = {"object": sample(points, request.return_points),
+                     "scene": sample(view.points[rest], request.return_points)}
+        out.append(Target(filled, one, box, counts, {**report, **detail}, cloud))
     return out
 
 

@@ -355,6 +355,9 @@ class PlanRequest(Model):
         "clouds, yes when at most 10 % of the points hide behind another as seen from the "
         "viewpoint, so merged views and mesh samples are not filled; the plan's "
         "scene.hidden_share says what was measured)"))
+    return_points: int = Field(0, ge=0, le=50_000, description=(
+        "answer with up to this many of the object's points and as many of the rest of the "
+        "scene's (`cloud`), for a viewer; 0: none"))
     stereo: StereoOptions = StereoOptions()
     segmentation: SegmentationOptions = SegmentationOptions()
     deadline_ms: float | None = Field(None, ge=MIN_DEADLINE_MS, description=(
@@ -519,6 +522,12 @@ class Plan(Model):
         "points were one camera's view (hidden_share) and filled behind"))
     objects: list[Plan] | None = Field(None, description="segmentation.object=all: one plan "
                                        "per further object")
+    cloud: dict[str, list[list[float]]] | None = Field(None, description=(
+        "with return_points: `object` (the object's points as seen) and `scene` (the rest of "
+        "what the camera saw), each at most return_points, [[x, y, z], ...]"))
+    frame_id: str | None = Field(None, description=(
+        "the frame of the poses: the input cloud's (a PointCloud2's header.frame_id), when it "
+        "says"))
     rejected: list[Rejection]
     stages: list[Stage]
     explanation: str | None = Field(None, description=(

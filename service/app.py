@@ -12,10 +12,13 @@ from __future__ import annotations
 import asyncio
 import time
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from boxgrasp.errors import InputError
@@ -27,6 +30,8 @@ from service.core import ClientGone, Service, ServiceError, new_request_id
 from service.pool import Job
 from service.settings import Settings
 
+#: The viewer's page and script (``/viewer``).
+VIEWER = Path(__file__).parent / "viewer"
 ERROR_SCHEMA = {
     "type": "object",
     "properties": {"error": {"type": "object", "properties": {
@@ -101,8 +106,11 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
                 await bridge.close()
             await service.close()
 
-    app = FastAPI(title="boxgrasp", version=__version__, description=DESCRIPTION,
-                  lifespan=lifespan)
+    # /docs and /redoc with the Swagger UI and ReDoc files served from the package (a robot
+    # cell has no internet: FastAPI's default pages load them from a CDN).
+    app = FastAPIOffline(title="boxgrasp", version=__version__, description=DESCRIPTION,
+                         lifespan=lifespan)
+    app.mount("/viewer", StaticFiles(directory=VIEWER, html=True), name="viewer")
     app.state.service = service
 
     @app.exception_handler(ServiceError)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from boxgrasp.errors import InputError
 from service.decoders import Limits
 from service.metrics import Metrics
-from service.pool import Busy, Job, Pool, PoolError, Reservation
+from service.pool import Busy, Job, Pool, PoolError, Reply, Reservation
 from service.settings import Settings
 
 log = logging.getLogger("boxgrasp.service")
@@ -149,6 +149,12 @@ class Service:
         the plan's JSON bytes or raises :class:`ServiceError`. ``gone``: whether the client
         has hung up (polled while the job waits or plans: a job whose client left is not
         started, or its answer dropped)."""
+        return (await self.reply(job, deadline, arrived, reservation, gone=gone)).body
+
+    async def reply(self, job: Job, deadline: float, arrived: float, reservation: Reservation,
+                    *, gone: Callable[[], Awaitable[bool]] | None = None) -> Reply:
+        """:meth:`plan`, the worker's whole reply (the plan's JSON and, for a job that asks,
+        its MarkerArray)."""
         submitted = asyncio.ensure_future(self.pool.submit(job, deadline, arrived,
                                                            reservation))
         try:
@@ -174,4 +180,4 @@ class Service:
             error = reply.error or {}
             raise ServiceError(500, error.get("code", "internal"), error.get("message", ""))
         self.metrics.observe_plan(reply.timings or {})
-        return reply.body
+        return reply

@@ -208,26 +208,41 @@ def _ply_header(body: bytes):
 
 # --- in the worker: the parse ---------------------------------------------------------------
 
+@dataclass(frozen=True)
+class Decoded:
+    """A decoded body: ``points`` ``(N, 3)`` or ``(H, W, 3)`` (None for images), the plan
+    ``options`` (validated), for images ``{"images": {name: bytes}, "calibration": {...}}``,
+    and the frame the points are in where the format says (a PointCloud2's header)."""
+
+    points: np.ndarray | None
+    options: dict
+    images: dict | None = None
+    frame_id: str | None = None
+
+
 def decode(kind: str, body: bytes, query: Iterable[tuple[str, str]] = (),
-           limits: Limits | None = None) -> tuple[np.ndarray | None, dict, dict | None]:
-    """``(points, options, images)`` of a body of media type ``kind``: points ``(N, 3)`` or
-    ``(H, W, 3)``, the plan options (validated), and for images ``{"images": {name: bytes},
-    "calibration": {...}}`` (points None)."""
+           limits: Limits | None = None) -> Decoded:
+    """A body of media type ``kind``, decoded (see :class:`Decoded`)."""
+    frame_id = None
     if kind == JSON:
         message = _json(body, "body")
         if isinstance(message, dict) and "images" in message:
-            return (None, *_json_images(message))
+            options, images = _json_images(message)
+            return Decoded(None, options, images)
         points, options = _json_request(message)
     elif kind == MULTIPART:
         raise ValueError("multipart bodies arrive as parts (see from_parts)")
     else:
         options = options_from_query(query)
-        points = decode_body(kind, body, limits)
+        if kind in CDR:
+            points, frame_id = from_pointcloud2(body, limits)
+        else:
+            points = decode_body(kind, body, limits)
     if limits is not None:
         count = int(np.prod(points.shape[:-1]))
         if count > limits.max_points:
             raise too_large("points", count, limits.max_points, "points")
-    return points, options, None
+    return Decoded(points, options, None, frame_id)
 
 
 def _json(text: bytes | str, field: str):
@@ -281,11 +296,11 @@ def _json_request(message) -> tuple[np.ndarray, dict]:
 
 def from_json(body: bytes) -> tuple[np.ndarray, dict]:
     """A JSON :class:`PlanRequest` → its points and the remaining options."""
-    points, options, images = decode(JSON, body)
-    if images is not None:
+    decoded = decode(JSON, body)
+    if decoded.images is not None:
         raise InputError("images go to multipart/form-data or the zenoh images payload",
                          field="images", code="invalid")
-    return points, options
+    return decoded.points, decoded.options
 
 
 def from_float32(body: bytes) -> np.ndarray:
@@ -420,6 +435,11 @@ def from_pointcloud2_cdr(payload: bytes, limits: Limits | None = None) -> np.nda
     → its x, y, z fields: ``(N, 3)``, or ``(H, W, 3)`` for an organized cloud. Its declared
     size (width × height, row and point steps, field offsets) is checked against its data and
     the limits before the points are read."""
+    return from_pointcloud2(payload, limits)[0]
+
+
+def from_pointcloud2(payload: bytes, limits: Limits | None = None) -> tuple[np.ndarray, str]:
+    """:func:`from_pointcloud2_cdr` and the cloud's ``header.frame_id``."""
     try:
         message = _typestore().deserialize_cdr(payload, POINTCLOUD2)
     except Exception as error:  # noqa: BLE001 - rosbags raises many kinds on bad bytes
@@ -455,7 +475,8 @@ def from_pointcloud2_cdr(payload: bytes, limits: Limits | None = None) -> np.nda
         "itemsize": step,
     })
     cloud = np.frombuffer(packed.tobytes(), dtype=dtype, count=count)
-    return _organized(_xyz_fields(cloud, cloud.dtype.names), message.height, message.width)
+    return (_organized(_xyz_fields(cloud, cloud.dtype.names), message.height, message.width),
+            str(message.header.frame_id))
 
 
 def pointcloud2_cdr(points: np.ndarray, frame_id: str = "camera") -> bytes:

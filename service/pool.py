@@ -79,6 +79,7 @@ class Job:
     body: bytes | None = None
     query: list[tuple[str, str]] | None = None
     parts: dict[str, bytes] | None = None
+    markers: bool = False  # also the plan as a ROS 2 MarkerArray (CDR), for rviz2
 
 
 @dataclass(frozen=True)
@@ -135,6 +136,7 @@ class Reply:
     body: bytes = b""
     error: dict | None = None
     timings: dict | None = None
+    markers: bytes | None = None
 
 
 def _worker_main(conn, warm: bool, limits) -> None:
@@ -178,7 +180,7 @@ def _run(job: Job, blocks: _Blocks, limits, conn) -> Reply:
     from service.decoders import admit_image, decode, decode_image, from_parts
 
     try:
-        points, options, images = job.points, job.options or {}, None
+        points, options, images, frame_id = job.points, job.options or {}, None, None
         if isinstance(points, _SharedArray):
             points = blocks.load(points)
         body = blocks.load(job.body).tobytes() if isinstance(job.body, _SharedArray) \
@@ -187,7 +189,9 @@ def _run(job: Job, blocks: _Blocks, limits, conn) -> Reply:
             encoded, calibration, options = from_parts(job.parts)
             images = {"images": encoded, "calibration": calibration}
         elif body is not None:
-            points, options, images = decode(job.kind, body, job.query or (), limits)
+            decoded = decode(job.kind, body, job.query or (), limits)
+            points, options, images = decoded.points, decoded.options, decoded.images
+            frame_id = decoded.frame_id
         conn.send(("accepted", options.get("deadline_ms")))
         if images is not None:
             for name, data in images["images"].items():
@@ -197,7 +201,14 @@ def _run(job: Job, blocks: _Blocks, limits, conn) -> Reply:
         else:
             result = plan(points, options)
         result.request_id = job.request_id
-        return Reply("ok", result.model_dump_json().encode(), timings=result.timings)
+        result.frame_id = frame_id
+        markers = None
+        if job.markers:
+            from service.markers import marker_array
+
+            markers = marker_array(result.model_dump(mode="json"), frame_id or "world")
+        return Reply("ok", result.model_dump_json().encode(), timings=result.timings,
+                     markers=markers)
     except InputError as error:
         return Reply("input_error", error=error.to_dict())
     except Exception:  # noqa: BLE001 - the request fails, the worker lives on

@@ -10,9 +10,10 @@
   errors go through ``reply_err`` with the same ``{"error": ...}`` body.
 * Put clouds on ``<prefix>/<robot>/cloud`` (PointCloud2 CDR as rmw_zenoh publishes it, or any of
   the encodings above) and each plan appears on ``<prefix>/<robot>/pregrasps`` (a failure on
-  ``<prefix>/<robot>/errors``), for the robots the ``zenoh_robots`` setting matches (all by
-  default). A robot that streams faster than the planner keeps only its latest cloud
-  waiting.
+  ``<prefix>/<robot>/errors``), with a ``visualization_msgs/msg/MarkerArray`` (CDR, in the
+  cloud's frame) on ``<prefix>/<robot>/markers`` for rviz2 over rmw_zenoh, for the robots the
+  ``zenoh_robots`` setting matches (all by default). A robot that streams faster than the
+  planner keeps only its latest cloud waiting.
 """
 
 from __future__ import annotations
@@ -146,11 +147,14 @@ class ZenohBridge:
                     async with self.service.track("zenoh_stream", request_id):
                         work, deadline_ms = job(request_id, payload, encoding, "",
                                                 default=decoders.CDR[0], service=self.service)
+                        work.markers = True
                         deadline = self.service.deadline(arrived, deadline_ms)
-                        body = await self.service.plan(work, deadline, arrived,
-                                                       self.service.reserve(deadline))
-                    self.session.put(f"{prefix}/{robot}/pregrasps", body,
+                        reply = await self.service.reply(work, deadline, arrived,
+                                                         self.service.reserve(deadline))
+                    self.session.put(f"{prefix}/{robot}/pregrasps", reply.body,
                                      encoding="application/json")
+                    self.session.put(f"{prefix}/{robot}/markers", reply.markers,
+                                     encoding="application/cdr")
                 except Exception as error:  # noqa: BLE001 - said on the robot's key, logged
                     self.session.put(f"{prefix}/{robot}/errors",
                                      ServiceError.of(error, request_id).json(),

@@ -25,7 +25,7 @@ HEADERS = {
 def survives(kind: str, body: bytes) -> None:
     try:
         decoders.admit(kind, body, LIMITS)
-        points, _, _ = decoders.decode(kind, body, (), LIMITS)
+        points = decoders.decode(kind, body, (), LIMITS).points
     except InputError as error:
         assert error.field and error.status in (413, 422)
         return
@@ -63,6 +63,7 @@ def test_every_format_decodes_its_own_encoding():
     for kind, body in ((decoders.OCTET, cloud.tobytes()), (decoders.NPY, buffer.getvalue()),
                        (decoders.CDR[0], decoders.pointcloud2_cdr(cloud))):
         assert decoders.admit(kind, body, LIMITS) >= len(cloud) - 2
-        points, options, images = decoders.decode(kind, body, [("up", "0,0,1")], LIMITS)
-        assert np.allclose(points, cloud) and options == {"up": [0.0, 0.0, 1.0]}
-        assert images is None
+        decoded = decoders.decode(kind, body, [("up", "0,0,1")], LIMITS)
+        assert np.allclose(decoded.points, cloud) and decoded.options == {"up": [0.0, 0.0, 1.0]}
+        assert decoded.images is None
+        assert decoded.frame_id == ("camera" if kind == decoders.CDR[0] else None)

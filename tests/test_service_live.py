@@ -291,18 +291,33 @@ def test_zenoh_images(peer):
 
 
 def test_zenoh_stream_of_pointcloud2(peer, small):
-    received = []
+    from service.markers import decode
+
+    received, markers = [], []
     subscriber = peer.declare_subscriber(
         "boxgrasp/robot7/pregrasps", lambda sample: received.append(sample.payload.to_bytes()))
+    drawn = peer.declare_subscriber(
+        "boxgrasp/robot7/markers", lambda sample: markers.append(sample.payload.to_bytes()))
     time.sleep(0.5)
     end = time.monotonic() + 30
-    while not received and time.monotonic() < end:
+    while not (received and markers) and time.monotonic() < end:
         peer.put("boxgrasp/robot7/cloud", pointcloud2_cdr(small), encoding="application/cdr")
         time.sleep(1.0)
     subscriber.undeclare()
+    drawn.undeclare()
+    # Next to the plan, its MarkerArray for rviz2 (rosbags decodes it): a cube per box, an
+    # arrow per pre-grasp, a text of the reasons, in the cloud's frame.
+    assert markers, "no MarkerArray was published for the streamed plan"
+    array = decode(markers[0])
+    spaces = [m.ns for m in array.markers]
+    first = json.loads(received[0])
+    assert spaces.count("boxes") == len(first["boxes"])
+    assert spaces.count("pregrasps") == len(first["pregrasps"]) and spaces.count("reasons") == 1
+    assert all(m.header.frame_id == "camera" for m in array.markers)
     assert received, "no plan was published for the streamed cloud"
     plan = json.loads(received[0])
     assert plan["points"]["input"] == len(small)
+    assert plan["frame_id"] == "camera"  # the PointCloud2's header frame
     # This replica plans the robots `robot$*` only (BOXGRASP_ZENOH_ROBOTS): another robot's
     # clouds are left to other replicas.
     other = []
