@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 
@@ -88,16 +89,53 @@ class _Client:
 
 
 class HttpClient(_Client):
-    """``POST /plan`` over HTTP. :meth:`plan` sends float32 xyz with the options as query
-    parameters (the fast path); :meth:`plan_json` sends a whole :class:`PlanRequest`."""
+    """``POST /plan`` over HTTP, to one service or several (``base_url`` a URL or a list of
+    them, e.g. replicas without a load balancer). :meth:`plan` sends float32 xyz with the
+    options as query parameters (the fast path); :meth:`plan_json` sends a whole
+    :class:`PlanRequest`. A busy replica (503) or one that does not answer is left for the
+    next; when all are busy the client waits what their ``Retry-After`` says, at most
+    ``retries`` rounds."""
 
-    def __init__(self, base_url: str = "http://127.0.0.1:8000", *, timeout: float = 30.0):
+    def __init__(self, base_url: str | list[str] = "http://127.0.0.1:8000", *,
+                 timeout: float = 30.0, retries: int = 3):
         import httpx
 
-        self.http = httpx.Client(base_url=base_url, timeout=timeout)
+        urls = [base_url] if isinstance(base_url, str) else list(base_url)
+        self.clients = [httpx.Client(base_url=url, timeout=timeout) for url in urls]
+        self.retries = retries
+        self._next = 0
+
+    @property
+    def http(self):
+        return self.clients[0]
 
     def close(self) -> None:
-        self.http.close()
+        for client in self.clients:
+            client.close()
+
+    def _post(self, **request) -> Plan:
+        import httpx
+
+        last: PlanError | None = None
+        for _ in range(max(1, self.retries)):
+            waits = []
+            for _ in range(len(self.clients)):
+                client = self.clients[self._next % len(self.clients)]
+                self._next += 1
+                try:
+                    response = client.post("/plan", **request)
+                except httpx.TransportError as error:
+                    last = PlanError(503, "unreachable", f"{client.base_url}: {error}")
+                    continue
+                if response.status_code == 503:
+                    retry = response.headers.get("retry-after")
+                    last = PlanError.from_body(503, response.content,
+                                               float(retry) if retry else None)
+                    waits.append(float(retry) if retry else 0.5)
+                    continue
+                return self._answer(response)
+            time.sleep(min(waits, default=0.5))
+        raise last
 
     def _answer(self, response) -> Plan:
         if response.status_code != 200:
@@ -108,10 +146,8 @@ class HttpClient(_Client):
 
     def plan(self, points, **options) -> Plan:
         PlanRequest.model_validate(options)  # fail here, not on the wire, for a typo
-        response = self.http.post("/plan", content=_float32(points),
-                                  params=query_options(options),
-                                  headers={"content-type": "application/octet-stream"})
-        return self._answer(response)
+        return self._post(content=_float32(points), params=query_options(options),
+                          headers={"content-type": "application/octet-stream"})
 
     def plan_images(self, calibration: dict, *, left=None, right=None, depth=None,
                     **options) -> Plan:
@@ -121,23 +157,31 @@ class HttpClient(_Client):
         files = {name: (f"{name}.png", png, "image/png")
                  for name, png in _pngs(left=left, right=right, depth=depth).items()}
         data = {"calibration": json.dumps(calibration), "request": json.dumps(options)}
-        return self._answer(self.http.post("/plan", files=files, data=data))
+        return self._post(files=files, data=data)
 
     def plan_json(self, request: PlanRequest) -> Plan:
-        response = self.http.post("/plan", content=request.model_dump_json(exclude_unset=True),
-                                  headers={"content-type": "application/json"})
-        return self._answer(response)
+        return self._post(content=request.model_dump_json(exclude_unset=True),
+                          headers={"content-type": "application/json"})
 
     def ready(self) -> bool:
-        return self.http.get("/readyz").status_code == 200
+        return any(c.get("/readyz").status_code == 200 for c in self.clients)
 
 
 class ZenohClient(_Client):
-    """The ``<prefix>/plan`` queryable over zenoh (peer mode; ``connect`` endpoints such as
-    ``tcp/127.0.0.1:7447``, or scouting when none are given)."""
+    """The service over zenoh (peer mode; ``connect`` endpoints such as
+    ``tcp/127.0.0.1:7447``, several for redundancy, or scouting when none are given).
+
+    Replicas announce themselves (a liveliness token on ``<prefix>/replicas/<zid>``) and their
+    load (``…/load``); each call goes to the least loaded live replica's own key, so calls
+    spread over them; a replica that says 503, or does not answer within ``timeout``, is left
+    for another (after the ``Retry-After`` when all are busy), and one whose token goes away
+    (stopped or killed) is not asked again. With no replica announced (an older service), the
+    shared ``<prefix>/plan`` is asked, which one replica answers."""
 
     def __init__(self, connect: list[str] | None = None, *, prefix: str = "boxgrasp",
-                 timeout: float = 30.0, scouting: bool | None = None) -> None:
+                 timeout: float = 30.0, scouting: bool | None = None, retries: int = 3) -> None:
+        import threading
+
         import zenoh
 
         config = zenoh.Config()
@@ -150,6 +194,45 @@ class ZenohClient(_Client):
         self.session = zenoh.open(config)
         self.prefix = prefix
         self.timeout = timeout
+        self.retries = retries
+        self._lock = threading.Lock()
+        self.replicas: dict[str, float] = {}  # zid -> load (busy + waiting per worker)
+        self._turn = 0
+        replicas = f"{prefix}/replicas/*"
+        self._alive = self.session.liveliness().declare_subscriber(
+            replicas, self._on_token, history=True)
+        self._loads = self.session.declare_subscriber(f"{replicas}/load", self._on_load)
+
+    def _on_token(self, sample) -> None:
+        import zenoh
+
+        zid = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.replicas.pop(zid, None)
+            else:
+                self.replicas.setdefault(zid, 0.0)
+
+    def _on_load(self, sample) -> None:
+        zid = str(sample.key_expr).split("/")[-2]
+        try:
+            load = json.loads(sample.payload.to_bytes())
+            value = (load["busy"] + load["waiting"]) / max(load["workers"], 1)
+        except (ValueError, KeyError, TypeError):
+            return
+        with self._lock:
+            if zid in self.replicas:
+                self.replicas[zid] = value
+
+    def _order(self) -> list[str]:
+        """Live replicas, least loaded first, turning among equals (calls spread)."""
+        with self._lock:
+            zids = sorted(self.replicas)
+            self._turn += 1
+            if not zids:
+                return []
+            turned = zids[self._turn % len(zids):] + zids[:self._turn % len(zids)]
+            return sorted(turned, key=lambda z: self.replicas[z])
 
     def close(self) -> None:
         self.session.close()
@@ -164,25 +247,54 @@ class ZenohClient(_Client):
                   for name, png in _pngs(left=left, right=right, depth=depth).items()}
         payload = json.dumps({"images": images, "calibration": calibration,
                               "request": options}).encode()
-        return self._get(f"{self.prefix}/plan", payload, "application/json")
+        return self._call("", payload, "application/json")
 
     def plan(self, points, **options) -> Plan:
         PlanRequest.model_validate(options)
         parameters = ";".join(f"{k}={v}" for k, v in query_options(options))
-        selector = f"{self.prefix}/plan" + (f"?{parameters}" if parameters else "")
-        return self._get(selector, _float32(points), "application/octet-stream")
+        return self._call(f"?{parameters}" if parameters else "", _float32(points),
+                          "application/octet-stream")
+
+    def _call(self, parameters: str, payload: bytes, encoding: str) -> Plan:
+        last: PlanError | None = None
+        for _ in range(max(1, self.retries)):
+            waits = []
+            targets = self._order() or [None]
+            for zid in targets:
+                key = (f"{self.prefix}/replicas/{zid}/plan" if zid
+                       else f"{self.prefix}/plan")
+                try:
+                    return self._get(key + parameters, payload, encoding)
+                except PlanError as error:
+                    last = error
+                    if error.status == 503:
+                        waits.append(error.retry_after or 0.5)
+                        if zid:  # busy: try the others first
+                            with self._lock:
+                                if zid in self.replicas:
+                                    self.replicas[zid] += 1.0
+                        continue
+                    if error.code == "no_reply" and zid:
+                        with self._lock:  # gone or stuck: not asked again until it announces
+                            self.replicas.pop(zid, None)
+                        continue
+                    raise
+            time.sleep(min(waits, default=0.2))
+        raise last
 
     def _get(self, selector: str, payload: bytes, encoding: str) -> Plan:
         replies = list(self.session.get(selector, payload=payload, encoding=encoding,
                                         timeout=self.timeout))
+        good = [r for r in replies if r.ok is not None]
+        if good:  # the first good reply wins over a fast error
+            return Plan.model_validate_json(good[0].ok.payload.to_bytes())
         if not replies:
             raise PlanError(504, "no_reply", f"no boxgrasp service answered on {selector} "
                             f"within {self.timeout} s")
-        reply = replies[0]
-        if reply.ok is not None:
-            return Plan.model_validate_json(reply.ok.payload.to_bytes())
-        body = reply.err.payload.to_bytes()
-        raise PlanError.from_body(_error_status(body), body)
+        body = replies[0].err.payload.to_bytes()
+        status = _error_status(body)
+        retry = 1.0 if status == 503 else None
+        raise PlanError.from_body(status, body, retry)
 
 
 def _error_status(body: bytes) -> int:

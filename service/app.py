@@ -198,6 +198,10 @@ def create_app(settings: Settings | None = None, *, warm: bool = True) -> FastAP
                 "busy": pool.busy, "waiting": pool.waiting, "restarts": pool.restarts,
                 "model": model_version(),
                 "models": {str(hand): model_versions(hand) for hand in HandType}}
+        bridge = getattr(app.state, "zenoh", None)
+        if bridge is not None and bridge.session is not None:
+            body["zenoh"] = {"zid": bridge.zid, "leader": bridge.shared is not None,
+                             "replicas": len(bridge.replicas)}
         return JSONResponse(body, status_code=200 if pool.ready else 503)
 
     @app.get("/metrics", summary="Prometheus metrics", response_class=Response)

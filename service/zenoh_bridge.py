@@ -8,6 +8,11 @@
   ``application/cdr`` for a ROS 2 PointCloud2) with the options as selector parameters
   (``boxgrasp/plan?task=show;up=0,0,1``). The reply is the plan's JSON, the same as HTTP;
   errors go through ``reply_err`` with the same ``{"error": ...}`` body.
+* Replicas: each declares a liveliness token ``<prefix>/replicas/<zid>``, puts its load
+  (``{"workers", "busy", "waiting"}``) on ``…/<zid>/load`` and answers on its own
+  ``…/<zid>/plan``; the typed client spreads calls over these. The shared ``<prefix>/plan`` is
+  declared by one replica only, the leader (least zid alive), so a plain get is planned once
+  whatever the topology, and the next replica takes it over when the leader's token goes.
 * Put clouds on ``<prefix>/<robot>/cloud`` (PointCloud2 CDR as rmw_zenoh publishes it, or any of
   the encodings above) and each plan appears on ``<prefix>/<robot>/pregrasps`` (a failure on
   ``<prefix>/<robot>/errors``), with a ``visualization_msgs/msg/MarkerArray`` (CDR, in the
@@ -45,6 +50,12 @@ def zenoh_config(settings) -> zenoh.Config:
     return config
 
 
+def replica_key(prefix: str, zid: str) -> str:
+    """A replica's own key: ``<prefix>/replicas/<zid>`` (its liveliness token; ``/plan`` its
+    queryable, ``/load`` its load)."""
+    return f"{prefix}/replicas/{zid}"
+
+
 def job(request_id: str, payload: bytes, encoding: str, parameters: str, *, default: str,
         service: Service) -> tuple[Job, float | None]:
     """The job of a zenoh payload — its encoding names the format (JSON, float32 xyz, npy,
@@ -77,18 +88,71 @@ class ZenohBridge:
         self._latest: dict[str, object] = {}
         self._streaming: set[str] = set()
         self._tasks: set = set()
+        self._closing = False
 
     async def start(self) -> None:
         self.loop = asyncio.get_running_loop()
         self.session = await self.loop.run_in_executor(None, zenoh.open,
                                                        zenoh_config(self.settings))
         prefix = self.settings.zenoh_prefix
-        self.queryable = self.session.declare_queryable(f"{prefix}/plan", self._on_query)
+        self.zid = str(self.session.info.zid())
+        # The replica's own key takes the calls a client spreads over the replicas; the shared
+        # key is declared by one replica only, the leader (the least zid alive): zenoh routes
+        # a query to every queryable it sees on a path, complete or not, so a shared key
+        # declared by all would be planned by several.
+        self.queryables = [self.session.declare_queryable(
+            replica_key(prefix, self.zid) + "/plan", self._on_query, complete=True)]
+        self.shared = None
+        self.replicas: set[str] = set()
         robots = self.settings.zenoh_robots
         self.subscriber = (self.session.declare_subscriber(f"{prefix}/{robots}/cloud",
                                                            self._on_cloud) if robots else None)
-        log.info("zenoh session open", extra={"zid": str(self.session.info.zid()),
+        self.load = self.session.declare_publisher(replica_key(prefix, self.zid) + "/load")
+        self._load_task = asyncio.ensure_future(self._publish_load())
+        # Alive while the session is: clients and the other replicas see it stop or die at once.
+        self.members = self.session.liveliness().declare_subscriber(
+            f"{prefix}/replicas/*", self._on_member, history=True)
+        self.token = self.session.liveliness().declare_token(replica_key(prefix, self.zid))
+        end = time.monotonic() + 2.0  # ready once it has seen itself (and leads if it should)
+        while self.zid not in self.replicas and time.monotonic() < end:
+            await asyncio.sleep(0.01)
+        log.info("zenoh session open", extra={"zid": self.zid,
                                                "mode": self.settings.zenoh_mode})
+
+    async def _publish_load(self, period: float = 0.2) -> None:
+        """Put the pool's load on ``<prefix>/replicas/<zid>/load`` when it changes (and every
+        second anyway): ``{"workers", "busy", "waiting"}``, what a client picks a replica by."""
+        last, quiet = None, 0
+        while True:
+            pool = self.service.pool
+            load = {"workers": pool.size, "busy": pool.busy + pool.overdue,
+                    "waiting": pool.waiting}
+            if load != last or quiet >= 5:
+                self.load.put(json.dumps(load), encoding="application/json")
+                last, quiet = load, 0
+            else:
+                quiet += 1
+            await asyncio.sleep(period)
+
+    def _on_member(self, sample) -> None:  # a zenoh thread
+        zid = str(sample.key_expr).rsplit("/", 1)[-1]
+        gone = sample.kind == zenoh.SampleKind.DELETE
+        self.loop.call_soon_threadsafe(self._elect, zid, gone)
+
+    def _elect(self, zid: str, gone: bool) -> None:
+        """Keep the shared ``<prefix>/plan`` declared here exactly while this replica is the
+        leader: the least zid among the live replicas (its own token included)."""
+        if self.session is None or self._closing:
+            return
+        (self.replicas.discard if gone else self.replicas.add)(zid)
+        leader = min(self.replicas | {self.zid}) == self.zid and self.zid in self.replicas
+        if leader and self.shared is None:
+            self.shared = self.session.declare_queryable(
+                f"{self.settings.zenoh_prefix}/plan", self._on_query, complete=True)
+            log.info("zenoh leader: answering the shared key", extra={"zid": self.zid})
+        elif not leader and self.shared is not None:
+            self.shared.undeclare()
+            self.shared = None
 
     def _schedule(self, coroutine) -> None:
         future = asyncio.run_coroutine_threadsafe(coroutine, self.loop)
@@ -163,8 +227,24 @@ class ZenohBridge:
             self._streaming.discard(robot)
 
     async def close(self) -> None:
-        for handle in (getattr(self, "subscriber", None), getattr(self, "queryable", None)):
+        """Leave in an order that keeps clients answered: the liveliness token and the shared
+        key first (no new calls come; the next replica leads), then the queries in flight
+        finish, then the replica's own key and the session go."""
+        self._closing = True
+        for handle in (getattr(self, "token", None), getattr(self, "shared", None),
+                       getattr(self, "members", None)):
+            if handle is not None:
+                handle.undeclare()
+        self.shared = None
+        if getattr(self, "_load_task", None) is not None:
+            self._load_task.cancel()
+        end = time.monotonic() + self.settings.shutdown_grace_s
+        while self._tasks and time.monotonic() < end:  # the queries and streams in flight
+            await asyncio.sleep(0.02)
+        for handle in (getattr(self, "subscriber", None), *getattr(self, "queryables", ()),
+                       getattr(self, "load", None)):
             if handle is not None:
                 handle.undeclare()
         if self.session is not None:
-            await self.loop.run_in_executor(None, self.session.close)
+            session, self.session = self.session, None
+            await self.loop.run_in_executor(None, session.close)

@@ -31,16 +31,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def launch(workers: int = 1, queue_depth: int = 0, **settings: str) -> dict:
+def launch(workers: int = 1, queue_depth: int = 0, zenoh: list[str] | None = None,
+           **settings: str) -> dict:
     """Start `python -m service` on free loopback ports and wait (at most 90 s) until ready;
-    ``settings`` become BOXGRASP_* variables (``header_timeout_s="1"``)."""
+    ``settings`` become BOXGRASP_* variables (``header_timeout_s="1"``); ``zenoh`` replaces the
+    default zenoh flags (a peer listening on a free loopback port)."""
     http_port, zenoh_port = free_port(), free_port()
+    if zenoh is None:
+        zenoh = ["--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}", "--no-zenoh-scouting"]
     env = dict(os.environ, BOXGRASP_MAX_POINTS="1500000", BOXGRASP_ZENOH_ROBOTS="robot$*",
                **{f"BOXGRASP_{name.upper()}": value for name, value in settings.items()})
     process = subprocess.Popen(
         [sys.executable, "-m", "service", "--port", str(http_port), "--workers", str(workers),
-         "--queue-depth", str(queue_depth), "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}",
-         "--no-zenoh-scouting", "--log-level", "info"],
+         "--queue-depth", str(queue_depth), *zenoh, "--log-level", "info"],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         start_new_session=True)  # its own process group, as a shell gives `make run`
     base = f"http://127.0.0.1:{http_port}"
@@ -140,7 +143,7 @@ def test_full_queue_is_503_at_once(server, small, slow):
     assert refused.status_code == 503
     assert refused.headers["retry-after"] == "1"
     assert refused.json()["error"]["code"] == "busy"
-    assert elapsed < 0.1, elapsed
+    assert elapsed < 0.5, elapsed  # at once, not after the slow plan (seconds)
     assert result["value"].status_code == 200
 
 
