@@ -71,14 +71,18 @@ def raw_post(connection: HTTPConnection, body: bytes) -> bytes:
     return answer
 
 
-def start(workers: int):
+def start(workers: int, zenoh: list[str] | None = None, queue_depth: int = 16, **env: str):
+    """`python -m service` on free loopback ports, ready; ``zenoh`` replaces the zenoh flags (a
+    peer listening on a free port), ``env`` adds BOXGRASP_* variables."""
     http_port, zenoh_port = free_port(), free_port()
+    if zenoh is None:
+        zenoh = ["--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}", "--no-zenoh-scouting"]
     process = subprocess.Popen(
         [sys.executable, "-m", "service", "--port", str(http_port), "--workers", str(workers),
-         "--queue-depth", "16", "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}",
-         "--no-zenoh-scouting", "--log-level", "error"],
+         "--queue-depth", str(queue_depth), *zenoh, "--log-level", "error"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        env=dict(os.environ, OMP_NUM_THREADS="1"))
+        env=dict(os.environ, OMP_NUM_THREADS="1",
+                 **{f"BOXGRASP_{k.upper()}": v for k, v in env.items()}))
     base = f"http://127.0.0.1:{http_port}"
     end = time.monotonic() + 120
     while time.monotonic() < end:

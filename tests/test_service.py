@@ -279,3 +279,53 @@ def test_bad_settings_are_a_usage_error_naming_the_setting(capsys, monkeypatch):
     with pytest.raises(SystemExit):
         parse_args([])
     assert "workers" in capsys.readouterr().err
+
+
+def test_workers_default_to_the_cgroup_cpu_quota(tmp_path):
+    import os
+
+    from service.settings import available_cpus
+
+    cores = len(os.sched_getaffinity(0))
+    v2 = tmp_path / "v2"
+    v2.mkdir()
+    (v2 / "cpu.max").write_text("150000 100000\n")  # 1.5 CPUs: 2 workers
+    assert available_cpus(v2) == min(cores, 2)
+    (v2 / "cpu.max").write_text("max 100000\n")  # no limit
+    assert available_cpus(v2) == cores
+    v1 = tmp_path / "v1" / "cpu"
+    v1.mkdir(parents=True)
+    (v1 / "cpu.cfs_quota_us").write_text("100000\n")
+    (v1 / "cpu.cfs_period_us").write_text("100000\n")
+    assert available_cpus(v1.parent) == 1
+    (v1 / "cpu.cfs_quota_us").write_text("-1\n")  # v1's "no limit"
+    assert available_cpus(v1.parent) == cores
+    assert available_cpus(tmp_path / "none") == cores
+    assert Settings().workers == available_cpus()
+
+
+def test_a_cloud_too_big_for_dev_shm_goes_through_the_pipe(monkeypatch):
+    """A container's /dev/shm is 64 MB by default: a block past it would kill the worker
+    with SIGBUS at the first write. With no room, the cloud travels through the pipe."""
+    import asyncio
+    import time
+
+    from service import pool as pools
+
+    monkeypatch.setattr(pools, "_shm_free", lambda: 0)
+    points = shapes.cloud("T", n=30_000, seed=1).astype(np.float32)
+    assert points.nbytes > pools.SHARED_MEMORY_BYTES
+
+    async def run():
+        pool = pools.Pool(1, 1, warm=False)
+        await pool.start()
+        try:
+            reply = await pool.submit(pools.Job("big", points, {"up": [0, 0, 1]}),
+                                      time.monotonic() + 60)
+            return reply, next(iter(pool.workers)).block
+        finally:
+            await pool.close()
+
+    reply, block = asyncio.run(run())
+    assert reply.kind == "ok", reply.error
+    assert block is None
