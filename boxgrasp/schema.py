@@ -519,7 +519,9 @@ class Plan(Model):
         "what the scene step found: the support plane's points and height, what was removed "
         "(below the plane, outside the workspace, small clusters), the objects' sizes, the one "
         "planned for (its index, pixels), the other objects' boxes (obstacles), whether the "
-        "points were one camera's view (hidden_share) and filled behind"))
+        "points were one camera's view (hidden_share) and filled behind; "
+        "plane_was_object_top when the largest plane had nothing on it, points under it and an "
+        "object's width (a book lying flat, its own points): it is kept as the object"))
     objects: list[Plan] | None = Field(None, description="segmentation.object=all: one plan "
                                        "per further object")
     cloud: dict[str, list[list[float]]] | None = Field(None, description=(

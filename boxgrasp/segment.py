@@ -62,15 +62,20 @@ class Segmentation:
     outside_workspace: int
     small_clusters: int
     small_cluster_points: int
+    #: The plane found was an object's top face, not a support (see :func:`segment`).
+    top_face: bool = False
 
     def report(self) -> dict:
-        return {
+        report = {
             "plane_points": self.plane_points, "below_plane": self.below_plane,
             "outside_workspace": self.outside_workspace, "objects": len(self.objects),
             "object_points": [len(o) for o in self.objects],
             "small_clusters": self.small_clusters,
             "small_cluster_points": self.small_cluster_points,
         }
+        if self.top_face:
+            report["plane_was_object_top"] = True
+        return report
 
 
 def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float = 0.004,
@@ -265,29 +270,59 @@ def segment(points: np.ndarray, *, up=None, viewpoint=None,
             plane_points, below = int(on.sum()), int(under.sum())
             keep &= ~on & ~under
     outside = 0
+    inside = np.ones(len(points), dtype=bool)
     if workspace is not None:
         lower, upper = (np.asarray(b, float) for b in workspace)
         inside = ((points >= lower) & (points <= upper)).all(axis=1)
         outside = int((keep & ~inside).sum())
         keep &= inside
-    index = np.flatnonzero(keep)
-    labels = cluster(points[index], tolerance)
-    normal = plane.normal if plane is not None else up
-    if normal is not None:
-        labels = merge_stacked(points[index], labels, np.asarray(normal, float))
-    sizes = np.bincount(labels) if len(labels) else np.zeros(0, dtype=np.int64)
     least = min(min_cluster, max(MIN_POINTS, math.ceil(SMALL_CLOUD_SHARE * len(points))))
-    big = np.flatnonzero(sizes >= least)
-    big = big[np.argsort(-sizes[big], kind="stable")]
-    objects = [index[labels == b] for b in big]
-    small = np.setdiff1d(np.arange(len(sizes)), big)
+    normal = plane.normal if plane is not None else up
+    objects, small, sizes = _objects(points, keep, tolerance, normal, least)
+    top_face = False
+    if (not objects and plane is not None and below
+            and _extent(points[on], plane.normal).min() <= TOP_FACE):
+        # Nothing stands on the plane, yet points hang under it, and it is no wider than an
+        # object: an object's own cloud whose top face is its largest plane (a book lying
+        # flat), not a table. The plane and what hangs under it are the object; no support.
+        found = _objects(points, (on | under) & inside, tolerance, plane.normal, least)
+        if found[0]:
+            (objects, small, sizes), top_face, plane = found, True, None
     if not objects:
         raise InputError(
             f"no object left after segmentation: {plane_points} plane points, {below} below "
             f"the plane, {outside} outside the workspace, {len(small)} clusters under "
             f"min_cluster {least} points", field="points", code="nothing_left")
     return Segmentation(objects, plane, plane_points, below, outside, int(len(small)),
-                        int(sizes[small].sum()))
+                        int(sizes[small].sum()), top_face)
+
+
+#: A plane no wider than this (m, its smaller extent) with points hanging under it and nothing
+#: on it may be an object's top face rather than a support.
+TOP_FACE = 0.3
+
+
+def _extent(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """The 2–98 % extents (2,) of ``points`` in the plane of ``normal``."""
+    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    first = np.cross(normal, helper)
+    first /= np.linalg.norm(first)
+    flat = points @ np.stack([first, np.cross(normal, first)], axis=1)
+    low, high = np.percentile(flat, [2, 98], axis=0)
+    return high - low
+
+
+def _objects(points: np.ndarray, keep: np.ndarray, tolerance: float, normal, least: int):
+    """The clusters of the ``keep`` points of at least ``least`` points (index arrays, largest
+    first), the labels of the smaller ones and every cluster's size."""
+    index = np.flatnonzero(keep)
+    labels = cluster(points[index], tolerance)
+    if normal is not None:
+        labels = merge_stacked(points[index], labels, np.asarray(normal, float))
+    sizes = np.bincount(labels) if len(labels) else np.zeros(0, dtype=np.int64)
+    big = np.flatnonzero(sizes >= least)
+    big = big[np.argsort(-sizes[big], kind="stable")]
+    return [index[labels == b] for b in big], np.setdiff1d(np.arange(len(sizes)), big), sizes
 
 
 def choose(segmentation: Segmentation, points: np.ndarray, how: str = "largest",

@@ -97,6 +97,33 @@ def test_an_objects_own_points_give_no_support_plane():
     assert plane is not None and plane.normal[2] > 0.999 and abs(plane.offset) < 0.002
 
 
+def test_a_flat_objects_own_cloud_keeps_its_top_face():
+    """A book lying flat, its own points seen from above: its top face is the largest plane
+    and nothing stands on it, but its sides hang under it and it is no wider than a book —
+    the object's top, not a table. On a table the table is the support and the book stays."""
+    rng = np.random.default_rng(2)
+    top = np.c_[rng.uniform(-0.075, 0.075, (20_000, 2)) * [1, 1.45],
+                0.03 + rng.normal(scale=0.0005, size=20_000)]
+    side = np.c_[rng.uniform(-0.075, 0.075, 300), np.full(300, -0.109),
+                 rng.uniform(0, 0.03, 300)]
+    end = np.c_[np.full(200, 0.075), rng.uniform(-0.109, 0.109, 200),
+                rng.uniform(0, 0.03, 200)]
+    book = np.concatenate([top, side, end])
+    camera = [0.35, -0.3, 0.4]
+    result = plan(book, viewpoint=camera, up=[0, 0, 1])
+    assert result.scene["plane_was_object_top"] is True
+    assert result.points["object"] == len(book)
+    assert result.scene["support_height"] == pytest.approx(0.0, abs=0.002)
+    table = np.c_[rng.uniform(-0.4, 0.4, (40_000, 2)), rng.normal(scale=0.0005, size=40_000)]
+    on_table = plan(np.concatenate([table, book]), viewpoint=camera, up=[0, 0, 1])
+    assert "plane_was_object_top" not in on_table.scene
+    assert on_table.points["object"] >= 0.95 * len(book)
+    # An empty table alone is still nothing to grasp.
+    with pytest.raises(InputError):
+        plan(np.concatenate([table, table[:3000] - [0, 0, 0.05]]), viewpoint=camera,
+             up=[0, 0, 1])
+
+
 def test_merged_views_and_mesh_samples_are_not_filled():
     """One camera's view is filled behind; two views merged, or points all over a mesh, are
     not (too many points hide behind others as seen from the viewpoint)."""
