@@ -719,16 +719,23 @@ def task(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int]) -> Selec
     hypotheses survive the other filters is the task's box; counts and blame follow
     :data:`ORDER` (a hypothesis is blamed on the first filter that removes it)."""
     removed_any = np.logical_or.reduce([v.removed for v in verdicts.values()])
-    chosen = next((b for b in order if (~removed_any & (h.box == b)).any()), order[0])
+    survivor = next((b for b in order if (~removed_any & (h.box == b)).any()), None)
+    chosen = order[0] if survivor is None else survivor
     current = h.box == chosen
     stages = [("task", int(current.sum()), int((~current).sum()))]
     seen = {}
     blame = np.full(len(h), "", dtype=object)
-    blame[~current] = "task"
+    # Another box's hypotheses are the task's to remove only when the task's box keeps some:
+    # when no box does, each is blamed on the filter that removed it, as in the task's box.
+    rest = ~current if survivor is None else np.zeros(len(h), dtype=bool)
+    blame[~current & ~rest] = "task"
     for name in ORDER[1:]:
         seen[name] = np.flatnonzero(current)
         hit = current & verdicts[name].removed
         blame[hit] = name
         current = current & ~hit
         stages.append((name, int(current.sum()), int(hit.sum())))
+        other = rest & verdicts[name].removed
+        blame[other] = name
+        rest &= ~other
     return Selection(current, chosen, order, stages, blame, seen)

@@ -126,9 +126,11 @@ def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float =
 
 
 #: The share of the points above a support plane that must stand within its extent, and the
-#: most (as a share of its inliers) that may lie under it within that extent.
+#: most (as a share of its inliers) that may lie under it within that extent: under a real
+#: table at most 0.6 % (stereo; 0.1 % from depth, household training scenes), under a level
+#: slice through a lying bottle's curved side some 10 %.
 CARRIED = 0.8
-UNDER = 0.1
+UNDER = 0.03
 #: How much larger (in area) than what stands on it a support plane's extent must be: a table
 #: reaches beyond its objects, an object's own bottom face does not.
 SURROUND = 1.5

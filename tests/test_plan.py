@@ -120,6 +120,22 @@ def test_nothing_left_explains_the_smallest_change():
     assert "the hand opens 0.040 m" in result.explanation
 
 
+def test_when_no_box_keeps_a_hypothesis_each_is_blamed_on_its_own_filter():
+    """With several boxes and none keeping anything, a hypothesis of another box is not "not
+    the task's box": it is blamed on the filter that removed it, with that filter's reason."""
+    points = shapes.cloud("T", n=6000, seed=1)
+    result = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick",
+                  hand={"max_opening": 0.005})
+    assert result.pregrasps == [] and len(result.boxes) > 1
+    assert not [r for r in result.rejected if r.filter == "task"]
+    assert {r.box for r in result.rejected} == set(range(len(result.boxes)))
+    assert all(r.reason and r.code != "not_task_box" for r in result.rejected)
+    assert "size filter removed the last" in result.explanation
+    # With a hand that fits, the other boxes are the task's to remove again.
+    fits = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick")
+    assert fits.pregrasps and any(r.code == "not_task_box" for r in fits.rejected)
+
+
 def test_request_contract_and_errors(duck):
     raw = np.asarray(duck[:5000], dtype="<f4")
     request = PlanRequest(points_b64=base64.b64encode(raw.tobytes()).decode(),

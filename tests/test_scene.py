@@ -120,7 +120,7 @@ def test_a_flat_objects_own_cloud_keeps_its_top_face():
     assert on_table.points["object"] >= 0.95 * len(book)
     # An empty table alone is still nothing to grasp.
     with pytest.raises(InputError):
-        plan(np.concatenate([table, table[:3000] - [0, 0, 0.05]]), viewpoint=camera,
+        plan(np.concatenate([table, table[:500] - [0, 0, 0.05]]), viewpoint=camera,
              up=[0, 0, 1])
 
 
