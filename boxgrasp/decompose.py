@@ -50,7 +50,7 @@ import numpy as np
 
 from boxgrasp.box import FACE_NAMES, Box
 from boxgrasp.errors import InputError
-from boxgrasp.mvbb import fit_columns
+from boxgrasp.mvbb import fit_columns, fit_hull, search_hull
 from boxgrasp.points import MIN_POINTS, as_points
 
 #: The paper's volume-gain threshold.
@@ -246,6 +246,8 @@ class _Splitter:
         self.queue: list[tuple[float, int, Part]] = []
         self.dropped: list[np.ndarray] = []
         self.next_node = 0
+        #: Turn down splits that cannot pass before fitting them (see :meth:`evaluate`).
+        self.bound = True
 
     def new_part(self, box: Box, indices: np.ndarray) -> Part:
         part = Part(self.next_node, box, indices)
@@ -357,8 +359,8 @@ class _Splitter:
             second = max(tied, key=lambda p: (p.compact, p.balance, -p.estimate))
             theta2 = self.scoped(box.volume, box.volume * second.estimate)
             if theta2 < self.lookahead_gain:
-                if second is not first:
-                    trial = self.evaluate(part, local, grid, second)
+                if second is not first or trial.bound:
+                    trial = self.evaluate(part, local, grid, second, bound=False)
                 if not trial.noise_only and self.thick(trial):
                     trial.theta2 = theta2
                     self.accept(part, trial, "split_lookahead",
@@ -367,9 +369,12 @@ class _Splitter:
                     return
         look = f" and two-cut estimate Θ₂ = {theta2:.3f} ≥ {self.lookahead_gain:.3f}" if (
             theta2 is not None) else ""
+        sign = {None: "=", "box": "≥", "hulls": "≥"}[trial.bound]
+        why = {None: "", "box": " (this box is too small a share of the whole)",
+               "hulls": " (the halves' convex hulls)"}[trial.bound]
         self.record(part, trial.cut, code="gain_too_small", area_ratio=first.ratio,
                     gain=trial.theta, lookahead_gain=theta2,
-                    reason=f"{trial.where}: volume gain Θ = {trial.theta:.3f} ≥ "
+                    reason=f"{trial.where}: volume gain Θ {sign} {trial.theta:.3f}{why} ≥ "
                     f"{self.gain:.3f}{look}; kept whole")
         self.final.append(part)
 
@@ -389,10 +394,15 @@ class _Splitter:
         total += sum(entry[2].box.volume for entry in self.queue)
         return (total - before + after) / total
 
-    def evaluate(self, part: Part, local: np.ndarray, grid: _VoxelGrid, proposal) -> _Trial:
+    def evaluate(self, part: Part, local: np.ndarray, grid: _VoxelGrid, proposal, *,
+                 bound: bool = True) -> _Trial:
         """Split ``part``'s points by a proposed cut and fit a box to each half (noise too: both
         halves count in Θ, so only a split that pays off drops anything — a far outlier
-        cluster, not the end of a real part)."""
+        cluster, not the end of a real part). With ``bound``, a split that cannot pass is
+        turned down before its boxes are fitted — its Θ then a lower bound (:attr:`_Trial.bound`
+        says from what): when even halves of no volume would leave Θ ≥ ``gain`` (a box that is
+        a small share of the whole), or when the convex hulls of the halves do (no box around
+        a half is smaller than its hull). The decision is the same as with the fits."""
         box = part.box
         offset = -float(box.half_extents[proposal.axis]) + proposal.k * grid.size
         normal = box.rotation[:, proposal.axis]
@@ -405,7 +415,17 @@ class _Splitter:
         trial.noise = tuple(len(h) < self.min_points for h in halves)
         if trial.noise_only:
             return trial
-        trial.fits = tuple(fit_columns(self.columns[:, h]) for h in halves)
+        bound = bound and self.bound
+        if bound and self.scoped(box.volume, 0.0) >= self.gain:
+            trial.theta, trial.bound = self.scoped(box.volume, 0.0), "box"
+            return trial  # too small a share of the whole for any split of it to pass
+        searched = [search_hull(self.columns[:, h]) for h in halves]
+        lowest = self.scoped(box.volume, sum(hull.volume for _, hull in searched))
+        if bound and lowest >= self.gain:
+            trial.theta, trial.bound = lowest, "hulls"
+            return trial  # no boxes around the halves can be smaller than their hulls
+        trial.fits = tuple(fit_hull(self.columns[:, h], frame, hull)
+                           for h, (frame, hull) in zip(halves, searched, strict=True))
         trial.theta = self.scoped(box.volume, sum(b.volume for b in trial.fits))
         return trial
 
@@ -438,6 +458,9 @@ class _Trial:
     fits: tuple[Box, ...] = ()
     theta: float = math.inf
     theta2: float | None = None
+    #: None: ``theta`` is from the fitted boxes; ``"box"`` or ``"hulls"``: it is a lower bound
+    #: (see :meth:`_Splitter.evaluate`), and there are no fits.
+    bound: str | None = None
 
     @property
     def noise_only(self) -> bool:
@@ -561,35 +584,36 @@ class _Cuts:
 
     def __init__(self, occupied: np.ndarray) -> None:
         projections = [occupied.any(axis=a) for a in range(3)]  # projection along axis a
+        # The 1D occupancy along each axis, its span and its parts' spans for every cut.
+        along = (projections[2].any(axis=1), projections[2].any(axis=0),
+                 projections[0].any(axis=0))
+        layers = [_layer_spans(filled) for filled in along]
+        self.whole = int(np.prod([whole[0] for whole, _ in layers]))
         self.volumes: list[np.ndarray] = []
         self.faces: list[list[tuple[int, np.ndarray, np.ndarray]]] = []
         for axis in range(3):
-            grids = []
+            span_a, parts_a = layers[axis]
+            empty = (parts_a[0] == 0) | (parts_a[1] == 0)
+            grids, spans = [], []
             for face_axis in range(3):
                 if face_axis == axis:
                     continue
                 grid = projections[face_axis]
                 # `grid` spans the two axes other than face_axis; put `axis` first.
-                if [a for a in range(3) if a != face_axis].index(axis) == 1:
+                if 3 - face_axis - axis < axis:
                     grid = grid.T
                 grids.append((face_axis, grid))
-            span_a, parts_a = _layer_spans(grids[0][1].any(axis=1))
-            spans = [(_ranges(g), fa) for fa, g in grids]
-            volume_a = parts_a[0] * spans[0][0][0] * spans[1][0][0]
-            volume_b = parts_a[1] * spans[0][0][1] * spans[1][0][1]
-            empty = (parts_a[0] == 0) | (parts_a[1] == 0)
+                spans.append(_ranges(grid))
+            volume_a = parts_a[0] * spans[0][0] * spans[1][0]
+            volume_b = parts_a[1] * spans[0][1] * spans[1][1]
             self.volumes.append(np.where(empty, np.inf, volume_a + volume_b).astype(float))
             faces = []
-            for (grid_spans, face_axis), (_, grid) in zip(spans, grids, strict=True):
-                whole = span_a[0] * _ranges(grid, whole=True)
-                area = parts_a[0] * grid_spans[0] + parts_a[1] * grid_spans[1]
-                ratios = np.where(empty, np.inf, area / max(whole, 1))
+            for (low, high, across), (face_axis, grid) in zip(spans, grids, strict=True):
+                area = parts_a[0] * low + parts_a[1] * high
+                ratios = np.where(empty, np.inf, area / max(span_a[0] * across, 1))
                 jumps = np.abs(np.diff(grid.sum(axis=1))) / grid.shape[1]
                 faces.append((face_axis, ratios, jumps))
             self.faces.append(faces)
-        along = (projections[2].any(axis=1), projections[2].any(axis=0),
-                 projections[0].any(axis=0))
-        self.whole = int(np.prod([_layer_spans(filled)[0][0] for filled in along]))
 
     def best_volume(self) -> int:
         """The smaller of the block's bounding volume and the best single cut's."""
@@ -614,15 +638,13 @@ def _layer_spans(filled: np.ndarray):
     return (whole,), (np.maximum(a, 0), np.maximum(b, 0))
 
 
-def _ranges(grid: np.ndarray, whole: bool = False):
+def _ranges(grid: np.ndarray):
     """Occupied span along the second axis of a 2D grid ``(n, m)``, for parts ``[0, k]`` and
-    ``[k + 1, n)`` of every cut along the first axis (or for the whole grid)."""
+    ``[k + 1, n)`` of every cut along the first axis, and for the whole grid."""
     n, m = grid.shape
     filled = grid.any(axis=1)
     low = np.where(filled, np.argmax(grid, axis=1), m)
     high = np.where(filled, m - 1 - np.argmax(grid[:, ::-1], axis=1), -1)
-    if whole:
-        return max(0, int(high.max()) - int(low.min()) + 1)
-    a = np.maximum.accumulate(high)[:-1] - np.minimum.accumulate(low)[:-1] + 1
+    a = np.maximum.accumulate(high) - np.minimum.accumulate(low) + 1
     b = np.maximum.accumulate(high[::-1])[::-1][1:] - np.minimum.accumulate(low[::-1])[::-1][1:] + 1
-    return np.maximum(a, 0), np.maximum(b, 0)
+    return np.maximum(a[:-1], 0), np.maximum(b, 0), max(0, int(a[-1])) if n else 0

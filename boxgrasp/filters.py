@@ -118,7 +118,13 @@ def thin_out(points: np.ndarray, spacing: float = POINT_SPACING,
     cells = np.floor((points - points.min(axis=0)) / spacing).astype(np.int64)
     size = cells.max(axis=0) + 1
     keys = (cells[:, 0] * size[1] + cells[:, 1]) * size[2] + cells[:, 2]
-    _, first = np.unique(keys, return_index=True)
+    count, total = len(points), int(np.prod(size))
+    if total <= 8 * count + 1_000_000:  # a table of the cells: no sort of every key
+        table = np.full(total, count, dtype=np.int64)
+        np.minimum.at(table, keys, np.arange(count))
+        first = table[table < count]
+    else:
+        first = np.unique(keys, return_index=True)[1]
     kept = points[np.sort(first)]
     return kept[:: max(1, -(-len(kept) // most))].astype(np.float32)
 
@@ -506,10 +512,15 @@ def _lifted(h: Hypotheses, rows: np.ndarray, local, half, planned, need, points,
     steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
     count = len(steps)
     shift = (lift_dir[:, None] * (most[:, None] * steps)[:, :, None]).reshape(-1, 3)
-    repeated = np.repeat(rows, count)
-    advance, grip, _ = _reach(h, repeated, shift, local, half, planned, points, floor, ctx)
-    ok = (grip >= need[repeated] - 1e-9).reshape(-1, count) & side[:, None] & (
-        most[:, None] > 0)
+    advance, grip = np.zeros(len(shift)), np.zeros(len(shift))
+    ok = np.zeros((len(rows), count), dtype=bool)
+    tried = np.flatnonzero(side & (most > 0))  # the others cannot be lifted
+    if len(tried):
+        flat = (tried[:, None] * count + np.arange(count)).ravel()
+        repeated = np.repeat(rows[tried], count)
+        advance[flat], grip[flat], _ = _reach(h, repeated, shift[flat], local, half, planned,
+                                              points, floor, ctx)
+        ok[tried] = (grip[flat] >= need[repeated] - 1e-9).reshape(-1, count)
     best = np.argmax(ok, axis=1)  # the least lift that grips
     pick = np.arange(len(rows)) * count + best
     return ok.any(axis=1), shift[pick], advance[pick], grip[pick]

@@ -95,14 +95,31 @@ def fit_columns(
     The decomposition keeps its points in this layout: reductions along rows are several times
     faster than along the columns of an ``(N, 3)`` array.
     """
+    frame, hull = search_hull(columns, sample_grid=sample_grid, search_points=search_points)
+    return fit_hull(columns, frame, hull, direction_grid=direction_grid,
+                    refine_rounds=refine_rounds, facet_axes=facet_axes,
+                    refine_starts=refine_starts)
+
+
+def search_hull(columns: np.ndarray, *, sample_grid: int = SAMPLE_GRID,
+                search_points: int = SEARCH_POINTS) -> tuple[np.ndarray, _Hull]:
+    """The first half of :func:`fit_columns`: the PCA frame ``(3, 3)`` of ``columns (3, N)``
+    and the convex hull of their grid-extreme sample in it. The hull's :attr:`_Hull.volume`
+    is a lower bound on the volume of any box around the points (the sample is a subset of
+    them), which lets the decomposition turn down a split before fitting its boxes."""
     frame = principal_axes(columns)
     # The search runs on an even stride of at most ~2 * search_points points; only the final
     # box is grown over all of them. On dense clouds the stride changes the hull by less than
     # the point spacing, and it keeps the fit linear in N with a small constant.
     stride = max(1, columns.shape[1] // search_points)
     local = frame.T @ (columns[:, ::stride] if stride > 1 else columns)
-    hull = _Hull(local[:, _extreme_sample(local, sample_grid)].T)
+    return frame, _Hull(local[:, _extreme_sample(local, sample_grid)].T)
 
+
+def fit_hull(columns: np.ndarray, frame: np.ndarray, hull: _Hull, *,
+             direction_grid: int = DIRECTION_GRID, refine_rounds: int = REFINE_ROUNDS,
+             facet_axes: int = FACET_AXES, refine_starts: int = REFINE_STARTS) -> Box:
+    """The second half of :func:`fit_columns`, from :func:`search_hull`'s frame and hull."""
     volumes, rotations = hull.fit_around(
         np.concatenate(
             [_directions(direction_grid), hull.large_facet_normals(facet_axes), hull.edge_axes()]
@@ -129,9 +146,9 @@ def fit_columns(
     rotations = (frame @ rotation, frame)
     local = np.concatenate(rotations, axis=1).T @ columns  # (6, N)
     lower, upper = local.min(axis=1), local.max(axis=1)
-    boxes = [Box.from_local_bounds(lower[i : i + 3], upper[i : i + 3], r)
-             for i, r in zip((0, 3), rotations, strict=True)]
-    return min(boxes, key=lambda box: box.volume)
+    sizes = np.maximum(upper - lower, MIN_EXTENT)
+    i = 3 if np.prod(sizes[3:]) < np.prod(sizes[:3]) else 0  # the smaller; the fit on a tie
+    return Box.from_local_bounds(lower[i : i + 3], upper[i : i + 3], rotations[i // 3])
 
 
 def upright_box(points, up, floor: float | None = None) -> Box:
@@ -249,6 +266,8 @@ class _Hull:
 
     def __init__(self, sample: np.ndarray) -> None:
         self.normals = None
+        #: The hull's volume (m³; 0 for a flat or tiny sample).
+        self.volume = 0.0
         if len(sample) >= 5:
             try:
                 # QJ joggles the input so flat or collinear samples still give a simplicial hull;
@@ -279,6 +298,8 @@ class _Hull:
         self.facets = np.stack([f, other[once]], axis=1)  # (E, 2)
         self.normals = hull.equations[:, :3]
         self.corners = sample[simplices]  # (F, 3, 3)
+        # Of the joggled hull (QJ moves points by ~1e-11 of their span): a bound, not a fit.
+        self.volume = float(hull.volume) * (1 - 1e-9)
 
     def large_facet_normals(self, count: int) -> np.ndarray:
         """Unit normals ``(<=count, 3)`` of the largest hull facets."""

@@ -212,3 +212,38 @@ def test_table_is_five_boxes_for_every_seed(noise):
     counts = [len(decompose(shapes.cloud("table", seed=seed, noise=noise)).boxes)
               for seed in range(10)]
     assert counts == [5] * 10, counts
+
+
+@pytest.mark.parametrize("name", ["table", "mug", "duck", "L", "view"])
+def test_splits_turned_down_by_a_bound_are_the_ones_the_fits_turn_down(name):
+    """A split whose halves' hulls (or a box too small a share of the whole) already leave
+    Θ ≥ gain is turned down before its boxes are fitted: the same boxes and steps as with
+    every split fitted, each bound at most the fitted Θ, and the reason says it is a bound."""
+    from boxgrasp.decompose import (
+        GAIN,
+        GRID_CELLS,
+        LOOKAHEAD_GAIN,
+        MAX_BOXES,
+        MAX_TRIES,
+        _Splitter,
+    )
+
+    points = (view_cloud("duck", 20_000, seed=3) if name == "view"
+              else shapes.cloud(name, noise=0.002, seed=3))
+    runs = []
+    for bound in (True, False):
+        splitter = _Splitter(points, GAIN, default_min_points(len(points)), MAX_BOXES,
+                             MAX_TRIES, LOOKAHEAD_GAIN, "decomposition", GRID_CELLS)
+        splitter.bound = bound
+        runs.append(splitter.run())
+    bounded, fitted = runs
+    assert [p.indices.tolist() for p in bounded.boxes] == [p.indices.tolist()
+                                                           for p in fitted.boxes]
+    assert [s.code for s in bounded.steps] == [s.code for s in fitted.steps]
+    for b, f in zip(bounded.steps, fitted.steps, strict=True):
+        if b.code == "gain_too_small" and b.gain != f.gain:
+            assert GAIN <= b.gain <= f.gain + 1e-12
+            assert "Θ ≥" in b.reason
+    assert all("Θ =" in s.reason for s in fitted.steps if s.code == "gain_too_small")
+    if name == "table":  # its legs are small shares of the whole: turned down unfitted
+        assert sum("Θ ≥" in s.reason for s in bounded.steps) >= 4
