@@ -24,12 +24,8 @@ test: setup-test
 	$(BIN)/python -m pytest
 
 bench: setup-test
-	$(BIN)/python bench/mvbb.py --json bench/results/mvbb.json
-	$(BIN)/python bench/decompose.py --json bench/results/decompose.json
-	$(BIN)/python bench/plan.py --json bench/results/plan.json
-	$(BIN)/python bench/quality.py --json bench/results/quality.json
-	$(BIN)/python bench/stereo.py --json bench/results/stereo.json
-	$(BIN)/python bench/service.py --json bench/results/service.json
+	for name in mvbb decompose plan views scene quality stereo service scale; do \
+		$(BIN)/python bench/page.py $$name || exit 1; done
 
 lint: setup-test
 	$(BIN)/ruff check .

@@ -8,11 +8,12 @@ clouds. Starts `python -m service` on loopback (HTTP and a zenoh peer), then mea
 
     python bench/service.py [--requests 40] [--json PATH]
 
-Targets (issue 5): binary HTTP adds <= 10 % + 3 ms over in-process (printed on each row, with
-the paired median: each request's time minus the in-process plan of the same round); zenoh
-no more than HTTP;
-2 workers >= 1.8x the throughput of one. On this 2-core machine the benchmark itself shares
-the cores with the workers, which flatters nothing.
+The JSON body (points to 5 decimals, as a controller writes them) is serialised once,
+outside the timing. Targets (issue 5): binary HTTP adds <= 10 % + 3 ms over in-process
+(printed on each row, with the paired median: each request's time minus the in-process plan
+of the same round); zenoh no more than HTTP; 2 workers >= 1.8x the throughput of one;
+(issue 17) JSON <= 1.2x the binary request + 5 ms. On this 2-core machine the benchmark
+itself shares the cores with the workers, which flatters nothing.
 """
 
 from __future__ import annotations
@@ -113,7 +114,11 @@ def main() -> None:
         zenoh_client = ZenohClient([endpoint])
         time.sleep(0.5)
         for n, cloud in clouds.items():
-            body, listed = cloud.tobytes(), cloud.tolist()
+            # The JSON body is made once, outside the timing: the client's own encoder is not
+            # the service's cost (httpx's json= would spend ~0.2 s in json.dumps per request).
+            body = cloud.tobytes()
+            text = json.dumps({"points": np.round(cloud.astype(float), 5).tolist(),
+                               **OPTIONS}).encode()
             rows = {
                 "in_process": lambda c=cloud: plan(c, **OPTIONS),
                 # Raw bytes over a kept-alive connection of the standard library's thin client
@@ -123,8 +128,9 @@ def main() -> None:
                 "http_binary_httpx": lambda b=body: http.post(
                     f"/plan?{QUERY}", content=b,
                     headers={"content-type": "application/octet-stream"}).raise_for_status(),
-                "http_json": lambda p=listed: http.post(
-                    "/plan", json={"points": p, **OPTIONS}).raise_for_status(),
+                "http_json": lambda t=text: http.post(
+                    "/plan", content=t, headers={"content-type": "application/json"}
+                ).raise_for_status(),
                 "zenoh": lambda b=body: zenoh_bytes(zenoh_client, b),
                 # The typed clients: the same, plus building the request and parsing the
                 # answer into the shared models.
@@ -146,6 +152,11 @@ def main() -> None:
                 print(f"{n:>6} points {name:>12}: p50 {row['p50']:7.2f} ms  p99 {row['p99']:7.2f}"
                       f" ms  (+{extra:6.2f} ms, {100 * extra / base:+5.1f} % over in-process;"
                       f" paired +{row['paired']:6.2f} ms)  target +{0.1 * base + 3:5.2f} ms")
+            binary, text_ms = measured["http_binary_httpx"]["p50"], measured["http_json"]["p50"]
+            results.setdefault("json_over_binary", {})[n] = text_ms / binary
+            print(f"{n:>6} points JSON / binary (httpx): {text_ms / binary:.2f}x, "
+                  f"{text_ms - binary:+.1f} ms (target <= 1.2x + 5 ms: "
+                  f"{'met' if text_ms <= 1.2 * binary + 5 else 'missed'})")
         zenoh_client.close()
         http_client.close()
         http.close()

@@ -11,10 +11,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from boxgrasp.errors import InputError
-
-#: Coordinates beyond this (m) are not a robot's workspace but overflow waiting to happen:
-#: points, and every vector of the wire schema, are refused past it.
-MAX_COORDINATE = 1e4
+from boxgrasp.limits import MAX_COORDINATE
 
 #: The fewest points a box can be fitted to (a tetrahedron's worth).
 MIN_POINTS = 4

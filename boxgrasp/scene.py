@@ -31,8 +31,9 @@ from scipy.ndimage import grey_erosion
 
 from boxgrasp.box import Box
 from boxgrasp.errors import InputError
+from boxgrasp.limits import MAX_COORDINATE
 from boxgrasp.mvbb import fit_columns, upright_box
-from boxgrasp.points import MAX_COORDINATE, MIN_POINTS
+from boxgrasp.points import MIN_POINTS
 from boxgrasp.schema import Calibration, PlanRequest, SceneBox, StereoOptions
 from boxgrasp.segment import choose, segment
 

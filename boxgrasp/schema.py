@@ -24,7 +24,7 @@ from pydantic import (
 
 from boxgrasp.decompose import GAIN
 from boxgrasp.errors import InputError
-from boxgrasp.points import MAX_COORDINATE
+from boxgrasp.limits import MAX_COORDINATE
 from boxgrasp.projection import CELLS
 
 #: The least time budget a request may set (ms).
@@ -309,8 +309,20 @@ class SegmentationOptions(Model):
     min_cluster: int = Field(200, ge=1, description=(
         "smaller clusters are noise (a cloud of fewer than 20 times this many points keeps "
         "clusters of 5 % of its points)"))
-    object: Literal["largest", "nearest", "all"] = "largest"
-    object_point: Vector | None = Field(None, description="for object=nearest")
+    object: Literal["largest", "nearest", "all"] = Field("largest", description=(
+        "which object to plan for (`all`: one plan each); `nearest` to `object_point`, which "
+        "is the default when that point is given"))
+    object_point: Vector | None = Field(None, description=(
+        "a point (m) near the object wanted: picks the nearest object"))
+
+    @model_validator(mode="before")
+    @classmethod
+    def _point_means_nearest(cls, data):
+        """A point given without a choice asks for the object nearest it."""
+        if isinstance(data, dict) and data.get("object_point") is not None and (
+                "object" not in data):
+            data = {**data, "object": "nearest"}
+        return data
 
 
 class PlanRequest(Model):
@@ -368,8 +380,11 @@ class PlanRequest(Model):
         extra="forbid",
         use_enum_values=True,
         json_schema_extra={"examples": [{
-            "points": [[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.02],
-                       [0.05, 0.03, 0.02]],
+            # A 5 x 3 x 2 cm block on a table at z = 0, as a camera at the viewpoint sees it:
+            # its top and the two sides turned to the camera, a point every centimetre.
+            "points": [[x / 100, y / 100, 0.02] for x in range(6) for y in range(4)]
+            + [[0.05, y / 100, z / 100] for y in range(4) for z in range(2)]
+            + [[x / 100, 0.03, z / 100] for x in range(5) for z in range(2)],
             "viewpoint": [0.5, 0.3, 0.5], "up": [0, 0, 1], "task": "pick",
         }]},
     )

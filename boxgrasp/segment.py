@@ -337,7 +337,8 @@ def choose(segmentation: Segmentation, points: np.ndarray, how: str = "largest",
         return list(range(len(segmentation.objects)))
     if how == "nearest":
         if near is None:
-            raise InputError("object selection 'nearest' needs a point", field="object.point",
+            raise InputError("segmentation.object 'nearest' needs segmentation.object_point",
+                             field="segmentation.object_point",
                              code="missing")
         distance = [np.linalg.norm(points[o] - near, axis=1).min() for o in segmentation.objects]
         return [int(np.argmin(distance))]

@@ -18,6 +18,7 @@ limit (``status`` 413 for what is too large); no library's internals reach the c
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import binascii
 import io
@@ -260,12 +261,21 @@ def _json(text: bytes | str, field: str):
                          code="bad_encoding") from None
 
 
+#: The bytes that are not brackets or braces (deleted before counting), and each byte's step
+#: in nesting depth.
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
+_DEPTH_STEP = np.zeros(256, np.int64)
+_DEPTH_STEP[[ord("["), ord("{")]] = 1
+_DEPTH_STEP[[ord("]"), ord("}")]] = -1
+
+
 def _too_deep(text: bytes | str) -> bool:
-    """Whether brackets and braces nest past :data:`MAX_JSON_DEPTH` (counted on the bytes, in
-    numpy: a string's brackets are counted too, which only errs on the safe side)."""
-    raw = np.frombuffer(text.encode() if isinstance(text, str) else text, np.uint8)
-    step = (np.isin(raw, (91, 123)).astype(np.int32) - np.isin(raw, (93, 125)))
-    return bool(len(step)) and int(np.cumsum(step).max()) > MAX_JSON_DEPTH
+    """Whether brackets and braces nest past :data:`MAX_JSON_DEPTH` (counted on the bytes: a
+    string's brackets are counted too, which only errs on the safe side). The bytes' own
+    ``translate`` keeps the brackets alone, so numpy counts a few per point, not every byte."""
+    raw = text.encode() if isinstance(text, str) else bytes(text)
+    brackets = np.frombuffer(raw.translate(None, _NOT_BRACKETS), np.uint8)
+    return bool(len(brackets)) and int(np.cumsum(_DEPTH_STEP[brackets]).max()) > MAX_JSON_DEPTH
 
 
 def _json_request(message) -> tuple[np.ndarray, dict]:
@@ -536,6 +546,10 @@ def decode_image(name: str, data: bytes) -> np.ndarray:
     return image
 
 
+#: The bytes of a multipart body split between two turns of the event loop.
+MULTIPART_CHUNK = 1 << 18
+
+
 async def multipart_parts(headers, body: bytes) -> dict[str, bytes]:
     """The parts of a ``multipart/form-data`` body (starlette's parser, on the already read
     and bounded body): ``left``/``right`` or ``depth`` images, ``calibration`` and
@@ -543,7 +557,12 @@ async def multipart_parts(headers, body: bytes) -> dict[str, bytes]:
     from starlette.formparsers import MultiPartException, MultiPartParser
 
     async def stream():
-        yield body
+        # In chunks, each followed by a turn of the event loop: a big body is split without
+        # holding up /healthz or another request meanwhile.
+        view = memoryview(body)
+        for start in range(0, len(view), MULTIPART_CHUNK):
+            yield bytes(view[start:start + MULTIPART_CHUNK])
+            await asyncio.sleep(0)
 
     try:
         form = await MultiPartParser(headers, stream(), max_files=4, max_fields=8,

@@ -67,3 +67,24 @@ def test_every_format_decodes_its_own_encoding():
         assert np.allclose(decoded.points, cloud) and decoded.options == {"up": [0.0, 0.0, 1.0]}
         assert decoded.images is None
         assert decoded.frame_id == ("camera" if kind == decoders.CDR[0] else None)
+
+
+def test_an_organized_pcd_keeps_its_pixel_grid():
+    """A PCD of HEIGHT > 1 with NaN holes (a depth camera's organized cloud) comes out as its
+    (H, W, 3) grid, holes in place, so the planner takes it as one view with pixels."""
+    from boxgrasp.scene import from_points
+
+    rng = np.random.default_rng(1)
+    grid = rng.normal(size=(6, 8, 3)).astype(np.float32)
+    grid[rng.random((6, 8)) < 0.25] = np.nan
+    rows = "\n".join(" ".join("nan" if np.isnan(v) else f"{v:.6f}" for v in p)
+                     for p in grid.reshape(-1, 3))
+    body = ("VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 8\n"
+            "HEIGHT 6\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 48\nDATA ascii\n" + rows + "\n").encode()
+    points = decoders.decode_body("application/pcd", body)
+    assert points.shape == (6, 8, 3)
+    assert np.array_equal(np.isnan(points), np.isnan(grid))
+    assert np.allclose(points[~np.isnan(grid)], grid[~np.isnan(grid)], atol=1e-6)
+    view = from_points(points)
+    assert view.organized and view.shape == (6, 8)
+    assert view.nonfinite == int(np.isnan(grid[..., 0]).sum())

@@ -242,27 +242,48 @@ def test_a_legal_cloud_at_the_coordinate_bound_is_answered(server):
     assert response.status_code == 200, response.text  # 10 points: no hidden min_points
 
 
+def healthz_while(base, post) -> tuple[object, float, int]:
+    """``post()`` in a thread while /healthz is asked every 10 ms: its answer, the slowest
+    /healthz (s) and how many were asked meanwhile."""
+    result = {}
+    thread = threading.Thread(target=lambda: result.setdefault("value", post()))
+    thread.start()
+    slowest, polled = 0.0, 0
+    with httpx.Client(base_url=base, timeout=5) as client:
+        for _ in range(1000):
+            if not thread.is_alive():
+                break
+            start = time.perf_counter()
+            assert client.get("/healthz").status_code == 200
+            slowest = max(slowest, time.perf_counter() - start)
+            polled += 1
+            time.sleep(0.01)
+    thread.join(timeout=60)
+    return result["value"], slowest, polled
+
+
 def test_healthz_answers_while_a_big_request_is_parsed(server):
     """A million points as JSON (≈ 25 MB): parsed and planned in a worker, not on the event
     loop, so /healthz keeps answering."""
     rng = np.random.default_rng(0)
     body = json.dumps({"points": np.round(rng.normal(size=(1_000_000, 3)) * 0.05, 4).tolist(),
                        "deadline_ms": 10000}).encode()
-    result = {}
-    thread = threading.Thread(target=lambda: result.setdefault("value", httpx.post(
-        f"{server['base']}/plan", content=body, headers=JSON, timeout=60)))
-    thread.start()
-    slowest = 0.0
-    with httpx.Client(base_url=server["base"], timeout=5) as client:
-        for _ in range(200):
-            if not thread.is_alive():
-                break
-            start = time.perf_counter()
-            assert client.get("/healthz").status_code == 200
-            slowest = max(slowest, time.perf_counter() - start)
-            time.sleep(0.02)
-    thread.join(timeout=60)
-    assert result["value"].status_code == 200, result["value"].text[:300]
+    answer, slowest, _ = healthz_while(server["base"], lambda: httpx.post(
+        f"{server['base']}/plan", content=body, headers=JSON, timeout=60))
+    assert answer.status_code == 200, answer.text[:300]
+    assert slowest < 0.1, slowest
+
+
+def test_healthz_answers_while_a_big_multipart_body_is_parsed(server):
+    """40 MB of multipart form (a depth "image" of noise): its parts are split in chunks that
+    give the event loop its turn, so /healthz keeps answering; the noise is then a JSON 4xx."""
+    noise = np.random.default_rng(1).integers(0, 256, 40 << 20, dtype=np.uint8).tobytes()
+    files = {"depth": ("depth.png", noise, "image/png"),
+             "calibration": (None, json.dumps({"fx": 500, "fy": 500, "cx": 320, "cy": 240}))}
+    answer, slowest, polled = healthz_while(server["base"], lambda: httpx.post(
+        f"{server['base']}/plan", files=files, timeout=60))
+    assert 400 <= answer.status_code < 500 and "error" in answer.json(), answer.text[:300]
+    assert polled >= 3  # the body took a while: the loop was asked while it was parsed
     assert slowest < 0.1, slowest
 
 
@@ -350,17 +371,24 @@ def test_load_is_shed_at_once_and_admitted_requests_finish(server):
     lines = [json.loads(x) for x in server["log"] if x.startswith("{")]
     shed = [x for x in lines if x.get("message") == "plan" and x.get("status") == 503]
     assert len(shed) >= statuses.count(503) and all(x["ms"] < 100 for x in shed), sorted(
-        x["ms"] for x in shed)
+        x["ms"] for x in shed)[-8:]  # the slowest
+
+
+def peer(endpoint: str):
+    """A zenoh peer session connected to the service's ``endpoint`` (no scouting), after the
+    half second the peers take to meet."""
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(config)
+    time.sleep(0.5)
+    return session
 
 
 def test_zenoh_failures_are_answered_and_streamed_errors_published(server):
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("connect/endpoints", json.dumps([server["zenoh"]]))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(config)
+    session = peer(server["zenoh"])
     try:
-        time.sleep(0.5)
         huge = bytearray(pointcloud2_cdr(np.zeros((4, 3), np.float32)))
         # width and height are the first two uint32 after the header: make both 2**32 - 1.
         at = huge.index(struct.pack("<I", 4))
@@ -413,3 +441,46 @@ def test_a_client_that_hangs_up_in_the_queue_is_not_planned_for(server):
     time.sleep(0.5)
     mine = [json.loads(x) for x in server["log"] if request_id in x]
     assert mine and mine[-1]["status"] == 499, mine
+
+
+def test_zenoh_payload_bytes_and_the_expected_wait_are_limits_before_work():
+    """One worker, a queue, a 16 MB body limit: a zenoh payload over it is a 413 reply naming
+    the payload (not decoded); and once plans are known to take about a second, a request
+    whose deadline is shorter than its expected wait in the queue is a 503 at once — before
+    its body is planned — while the request in the worker finishes."""
+    from test_service_live import in_background, wait_busy
+
+    running = launch(workers=1, queue_depth=4, max_body_bytes=str(16 << 20))
+    base = running["base"]
+    session = peer(running["zenoh"])
+    try:
+        replies = list(session.get("boxgrasp/plan", payload=bytes(17 << 20),
+                                   encoding="application/octet-stream", timeout=20))
+        assert replies and replies[0].err is not None
+        error = json.loads(replies[0].err.payload.to_bytes())["error"]
+        assert error["status"] == 413 and error["field"] == "payload", error
+
+        rng = np.random.default_rng(0)
+        slow = (rng.normal(size=(1_000_000, 3)) * [0.08, 0.05, 0.03]).astype("<f4").tobytes()
+        small = (rng.normal(size=(2000, 3)) * 0.03).astype("<f4").tobytes()
+        for _ in range(2):  # the service learns how long a plan takes
+            assert httpx.post(f"{base}/plan", content=slow, headers=BINARY,
+                              timeout=60).status_code == 200
+        thread, result = in_background(lambda: httpx.post(
+            f"{base}/plan", content=slow, headers=BINARY, timeout=60))
+        wait_busy(base)
+        start = time.perf_counter()
+        refused = httpx.post(f"{base}/plan?deadline_ms=200", content=small, headers=BINARY,
+                             timeout=30)
+        elapsed = time.perf_counter() - start
+        thread.join(timeout=60)
+        assert refused.status_code == 503, refused.text
+        assert "expected wait" in refused.json()["error"]["message"]
+        assert elapsed < 0.1, elapsed
+        assert result["value"].status_code == 200
+        # With time enough, the same request waits its turn and is planned.
+        assert httpx.post(f"{base}/plan?deadline_ms=10000", content=small, headers=BINARY,
+                          timeout=30).status_code == 200
+    finally:
+        session.close()
+        stop(running["process"])

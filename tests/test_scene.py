@@ -79,6 +79,25 @@ def test_every_object_of_a_cloud_or_the_one_nearest_a_point(table_scene):
     assert len(block.scene["obstacles"]) == 1  # the duck is the block's obstacle
     for g in block.pregrasps:
         assert np.linalg.norm(np.subtract(g.target[:2], [0.14, 0.1])) < 0.05
+    # A point given without a choice asks for the object nearest it.
+    implied = plan(points, viewpoint=list(CAMERA.eye), up=[0, 0, 1],
+                   segmentation={"object_point": [0.14, 0.1, 0.03]})
+    assert implied.scene["object"] == 1
+    assert [g.position for g in implied.pregrasps] == [g.position for g in block.pregrasps]
+    with pytest.raises(InputError) as error:
+        plan(points, viewpoint=list(CAMERA.eye), up=[0, 0, 1],
+             segmentation={"object": "nearest"})
+    assert error.value.field == "segmentation.object_point"
+
+
+def test_the_switch_keeps_the_table(table_scene):
+    """``segmentation.remove_plane=false``: no support plane is looked for, and the table's
+    points stay with the objects (the largest cluster is then the table itself)."""
+    points = table_scene["cloud"].points
+    kept = plan(points, viewpoint=list(CAMERA.eye), up=[0, 0, 1],
+                segmentation={"remove_plane": False})
+    assert kept.scene["plane_points"] == 0
+    assert kept.points["object"] > 0.5 * len(points)  # the table, duck and block as one
 
 
 def test_an_objects_own_points_give_no_support_plane():

@@ -144,6 +144,15 @@ def test_json_errors_name_the_field(client):
     assert response.status_code == 422 and response.json()["error"]["field"] == "points"
 
 
+def test_the_manuals_example_plans(client):
+    """The request example /docs offers ("Try it out") is answered with pre-grasps."""
+    schemas = client.get("/openapi.json").json()["components"]["schemas"]
+    (example,) = schemas["PlanRequest"]["examples"]
+    response = client.post("/plan", json=example)
+    assert response.status_code == 200, response.text
+    assert response.json()["pregrasps"], response.json()["explanation"]
+
+
 def test_operations_endpoints(client):
     assert client.get("/healthz").json() == {"status": "ok"}
     ready = client.get("/readyz")

@@ -1,0 +1,7 @@
+"""Limits of the door, shared by the wire contract (:mod:`boxgrasp.schema`) and the checks of
+what comes in (:mod:`boxgrasp.points`, :mod:`boxgrasp.scene`), so that neither imports the
+other for them."""
+
+#: Coordinates beyond this (m) are not a robot's workspace but overflow waiting to happen:
+#: points, and every vector of the wire schema, are refused past it.
+MAX_COORDINATE = 1e4
