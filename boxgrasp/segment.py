@@ -280,7 +280,8 @@ def segment(points: np.ndarray, *, up=None, viewpoint=None,
         keep &= inside
     least = min(min_cluster, max(MIN_POINTS, math.ceil(SMALL_CLOUD_SHARE * len(points))))
     normal = plane.normal if plane is not None else up
-    objects, small, sizes = _objects(points, keep, tolerance, normal, least)
+    floor = plane.offset if plane is not None else None  # the support's height along normal
+    objects, small, sizes = _objects(points, keep, tolerance, normal, least, floor)
     top_face = False
     if (not objects and plane is not None and below
             and _extent(points[on], plane.normal).min() <= TOP_FACE):
@@ -314,13 +315,57 @@ def _extent(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
     return high - low
 
 
-def _objects(points: np.ndarray, keep: np.ndarray, tolerance: float, normal, least: int):
+#: A cluster whose lowest point is more than this (m) above the support does not stand on it;
+#: within :data:`ATTACHED` (m) of a cluster that does, it is a part of that one.
+FLOATING = 0.02
+ATTACHED = 0.03
+
+
+def merge_floating(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
+                   floor: float | None, least: int, lift: float = FLOATING,
+                   reach: float = ATTACHED) -> np.ndarray:
+    """Cluster ``labels (N,)`` with each cluster (of at least ``least`` points) that floats —
+    its lowest point more than ``lift`` above the support at height ``floor`` along
+    ``normal`` (default: the lowest point of all) — joined to the nearest cluster that stands
+    on the support and comes within ``reach`` of it. Nothing rests in the air: a pitcher's or
+    a mug's handle that the camera sees apart from the body (the gap where the handle meets
+    it is hidden) is the body's, and its grasp is the object's, not an obstacle's."""
+    if not len(labels):
+        return labels
+    height = points @ normal
+    count = int(labels.max()) + 1
+    lowest = np.full(count, np.inf)
+    np.minimum.at(lowest, labels, height)
+    sizes = np.bincount(labels, minlength=count)
+    base = float(lowest.min()) if floor is None else floor
+    floating = (lowest - base > lift) & (sizes >= least)
+    standing = ~floating & (sizes >= least)
+    if not floating.any() or not standing.any():
+        return labels
+    from scipy.spatial import cKDTree
+
+    grounded = np.flatnonzero(standing[labels])
+    tree = cKDTree(points[grounded])
+    out = labels.copy()
+    for part in np.flatnonzero(floating):
+        distance, nearest = tree.query(points[labels == part], distance_upper_bound=reach)
+        if np.isfinite(distance).any():
+            out[labels == part] = labels[grounded[nearest[int(np.argmin(distance))]]]
+    return out
+
+
+def _objects(points: np.ndarray, keep: np.ndarray, tolerance: float, normal, least: int,
+             floor: float | None = None):
     """The clusters of the ``keep`` points of at least ``least`` points (index arrays, largest
-    first), the labels of the smaller ones and every cluster's size."""
+    first), the labels of the smaller ones and every cluster's size. With ``normal`` (up),
+    clusters one above the other (:func:`merge_stacked`) and parts that float beside one
+    that stands on the support at height ``floor`` (:func:`merge_floating`) are joined."""
     index = np.flatnonzero(keep)
     labels = cluster(points[index], tolerance)
     if normal is not None:
-        labels = merge_stacked(points[index], labels, np.asarray(normal, float))
+        normal = np.asarray(normal, float)
+        labels = merge_stacked(points[index], labels, normal)
+        labels = merge_floating(points[index], labels, normal, floor, least)
     sizes = np.bincount(labels) if len(labels) else np.zeros(0, dtype=np.int64)
     big = np.flatnonzero(sizes >= least)
     big = big[np.argsort(-sizes[big], kind="stable")]

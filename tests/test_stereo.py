@@ -224,6 +224,24 @@ def test_plane_and_clusters_on_synthetic_points():
     assert [len(o) for o in result.objects] == [500, 500, 500]
 
 
+def test_a_handle_seen_apart_from_its_body_is_the_bodys():
+    """A pitcher's handle that the camera sees apart from the body (the joint hidden, a gap
+    over the clustering tolerance) floats above the table: it is the body's part, not an
+    object of its own; a box standing on the table 2 cm from the body stays apart."""
+    rng = np.random.default_rng(1)
+    table = np.c_[rng.uniform(-0.4, 0.4, (30000, 2)), rng.normal(scale=0.001, size=30000)]
+    angle = rng.uniform(0, 2 * np.pi, 6000)
+    body = np.c_[0.06 * np.cos(angle), 0.06 * np.sin(angle), rng.uniform(0.005, 0.24, 6000)]
+    handle = np.c_[rng.uniform(0.075, 0.085, 800), rng.normal(scale=0.003, size=800),
+                   rng.uniform(0.10, 0.20, 800)]  # 1.5 cm from the body, 10 cm up
+    box = np.c_[rng.uniform(-0.03, 0.03, (1500, 2)) + [-0.11, 0], rng.uniform(0.005, 0.05,
+                                                                               1500)]
+    result = segment(np.concatenate([table, body, handle, box]), up=[0, 0, 1], min_cluster=100)
+    assert sorted(len(o) for o in result.objects) == [1500, 6800]
+    without = segment(np.concatenate([table, body, box]), up=[0, 0, 1], min_cluster=100)
+    assert sorted(len(o) for o in without.objects) == [1500, 6000]
+
+
 def test_a_plain_checkered_floor_leaves_no_streaks():
     """pybullet's plain checkered floor, no texture added (a real table is that plain): the
     matcher carries the duck's disparity along its rows over the floor. Without the texture
