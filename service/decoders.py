@@ -517,10 +517,9 @@ def admit_image(name: str, data: bytes, limits: Limits) -> tuple[int, int]:
 
     Image.MAX_IMAGE_PIXELS = None  # the limit is ours (below), on the header alone
     try:
-        with Image.open(io.BytesIO(data)) as image:
-            if image.format not in ("PNG", "JPEG"):
-                raise InputError(f"{name} is {image.format}, not a PNG or JPEG image",
-                                 field=name, code="bad_encoding")
+        # Only the two formats taken: Pillow then neither tries nor imports its other
+        # decoders (a first unknown image made it load them all, ~30 ms on the event loop).
+        with Image.open(io.BytesIO(data), formats=("PNG", "JPEG")) as image:
             width, height = image.size
     except (UnidentifiedImageError, OSError, ValueError):
         raise InputError(f"{name} is not a readable PNG or JPEG image", field=name,

@@ -274,19 +274,6 @@ def test_healthz_answers_while_a_big_request_is_parsed(server):
     assert slowest < 0.1, slowest
 
 
-def test_healthz_answers_while_a_big_multipart_body_is_parsed(server):
-    """40 MB of multipart form (a depth "image" of noise): its parts are split in chunks that
-    give the event loop its turn, so /healthz keeps answering; the noise is then a JSON 4xx."""
-    noise = np.random.default_rng(1).integers(0, 256, 40 << 20, dtype=np.uint8).tobytes()
-    files = {"depth": ("depth.png", noise, "image/png"),
-             "calibration": (None, json.dumps({"fx": 500, "fy": 500, "cx": 320, "cy": 240}))}
-    answer, slowest, polled = healthz_while(server["base"], lambda: httpx.post(
-        f"{server['base']}/plan", files=files, timeout=60))
-    assert 400 <= answer.status_code < 500 and "error" in answer.json(), answer.text[:300]
-    assert polled >= 3  # the body took a while: the loop was asked while it was parsed
-    assert slowest < 0.1, slowest
-
-
 def metric_total(base) -> float:
     text = httpx.get(f"{base}/metrics", timeout=5).text
     return sum(float(line.split()[-1]) for line in text.splitlines()
@@ -484,3 +471,21 @@ def test_zenoh_payload_bytes_and_the_expected_wait_are_limits_before_work():
     finally:
         session.close()
         stop(running["process"])
+
+
+def test_healthz_answers_while_a_big_multipart_body_is_parsed(server):
+    """24 MB of multipart form (a depth "image" of noise): its parts are split in chunks that
+    give the event loop its turn, so /healthz keeps answering; the noise is then a JSON 4xx.
+    (Last of the module's server: its spooled upload must not sway the timing of others.)"""
+    noise = np.random.default_rng(1).integers(0, 256, 24 << 20, dtype=np.uint8).tobytes()
+    files = {"depth": ("depth.png", noise, "image/png"),
+             "calibration": (None, json.dumps({"fx": 500, "fy": 500, "cx": 320, "cy": 240}))}
+    # Encoded before it is sent: building a form in this process would hold up its own
+    # /healthz client, not the service.
+    form = httpx.Request("POST", f"{server['base']}/plan", files=files)
+    body, headers = form.read(), {"content-type": form.headers["content-type"]}
+    answer, slowest, polled = healthz_while(server["base"], lambda: httpx.post(
+        f"{server['base']}/plan", content=body, headers=headers, timeout=60))
+    assert 400 <= answer.status_code < 500 and "error" in answer.json(), answer.text[:300]
+    assert polled >= 3  # the body took a while: the loop was asked while it was parsed
+    assert slowest < 0.1, slowest
