@@ -210,7 +210,9 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
     * with ``edge_parts``, for the :data:`EDGE_SOURCES` largest of those that are wider than
       the hand opens along an axis across ``up`` (any axis without it): the band of
       :data:`EDGE_BAND` at each end of that axis, fitted to the points in it in the box's
-      frame — the rim of a cup or a bowl, a plate's edge, the end of a tool's handle. The hand
+      frame — the rim of a cup or a bowl, a plate's edge, the end of a tool's handle — one
+      part per run of it along its length (a gap over :data:`EDGE_GAP` parts it: a frame's
+      two bars in one band are two parts, each grasped on its material). The hand
       comes down over the band with a finger each side, and the reach test
       (:func:`boxgrasp.filters.clear_hand`) tells a wall with room beside it (a rim) from the
       edge of a solid (no room for the inner finger)."""
@@ -235,14 +237,36 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
                 if box.extents[axis] <= usable or (
                         up is not None and abs(box.rotation[:, axis] @ up) > np.sqrt(0.5)):
                     continue
+                # The band runs along the box's other axis across up (the longer one without it).
+                others = [k for k in range(3) if k != axis and (
+                    up is None or abs(box.rotation[:, k] @ up) <= np.sqrt(0.5))]
+                along = max(others, key=lambda k: box.extents[k]) if others else None
                 for end in (-1.0, 1.0):
                     inside = end * local[:, axis] >= box.half_extents[axis] - EDGE_BAND
                     if inside.sum() < MIN_POINTS:
                         continue
-                    band = indices[inside]
-                    parts.append(Part(-1, Box.enclosing(points[band], box.rotation), band))
-                    parents.append(b)
+                    for run in _runs(local[inside, along] if along is not None else None):
+                        band = indices[inside][run]
+                        parts.append(Part(-1, Box.enclosing(points[band], box.rotation), band))
+                        parents.append(b)
     return parts, whole, np.asarray(parents)
+
+
+#: A gap (m) along an edge band that parts it: what lies either side is two pieces of rim or
+#: edge (a frame's two bars, a handle's two ends), each grasped where it is.
+EDGE_GAP = 0.01
+
+
+def _runs(coordinate: np.ndarray | None) -> list[np.ndarray]:
+    """The runs of a band's points along its length (``coordinate (n,)``), parted where
+    consecutive points are more than :data:`EDGE_GAP` apart, of at least
+    :data:`~boxgrasp.points.MIN_POINTS` points each (index arrays); the whole band when no
+    coordinate is given."""
+    if coordinate is None:
+        return [slice(None)]
+    order = np.argsort(coordinate, kind="stable")
+    cuts = np.flatnonzero(np.diff(coordinate[order]) > EDGE_GAP) + 1
+    return [run for run in np.split(order, cuts) if len(run) >= MIN_POINTS]
 
 
 class _Stopwatch:

@@ -100,3 +100,31 @@ def test_an_empty_plan_names_the_filter_and_the_numbers():
     least = float(explanation.split("the least by ")[1].split(" m")[0])
     assert 0 < least < 0.15  # how far under the table the hand (its 20 cm palm) would go
     assert "0.005 m above the plane" in explanation
+
+
+def test_an_edge_band_across_a_gap_is_two_parts():
+    """A box wider than the hand whose end band holds two pieces 10 cm apart (a frame's two
+    bars, as a lying clamp shows them): each is an edge part of its own, centred on its
+    material — one band across the gap would put the grasp in the air between them."""
+    from boxgrasp.box import Box
+    from boxgrasp.decompose import Decomposition, Part
+    from boxgrasp.plan import candidates, parse_request
+
+    rng = np.random.default_rng(0)
+    # A 20 x 16 x 3 cm slab's outline: at x = +0.09 two bar ends (y = ±0.06, 2 cm wide).
+    ends = [np.c_[rng.uniform(0.08, 0.10, 400), rng.uniform(y - 0.01, y + 0.01, 400),
+                  rng.uniform(0, 0.03, 400)] for y in (-0.06, 0.06)]
+    rest = np.c_[rng.uniform(-0.10, 0.05, (3000, 1)), rng.uniform(-0.08, 0.08, (3000, 1)),
+                 rng.uniform(0, 0.03, (3000, 1))]
+    points = np.concatenate([*ends, rest])
+    box = Box.enclosing(points, np.eye(3))
+    part = Part(0, box, np.arange(len(points)))
+    decomposition = Decomposition((part,), (), np.zeros(0, int), 0.93, 30, root=part)
+    request = parse_request(up=[0, 0, 1], viewpoint=[0.5, 0.3, 0.5])
+    parts, _, parents = candidates(decomposition, points, request, None)
+    at_end = [p.box for p, parent in zip(parts, parents, strict=True)
+              if parent >= 0 and p.box.center[0] > 0.07]
+    assert at_end
+    assert not [b for b in at_end if abs(b.center[1]) < 0.04]  # none in the gap
+    for y in (-0.06, 0.06):  # each bar end its own part
+        assert [b for b in at_end if abs(b.center[1] - y) < 0.01 and b.extents[1] < 0.03]
