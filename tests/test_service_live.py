@@ -183,7 +183,8 @@ def test_a_deadline_is_504_and_the_worker_finishes_in_the_background(server, sma
         time.sleep(float(again.headers["retry-after"]) / 4)
     assert again.status_code == 200
     after = wait_ready(base)
-    assert after["restarts"] == before["restarts"] and after["pids"] == before["pids"]
+    assert after["restarts"] == before["restarts"] and after["pids"] == before["pids"], [
+        line for line in server["log"] if "worker" in line][-5:]  # why one was replaced
 
 
 @pytest.fixture
