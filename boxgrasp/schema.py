@@ -123,9 +123,10 @@ class SizeFilter(Switch):
 
 
 class VisibilityFilter(Switch):
-    min_cos: float = Field(0.0, ge=-1, le=1, description=(
+    min_cos: float = Field(-0.2, ge=-1, le=1, description=(
         "a face is visible when the cosine between its outward normal and the direction to the "
-        "viewpoint exceeds this"))
+        "viewpoint exceeds this (default: up to 101.5°, a face seen edge-on counts; 0: the "
+        "paper's strict 90°)"))
     effector_viewpoint: Vector | None = Field(
         None, description="second viewpoint (the end effector's); a face must face it too")
 
