@@ -263,10 +263,9 @@ def blocking(h: Hypotheses, ctx: Context, cover: np.ndarray) -> Verdict:
 
 def visibility(h: Hypotheses, ctx: Context) -> Verdict:
     """The face must be turned towards the camera (and the end effector's viewpoint, if given):
-    a face the camera did not see is a guess (paper III-B). "Towards" has a margin (the
-    default ``min_cos`` -0.2: up to 101.5° from the view ray): a box's faces are fitted to one
-    noisy view, and a face the camera sees edge-on — the end of a cup's or pitcher's wall
-    band, which the band's own points bound — is seen, not guessed."""
+    a face the camera did not see is a guess (paper III-B). When that leaves no grasp, the plan
+    is made again allowing faces seen edge-on (``edge_on_cos``; see
+    :func:`boxgrasp.plan.select`)."""
     settings = ctx.settings.visibility
     normal = -h.approach
     views = [("camera", ctx.viewpoint)]

@@ -187,6 +187,24 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     timings = lap.timings
     timings["total"] = sum(v for k, v in timings.items() if k != "total")
     result.timings = timings  # the model copied the dict; give it the finished one
+    visible = request.filters.visibility
+    if not result.pregrasps and visible.enabled and visible.edge_on_cos < visible.min_cos:
+        # No face the camera saw leaves a grasp: the faces it saw edge-on (a wall band's end,
+        # fitted to one noisy view) are allowed, and the plan says so.
+        edge_on = request.model_copy(deep=True)
+        edge_on.filters.visibility.min_cos = visible.edge_on_cos
+        start = time.perf_counter()
+        again = select(points, decomposition, edge_on, counts=counts, timings=dict(timings),
+                       whole_box=whole_box, scene=scene)
+        if again.pregrasps:  # its stages are the second selection's; the total, both
+            again.timings["edge_on_selection"] = (time.perf_counter() - start) * 1e3
+            again.timings["total"] = timings["total"] + again.timings["edge_on_selection"]
+            limit = np.degrees(np.arccos(visible.edge_on_cos))
+            again.explanation = (
+                f"no face turned towards the camera leaves a grasp ({result.explanation}); "
+                f"faces seen edge-on, up to {limit:.1f}° from the view ray, are allowed"
+                + (f"; {again.explanation}" if again.explanation else ""))
+            return again
     return result
 
 

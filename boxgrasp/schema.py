@@ -123,10 +123,13 @@ class SizeFilter(Switch):
 
 
 class VisibilityFilter(Switch):
-    min_cos: float = Field(-0.2, ge=-1, le=1, description=(
+    min_cos: float = Field(0.0, ge=-1, le=1, description=(
         "a face is visible when the cosine between its outward normal and the direction to the "
-        "viewpoint exceeds this (default: up to 101.5°, a face seen edge-on counts; 0: the "
-        "paper's strict 90°)"))
+        "viewpoint exceeds this (0: turned towards the camera, the paper's rule)"))
+    edge_on_cos: float = Field(-0.2, ge=-1, le=1, description=(
+        "when no face the camera saw leaves a grasp, faces it saw edge-on are allowed: those "
+        "whose cosine exceeds this (-0.2: up to 101.5° from the view ray); the explanation says "
+        "so. Set it to min_cos to turn the fallback off"))
     effector_viewpoint: Vector | None = Field(
         None, description="second viewpoint (the end effector's); a face must face it too")
 

@@ -60,17 +60,16 @@ def test_visibility_keeps_faces_towards_the_camera():
     assert "end effector" in v["visibility"].reasons[front]
 
 
-def test_a_face_seen_edge_on_is_visible_by_default():
-    """A face 96° from the view ray (seen edge-on: the end of a wall band) is kept by default
-    (visible up to 101.5°) and removed with the paper's strict 90° (``min_cos`` 0); a face
-    110° away goes either way."""
+def test_a_face_seen_edge_on_is_not_visible_to_the_filter():
+    """The filter keeps the paper's rule: a face 96° from the view ray (seen edge-on) goes;
+    with ``min_cos`` -0.2 (the plan's edge-on fallback) it stays, and one 110° away goes."""
     box = [Box([0, 0, 0], EYE, [0.05, 0.05, 0.05])]
-    for degrees, kept_by_default in ((96, True), (110, False)):
+    for degrees, options, kept in ((96, {}, False), (96, {"visibility": {"min_cos": -0.2}}, True),
+                                   (110, {"visibility": {"min_cos": -0.2}}, False)):
         angle = np.radians(degrees)
-        eye = (np.cos(angle), np.sin(angle), 0.0)  # +x face's normal at `degrees` to the eye
-        for options, kept in (({}, kept_by_default), ({"visibility": {"min_cos": 0.0}}, False)):
-            h, v = verdicts(box, viewpoint=tuple(3 * np.asarray(eye)), **options)
-            assert bool(v["visibility"].removed[pick(h, 0, 0, 0)]) is not kept, (degrees, options)
+        eye = 3 * np.array([np.cos(angle), np.sin(angle), 0.0])
+        h, v = verdicts(box, viewpoint=tuple(eye), **options)
+        assert bool(v["visibility"].removed[pick(h, 0, 0, 0)]) is not kept, (degrees, options)
 
 
 def stacked():

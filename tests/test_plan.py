@@ -210,3 +210,22 @@ def test_the_whole_object_box_stands_upright_given_up(duck):
     assert bottom == pytest.approx((duck @ up).min(), abs=1e-3)  # it stands where the duck does
     (root,) = [b for b in leaning.boxes if b.whole]
     assert np.abs(np.asarray(root.rotation).T @ (tilt @ up)).max() < 0.9999
+
+
+def test_faces_seen_edge_on_answer_when_no_seen_face_does():
+    """A 12 x 2 x 6 cm slat seen square to its broad face, for a 5 cm hand: only closing
+    across its 2 cm fits, and the faces that allows (its ends, top and bottom) are all seen
+    edge-on (93–97° from the view ray). The paper's rule leaves nothing; the plan is made
+    again with those faces allowed, and says so. ``edge_on_cos`` = ``min_cos`` turns it off."""
+    parts = [shapes.cuboid([0, 0, 0], [0.12, 0.02, 0.06])]
+    points, _ = shapes.union_surface(parts, 8000, np.random.default_rng(0))
+    options = {"viewpoint": [0.0, 0.5, 0.0], "hand": {"max_opening": 0.05}, "edge_parts": False,
+               "fill_behind": False}
+    result = plan(points, **options)
+    assert result.pregrasps, result.explanation
+    assert "faces seen edge-on, up to 101.5° from the view ray, are allowed" in result.explanation
+    assert "no face turned towards the camera leaves a grasp" in result.explanation
+    assert all(g.width < 0.03 for g in result.pregrasps)  # across the 2 cm
+    assert result.timings["total"] >= result.timings["edge_on_selection"]
+    strict = plan(points, **options, filters={"visibility": {"edge_on_cos": 0.0}})
+    assert strict.pregrasps == [] and "the visibility filter removed the last" in strict.explanation
