@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from boxgrasp.errors import InputError
 from boxgrasp.points import MIN_POINTS
@@ -342,8 +343,6 @@ def merge_floating(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
     standing = ~floating & (sizes >= least)
     if not floating.any() or not standing.any():
         return labels
-    from scipy.spatial import cKDTree
-
     grounded = np.flatnonzero(standing[labels])
     tree = cKDTree(points[grounded])
     out = labels.copy()
