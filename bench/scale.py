@@ -60,15 +60,29 @@ def replicas_of(n: int, endpoint: str, robots: list[str]):
             for i in range(n)]
 
 
+def stop(processes, router: zenoh.Session) -> None:
+    """SIGTERM every replica, wait for each to drain, close the router."""
+    for process, _, _ in processes:
+        process.send_signal(signal.SIGTERM)
+    for process, _, _ in processes:
+        process.wait(timeout=60)
+    router.close()
+
+
+def await_replicas(client: ZenohClient, n: int, timeout: float = 10.0) -> None:
+    """Until ``client`` has seen ``n`` replicas' liveliness tokens (at most ``timeout`` s)."""
+    end = time.monotonic() + timeout
+    while len(client.replicas) < n and time.monotonic() < end:
+        time.sleep(0.05)
+
+
 def spread(bases, before) -> list[int]:
     return [planned(b) - a for b, a in zip(bases, before, strict=True)]
 
 
 def throughput(endpoint: str, body, callers: int, calls: int, n: int) -> float:
     with ZenohClient([endpoint], timeout=60, retries=50) as client:
-        end = time.monotonic() + 10
-        while len(client.replicas) < n and time.monotonic() < end:
-            time.sleep(0.05)
+        await_replicas(client, n)
         done = []
 
         def call():
@@ -115,9 +129,7 @@ def main() -> None:
 
         before = [planned(b) for b in bases]
         with ZenohClient([endpoint], timeout=60) as client:
-            end = time.monotonic() + 10
-            while len(client.replicas) < args.replicas and time.monotonic() < end:
-                time.sleep(0.05)
+            await_replicas(client, args.replicas)
             for _ in range(args.calls):
                 client.plan(points, **OPTIONS)
         results["typed_sequential"] = {"calls": args.calls, "plans": spread(bases, before)}
@@ -137,11 +149,7 @@ def main() -> None:
         results["stream_all_match"] = {"clouds": 1, "plans": spread(bases, before)}
         querier.close()
     finally:
-        for process, _, _ in processes:
-            process.send_signal(signal.SIGTERM)
-        for process, _, _ in processes:
-            process.wait(timeout=60)
-        router.close()
+        stop(processes, router)
 
     # Streams split by robots: each replica its own group.
     router = session("router", listen=endpoint)
@@ -159,11 +167,7 @@ def main() -> None:
         results["stream_split"] = {"clouds": len(groups), "plans": spread(bases, before)}
         publisher.close()
     finally:
-        for process, _, _ in processes:
-            process.send_signal(signal.SIGTERM)
-        for process, _, _ in processes:
-            process.wait(timeout=60)
-        router.close()
+        stop(processes, router)
 
     width = max(len(k) for k in results)
     for key, value in results.items():
