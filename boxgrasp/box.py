@@ -25,6 +25,16 @@ FACE_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 CONTAINS_TOLERANCE = 1e-9
 
 
+def plane_basis(normal: np.ndarray) -> np.ndarray:
+    """Two unit vectors ``(3, 2)`` (columns) spanning the plane square to the unit ``normal``
+    (3,), right-handed with it: ``points @ plane_basis(normal)`` are their coordinates seen
+    along it (a table's plane, a height map along ``up``)."""
+    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    first = np.cross(normal, helper)
+    first /= np.linalg.norm(first)
+    return np.stack([first, np.cross(normal, first)], axis=1)
+
+
 def _frozen(array) -> np.ndarray:
     out = np.array(array, dtype=np.float64)
     out.flags.writeable = False

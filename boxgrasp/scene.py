@@ -29,7 +29,7 @@ import numpy as np
 from pydantic import ValidationError
 from scipy.ndimage import grey_erosion
 
-from boxgrasp.box import Box
+from boxgrasp.box import Box, plane_basis
 from boxgrasp.errors import InputError
 from boxgrasp.limits import MAX_COORDINATE
 from boxgrasp.mvbb import fit_columns, upright_box
@@ -318,10 +318,7 @@ def hidden_share(points: np.ndarray, viewpoint, tolerance: float = 0.015,
     if not np.linalg.norm(forward) > 0:
         return 1.0
     forward /= np.linalg.norm(forward)
-    helper = np.eye(3)[int(np.argmin(np.abs(forward)))]
-    right = np.cross(forward, helper)
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
+    right, down = plane_basis(forward).T
     depth = rays @ forward
     front = depth > 1e-6
     if front.sum() < MIN_POINTS:
@@ -398,10 +395,7 @@ def in_cavity(seen: np.ndarray, filled: np.ndarray, up) -> np.ndarray:
     at the bottom, and a cup is open above its bottom, so filled points above the basin's
     floor are air; filling the view behind its surface would have made the cup solid."""
     up = np.asarray(up, float) / np.linalg.norm(up)
-    helper = np.eye(3)[int(np.argmin(np.abs(up)))]
-    first = np.cross(up, helper)
-    first /= np.linalg.norm(first)
-    plane = np.stack([first, np.cross(up, first)], axis=1)
+    plane = plane_basis(up)
     flat = seen @ plane
     low = flat.min(axis=0) - 2 * CAVITY_CELL  # a margin of outside cells all round
     cells = ((flat - low) / CAVITY_CELL).astype(np.int64)

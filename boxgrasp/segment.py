@@ -24,6 +24,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from boxgrasp.box import plane_basis
 from boxgrasp.errors import InputError
 from boxgrasp.points import MIN_POINTS
 
@@ -147,10 +148,7 @@ def _carries(points: np.ndarray, height: np.ndarray, normal: np.ndarray, thresho
     extent (at least :data:`CARRIED` of the points above it: not a bowl's inner bottom, whose
     rim reaches beyond it), and the table reaches beyond it (an extent :data:`SURROUND` times
     the area of theirs: not an object's own bottom face, in a cloud of all its sides)."""
-    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
-    first = np.cross(normal, helper)
-    first /= np.linalg.norm(first)
-    flat = points @ np.stack([first, np.cross(normal, first)], axis=1)  # (N, 2)
+    flat = points @ plane_basis(normal)  # (N, 2)
     on = np.abs(height) < threshold
     low, high = np.percentile(flat[on], [2, 98], axis=0)
     inside = ((flat >= low - margin) & (flat <= high + margin)).all(axis=1)
@@ -220,10 +218,7 @@ def merge_stacked(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
     camera sees apart where the body hides the neck), or a stack grasped as one."""
     if not len(labels):
         return labels
-    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
-    first = np.cross(normal, helper)
-    first /= np.linalg.norm(first)
-    flat = np.floor(points @ np.stack([first, np.cross(normal, first)], axis=1) / cell)
+    flat = np.floor(points @ plane_basis(normal) / cell)
     flat = (flat - flat.min(axis=0)).astype(np.int64)
     cells = flat[:, 0] * (int(flat[:, 1].max()) + 1) + flat[:, 1]
     count = int(labels.max()) + 1
@@ -308,11 +303,7 @@ TOP_FACE = 0.3
 
 def _extent(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """The 2–98 % extents (2,) of ``points`` in the plane of ``normal``."""
-    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
-    first = np.cross(normal, helper)
-    first /= np.linalg.norm(first)
-    flat = points @ np.stack([first, np.cross(normal, first)], axis=1)
-    low, high = np.percentile(flat, [2, 98], axis=0)
+    low, high = np.percentile(points @ plane_basis(normal), [2, 98], axis=0)
     return high - low
 
 
