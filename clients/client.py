@@ -10,10 +10,39 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from boxgrasp.schema import Plan, PlanRequest
+
+
+@dataclass
+class _Next:
+    """An attempt that did not answer: go on to the next target, ``error`` the reason, after
+    the round ``wait`` s (its ``Retry-After``; None: no wait of its own)."""
+
+    error: PlanError
+    wait: float | None = None
+
+
+def _rounds(retries: int, targets, attempt, *, idle: float):
+    """The clients' retry loop: up to ``retries`` rounds, each asking every one of
+    ``targets()`` in turn with ``attempt(target)`` — a plan, a :class:`_Next` to go on, or a
+    :class:`PlanError` that ends it — then waiting the least ``Retry-After`` seen (``idle`` s
+    when none said one); the last reason when no round answered."""
+    last: PlanError | None = None
+    for _ in range(max(1, retries)):
+        waits = []
+        for target in targets():
+            outcome = attempt(target)
+            if not isinstance(outcome, _Next):
+                return outcome
+            last = outcome.error
+            if outcome.wait is not None:
+                waits.append(outcome.wait)
+        time.sleep(min(waits, default=idle))
+    raise last
 
 
 class PlanError(Exception):
@@ -116,26 +145,26 @@ class HttpClient(_Client):
     def _post(self, **request) -> Plan:
         import httpx
 
-        last: PlanError | None = None
-        for _ in range(max(1, self.retries)):
-            waits = []
-            for _ in range(len(self.clients)):
-                client = self.clients[self._next % len(self.clients)]
-                self._next += 1
-                try:
-                    response = client.post("/plan", **request)
-                except httpx.TransportError as error:
-                    last = PlanError(503, "unreachable", f"{client.base_url}: {error}")
-                    continue
-                if response.status_code == 503:
-                    retry = response.headers.get("retry-after")
-                    last = PlanError.from_body(503, response.content,
-                                               float(retry) if retry else None)
-                    waits.append(float(retry) if retry else 0.5)
-                    continue
-                return self._answer(response)
-            time.sleep(min(waits, default=0.5))
-        raise last
+        def attempt(client) -> Plan | _Next:
+            try:
+                response = client.post("/plan", **request)
+            except httpx.TransportError as error:
+                return _Next(PlanError(503, "unreachable", f"{client.base_url}: {error}"))
+            if response.status_code == 503:
+                retry = response.headers.get("retry-after")
+                wait = float(retry) if retry else None
+                return _Next(PlanError.from_body(503, response.content, wait),
+                             0.5 if wait is None else wait)
+            return self._answer(response)
+
+        return _rounds(self.retries, self._turn, attempt, idle=0.5)
+
+    def _turn(self):
+        """Every service once, from the one after the last asked (calls turn among them)."""
+        for _ in range(len(self.clients)):
+            client = self.clients[self._next % len(self.clients)]
+            self._next += 1
+            yield client
 
     def _answer(self, response) -> Plan:
         if response.status_code != 200:
@@ -256,31 +285,24 @@ class ZenohClient(_Client):
                           "application/octet-stream")
 
     def _call(self, parameters: str, payload: bytes, encoding: str) -> Plan:
-        last: PlanError | None = None
-        for _ in range(max(1, self.retries)):
-            waits = []
-            targets = self._order() or [None]
-            for zid in targets:
-                key = (f"{self.prefix}/replicas/{zid}/plan" if zid
-                       else f"{self.prefix}/plan")
-                try:
-                    return self._get(key + parameters, payload, encoding)
-                except PlanError as error:
-                    last = error
-                    if error.status == 503:
-                        waits.append(error.retry_after or 0.5)
-                        if zid:  # busy: try the others first
-                            with self._lock:
-                                if zid in self.replicas:
-                                    self.replicas[zid] += 1.0
-                        continue
-                    if error.code == "no_reply" and zid:
-                        with self._lock:  # gone or stuck: not asked again until it announces
-                            self.replicas.pop(zid, None)
-                        continue
-                    raise
-            time.sleep(min(waits, default=0.2))
-        raise last
+        def attempt(zid: str | None) -> Plan | _Next:
+            key = f"{self.prefix}/replicas/{zid}/plan" if zid else f"{self.prefix}/plan"
+            try:
+                return self._get(key + parameters, payload, encoding)
+            except PlanError as error:
+                if error.status == 503:
+                    if zid:  # busy: try the others first
+                        with self._lock:
+                            if zid in self.replicas:
+                                self.replicas[zid] += 1.0
+                    return _Next(error, error.retry_after or 0.5)
+                if error.code == "no_reply" and zid:
+                    with self._lock:  # gone or stuck: not asked again until it announces
+                        self.replicas.pop(zid, None)
+                    return _Next(error)
+                raise
+
+        return _rounds(self.retries, lambda: self._order() or [None], attempt, idle=0.2)
 
     def _get(self, selector: str, payload: bytes, encoding: str) -> Plan:
         replies = list(self.session.get(selector, payload=payload, encoding=encoding,
