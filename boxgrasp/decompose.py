@@ -416,8 +416,9 @@ class _Splitter:
         if trial.noise_only:
             return trial
         bound = bound and self.bound
-        if bound and self.scoped(box.volume, 0.0) >= self.gain:
-            trial.theta, trial.bound = self.scoped(box.volume, 0.0), "box"
+        empty = self.scoped(box.volume, 0.0) if bound else 0.0  # halves of no volume
+        if empty >= self.gain:
+            trial.theta, trial.bound = empty, "box"
             return trial  # too small a share of the whole for any split of it to pass
         searched = [search_hull(self.columns[:, h]) for h in halves]
         lowest = self.scoped(box.volume, sum(hull.volume for _, hull in searched))
