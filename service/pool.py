@@ -376,20 +376,25 @@ class Pool:
         return self.running and self.alive >= self.size
 
     def expected_wait(self) -> float:
-        """How long a new job would wait for a worker (s): none when one is idle, else its
-        place in the queue over the workers, at the recent time per job."""
-        if not self.idle.empty():
+        """How long a new job would wait for a worker (s): none when an idle worker is not yet
+        promised to an earlier request, else its place in the queue over the workers, at the
+        recent time per job."""
+        ahead = self.waiting - self.idle.qsize()  # reservations no idle worker will take
+        if ahead < 0:
             return 0.0
-        return (self.waiting + 1) / self.size * self.service_s
+        return (ahead + 1) / self.size * self.service_s
 
     def admit(self, deadline: float) -> None:
         """:class:`Busy` at once when a job due by ``deadline`` cannot get a worker in time:
         the queue is full, or the expected wait is past the deadline."""
         if not self.running:
             raise NotRunning("the service is not accepting requests")
-        if self.idle.empty() and self.waiting >= self.queue_depth:
-            raise Busy(f"all {self.size} workers are busy and {self.waiting} requests wait "
-                       f"(queue depth {self.queue_depth})")
+        # A reservation is held from the request head until the body is read and the job
+        # takes a worker: idle workers already promised to earlier heads are not free.
+        queued = self.waiting - self.idle.qsize()
+        if queued >= self.queue_depth:
+            raise Busy(f"all {self.size} workers are busy or promised and {queued} "
+                       f"requests wait (queue depth {self.queue_depth})")
         wait = self.expected_wait()
         if wait > deadline - time.monotonic():
             raise Busy(f"the expected wait for a worker, {wait * 1e3:.0f} ms, is past the "

@@ -338,3 +338,36 @@ def test_a_cloud_too_big_for_dev_shm_goes_through_the_pipe(monkeypatch):
     reply, block = asyncio.run(run())
     assert reply.kind == "ok", reply.error
     assert block is None
+
+
+def test_idle_workers_promised_to_earlier_heads_count_against_the_queue():
+    """Requests whose heads came together each hold a place until their bodies are read: with
+    2 idle workers and a queue of 4, the seventh is refused at once (503), not admitted to
+    wait past its deadline; a place given back is taken again."""
+    import asyncio
+    import time
+
+    from service.pool import Busy, Pool
+
+    async def run():
+        pool = Pool(2, 4, warm=False)
+        await pool.start()
+        try:
+            deadline = time.monotonic() + 60
+            held = [pool.reserve(deadline) for _ in range(6)]
+            with pytest.raises(Busy, match="queue depth 4"):
+                pool.reserve(deadline)
+            assert pool.expected_wait() > 0
+            held.pop().release()
+            held.append(pool.reserve(deadline))
+            for reservation in held[:4]:
+                reservation.release()
+            assert pool.expected_wait() > 0  # two heads hold both idle workers
+            held[4].release()
+            assert pool.expected_wait() == 0.0  # one head, two idle workers
+        finally:
+            for reservation in held:
+                reservation.release()
+            await pool.close()
+
+    asyncio.run(run())
