@@ -71,3 +71,45 @@ def test_every_household_object_loads_and_settles_at_its_true_size(half):
         assert speed < 0.02, (name, speed)
         assert touching and -0.004 < lowest < 0.003, (name, lowest)  # on the table top
         assert np.allclose(scale, 1.0), (name, scale)  # at the size its file gives
+
+
+def test_a_one_shape_concave_mesh_collides_by_its_convex_parts(tmp_path, monkeypatch):
+    """pybullet collides a one-shape mesh as its convex hull, which closes a mug's opening: the
+    catalogue mug collides by V-HACD parts made once into the cache, a ray down its middle
+    meets its floor, not the rim's height; meshes already in parts are used as they are."""
+    import os
+
+    import pybullet as p
+
+    from boxgrasp.teacher.clouds import data_path
+    from boxgrasp.teacher.objects import urdf_path
+    from boxgrasp.teacher.render import Scene, _mesh_vertices, collision_mesh, collision_urdf
+
+    monkeypatch.setenv("BOXGRASP_CACHE", str(tmp_path))
+    collision_mesh.cache_clear()
+    try:
+        household_urdf = str(urdf_path("household/mug"))
+        assert collision_urdf(household_urdf) == household_urdf  # 62 hulls already
+        scene = Scene()
+        try:
+            body = scene.add_mesh("mug")
+            made = list((tmp_path / "collision").glob("*.obj"))
+            assert len(made) == 1
+            low, high = p.getAABB(body, physicsClientId=scene.client)
+            # The cup is centred on its file's origin (the handle sticks out along +y): the
+            # body's frame is at the middle of the mesh's bounds, its yaw 0.
+            vertices = _mesh_vertices(os.path.join(data_path(), "objects/mug.obj"))
+            where, _ = p.getBasePositionAndOrientation(body, physicsClientId=scene.client)
+            x, y, _ = np.asarray(where) - (vertices.min(axis=0) + vertices.max(axis=0)) / 2
+            hit = p.rayTest([x, y, high[2] + 0.05], [x, y, low[2] - 0.05],
+                            physicsClientId=scene.client)[0]
+            assert hit[0] == body
+            assert hit[3][2] < high[2] - 0.03, (hit[3][2], high[2])  # in, not at the rim
+            collision_mesh.cache_clear()
+            again = scene.add_mesh("mug", (0.3, 0.0))  # from the cache: nothing new made
+            assert list((tmp_path / "collision").glob("*.obj")) == made
+            assert len(p.getCollisionShapeData(again, -1, physicsClientId=scene.client)) > 1
+        finally:
+            scene.close()
+    finally:
+        collision_mesh.cache_clear()

@@ -13,6 +13,7 @@ import os
 import shutil
 import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -117,6 +118,102 @@ def random_dots(path: str, size: int = 512, seed: int = 0) -> str:
     return path
 
 
+#: V-HACD's settings for a one-shape collision mesh (16 convex parts at 200k voxels: the
+#: parts' volume is within 10–17 % of a random_urdfs blob's, whose hull is 2–2.6 times it; the
+#: catalogue mug stays open, a ray down its middle meeting its floor, not its rim).
+DECOMPOSITION = {"maxConvexHulls": 16, "resolution": 200_000}
+
+
+def cache_dir() -> Path:
+    """Where generated files are kept between runs: ``BOXGRASP_CACHE``, else
+    ``$XDG_CACHE_HOME/boxgrasp`` (``~/.cache/boxgrasp``)."""
+    if "BOXGRASP_CACHE" in os.environ:
+        return Path(os.environ["BOXGRASP_CACHE"])
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "boxgrasp"
+
+
+def _shapes_in(path: str) -> int:
+    """How many shapes (``o`` or ``g`` groups) a Wavefront file holds; pybullet makes each one a
+    convex part of a compound."""
+    with open(path, "rb") as file:
+        return sum(line.startswith((b"o ", b"g ")) for line in file)
+
+
+@functools.cache
+def collision_mesh(path: str) -> str:
+    """The file pybullet should collide mesh ``path`` by. pybullet collides a one-shape mesh
+    as its **convex hull**: a blob's spans its concavities, a mug's closes its opening, so a
+    hand would meet air where the camera sees the object and the object where it sees air.
+    Such a mesh (an ``.obj`` of one shape that is not convex) is decomposed into convex parts
+    with V-HACD (:data:`DECOMPOSITION`), once: the parts are kept in :func:`cache_dir`, named by
+    the mesh's sha256. Meshes of several shapes (the household corpus's ``collision.obj``, the
+    teddy's) and convex ones are used as they are."""
+    import hashlib
+
+    if not path.lower().endswith(".obj") or _shapes_in(path) > 1:
+        return path
+    with open(path, "rb") as file:
+        digest = hashlib.sha256(file.read() + repr(sorted(DECOMPOSITION.items())).encode())
+    out = cache_dir() / "collision" / f"{digest.hexdigest()[:20]}.obj"
+    if out.exists():
+        return str(out)
+    import trimesh
+    import vhacdx
+
+    mesh = trimesh.load(path, force="mesh")
+    if mesh.is_convex:
+        return path
+    parts = vhacdx.compute_vhacd(np.asarray(mesh.vertices, np.float64),
+                                 np.asarray(mesh.faces, np.uint32), **DECOMPOSITION)
+    lines, offset = [], 1
+    for number, (vertices, faces) in enumerate(parts):
+        lines.append(f"o part{number}")
+        lines.extend(f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices)
+        lines.extend(f"f {a + offset} {b + offset} {c + offset}"
+                     for a, b, c in np.asarray(faces).reshape(-1, 3))
+        offset += len(vertices)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # Written whole, then renamed: workers decomposing the same mesh at once never read half.
+    with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".part", delete=False) as file:
+        file.write("\n".join(lines) + "\n")
+    os.replace(file.name, out)
+    return str(out)
+
+
+def collision_urdf(path: str) -> str:
+    """``path``, or when a collision mesh of the URDF is one that :func:`collision_mesh`
+    decomposes, a copy in :func:`cache_dir` whose collision elements name the parts (every
+    other mesh by its absolute path, the rest of the file as it was)."""
+    import hashlib
+    import xml.etree.ElementTree as ElementTree
+
+    tree = ElementTree.parse(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    changed = False
+    for kind in ("visual", "collision"):
+        for mesh in tree.getroot().iter(kind):
+            for element in mesh.iter("mesh"):
+                name = element.get("filename", "")
+                if not name or "://" in name:  # package:// and the like: left to pybullet
+                    continue
+                file = os.path.join(folder, name)
+                use = collision_mesh(file) if kind == "collision" else file
+                changed |= use != file
+                element.set("filename", use)
+    if not changed:
+        return path
+    text = ElementTree.tostring(tree.getroot(), encoding="unicode")
+    out = (cache_dir() / "collision"
+           / f"{hashlib.sha256(text.encode()).hexdigest()[:20]}-{Path(path).name}")
+    if not out.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".part",
+                                         delete=False) as file:
+            file.write(text)
+        os.replace(file.name, out)
+    return str(out)
+
+
 @functools.lru_cache(maxsize=16)
 def _mesh_vertices(path: str) -> np.ndarray:
     """A mesh file's vertices ``(V, 3)`` in its own coordinates."""
@@ -159,7 +256,8 @@ class Scene:
     def add_mesh(self, name: str, position=(0.0, 0.0), yaw: float = 0.0,
                  scale: float = 1.0) -> int:
         """Drop a catalogue mesh (``duck``, ``mug``, …) at ``position`` (x, y) and ``yaw``,
-        ``scale`` times its catalogue size."""
+        ``scale`` times its catalogue size, colliding by its convex parts
+        (:func:`collision_mesh`)."""
         p = self.p
         file, size, tilt = CATALOGUE[name]
         scale *= size
@@ -167,8 +265,8 @@ class Scene:
         orientation = p.getQuaternionFromEuler([np.radians(tilt), 0, yaw])
         visual = p.createVisualShape(p.GEOM_MESH, fileName=path, meshScale=[scale] * 3,
                                      physicsClientId=self.client)
-        collision = p.createCollisionShape(p.GEOM_MESH, fileName=path, meshScale=[scale] * 3,
-                                           physicsClientId=self.client)
+        collision = p.createCollisionShape(p.GEOM_MESH, fileName=collision_mesh(path),
+                                           meshScale=[scale] * 3, physicsClientId=self.client)
         # The centre of mass at the middle of the mesh, not at its file's origin (the duck's
         # and the mug's lie at their bottom, the teddy's below its feet); the lowest point
         # 1 cm above the table, so that it settles where it is put.
@@ -237,9 +335,10 @@ class Scene:
                  scale: float = 1.0) -> int:
         """Drop a URDF object (a path, or one relative to pybullet_data such as
         ``random_urdfs/123/123.urdf``) at ``position`` (x, y) and ``yaw``, its lowest point
-        1 cm above the table, so that it settles where it is put."""
+        1 cm above the table, so that it settles where it is put; a one-shape concave
+        collision mesh collides by its convex parts (:func:`collision_urdf`)."""
         p = self.p
-        body = p.loadURDF(os.path.join(data_path(), path), [*position, 0.5],
+        body = p.loadURDF(collision_urdf(os.path.join(data_path(), path)), [*position, 0.5],
                           p.getQuaternionFromEuler([0, 0, yaw]), globalScaling=scale,
                           physicsClientId=self.client)
         low, _ = p.getAABB(body, physicsClientId=self.client)
