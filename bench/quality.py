@@ -23,7 +23,7 @@ from boxgrasp.hypotheses import generate  # noqa: E402
 from boxgrasp.plan import parse_request, select  # noqa: E402
 from boxgrasp.projection import face_grids, features  # noqa: E402
 from boxgrasp.quality import shipped  # noqa: E402
-from boxgrasp.ranking import geometric_scores  # noqa: E402
+from boxgrasp.ranking import context_features, geometric_scores  # noqa: E402
 
 
 def main() -> None:
@@ -45,7 +45,8 @@ def main() -> None:
                       np.array([0, 0, 1.0]), None, [])
     three, few = scattered_boxes(3)
     times = interleaved({
-        "learned": lambda: model.predict(rows, "backup"),
+        "learned": lambda: model.predict(rows, "backup", context=context_features(h, which,
+                                                                                  context)),
         "geometric": lambda: geometric_scores(h, which, grids, context),
         "select_3": lambda: select(three, few, request),
     }, repeats=200)

@@ -77,6 +77,7 @@ def plan(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection, scor
                   if scored.model is not None else "none"},
     )
     answer._features = ranked.rows
+    answer._context = ranked.context
     return answer
 
 

@@ -172,7 +172,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
                         whole)
     verdicts, filter_ms = run_all(hypotheses, context)
     lap("filters")
-    scored = ranking.score(hypotheses, verdicts, order, parts, points, request)
+    scored = ranking.score(hypotheses, verdicts, order, parts, points, request, context)
     filter_ms["quality"] = scored.ms
     lap("projection")
     selection = task(hypotheses, verdicts, order)

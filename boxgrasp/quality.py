@@ -56,6 +56,9 @@ class QualityModel:
     #: ``(2, 3)``: the least and greatest box dimensions (width, length, depth: the last three
     #: features) of the training data; None: no bound known.
     domain: np.ndarray | None = None
+    #: The :data:`~boxgrasp.ranking.CONTEXT` features the network reads after the grid and
+    #: dimensions (empty: the paper's inputs only).
+    context: tuple[str, ...] = ()
 
     @classmethod
     def load(cls, path: str | Path) -> QualityModel:
@@ -63,12 +66,15 @@ class QualityModel:
             outputs = tuple(str(o) for o in data["outputs"]) if "outputs" in data else (
                 "eps", "vol", "force_closure")
             domain = data["domain"] if "domain" in data else None
+            context = tuple(str(c) for c in data["context"]) if "context" in data else ()
             return cls(data["w1"], data["b1"], data["w2"], data["b2"], data["mean"],
                        data["std"], float(data["vol_scale"]), str(data["version"]), outputs,
-                       domain)
+                       domain, context)
 
     def save(self, path: str | Path) -> None:
         extra = {} if self.domain is None else {"domain": self.domain}
+        if self.context:
+            extra["context"] = np.array(self.context)
         np.savez(path, w1=self.w1, b1=self.b1, w2=self.w2, b2=self.b2, mean=self.mean,
                  std=self.std, vol_scale=self.vol_scale, version=self.version,
                  outputs=np.array(self.outputs), **extra)
@@ -87,19 +93,32 @@ class QualityModel:
         """The pre-shapes with their own outputs (empty for the paper's network)."""
         return tuple(dict.fromkeys(o.split(".")[0] for o in self.outputs if "." in o))
 
-    def raw(self, features: np.ndarray) -> np.ndarray:
-        """The network's outputs ``(N, len(outputs))`` for ``features (N, 228)``."""
-        x = (np.asarray(features, float) - self.mean) / self.std
+    def inputs(self, features: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
+        """The network's input rows: ``features (N, 228)``, then the ``context`` columns the
+        model reads (:attr:`context`; required when it reads any)."""
+        features = np.asarray(features, float)
+        if not self.context:
+            return features
+        if context is None or np.shape(context)[1:] != (len(self.context),):
+            raise ValueError(f"the model {self.version} reads {len(self.context)} context "
+                             f"features ({', '.join(self.context)}) besides the grid")
+        return np.hstack([features, np.asarray(context, float)])
+
+    def raw(self, features: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
+        """The network's outputs ``(N, len(outputs))`` for ``features (N, 228)`` (and
+        ``context``, see :meth:`inputs`)."""
+        x = (self.inputs(features, context) - self.mean) / self.std
         return np.tanh(x @ self.w1 + self.b1) @ self.w2 + self.b2
 
-    def predict(self, features: np.ndarray, preshape: str | None = None
-                ) -> dict[str, np.ndarray]:
-        """Scores ``(N,)`` each for ``features (N, 228)``: those of ``preshape`` for the
-        per-pre-shape variant (required there), the paper's three otherwise."""
+    def predict(self, features: np.ndarray, preshape: str | None = None,
+                context: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Scores ``(N,)`` each for ``features (N, 228)`` (and ``context``, see
+        :meth:`inputs`): those of ``preshape`` for the per-pre-shape variant (required
+        there), the paper's three otherwise."""
         if self.preshapes and preshape not in self.preshapes:
             raise ValueError(f"this model scores pre-shapes {', '.join(self.preshapes)}; "
                              f"got {preshape!r}")
-        out = self.raw(features)
+        out = self.raw(features, context)
         prefix = f"{preshape}." if self.preshapes else ""
         scores = {}
         for score in SCORES:

@@ -11,6 +11,11 @@ gives an empty plan; ``Plan.quality_rule`` says which answered). The
 survivors are ranked by the predicted lift-and-shake ``success`` (the paper's ``vol`` on
 request, ``rank_by``); for a parallel jaw a pre-grasp's 180° twin comes after every distinct
 one (``twins_last``).
+
+The paper's network reads one face of one box (its grid and dimensions); a part's grasp also
+depends on where it sits on the whole object (a blob held by one arm's tip, a grasp far from
+the centroid, a low side grasp). Every plan computes :data:`CONTEXT` for the scored
+hypotheses; a model trained with them (``train --context``) reads them after the 228.
 """
 
 from __future__ import annotations
@@ -46,6 +51,45 @@ def version(model: QualityModel | None) -> str:
     return model.version if model is not None else GEOMETRIC_VERSION
 
 
+#: What a hypothesis's feature rows do not show (the grid sees one face of one box): where the
+#: grasp sits on the whole object, for models trained with them (``train --context``). In
+#: metres, in the hand's frame: the object's centroid from the grasp position along the
+#: approach (signed: + is deeper), across the closing direction and along it (unsigned: a
+#: parallel jaw's 180° twin is the same grasp); the grasp target's height over the support;
+#: the approach's cosine with ``up``; the material the fingers close on at the pose the hand
+#: reaches (:attr:`~boxgrasp.filters.Context.grip`); the whole object's extents, largest first.
+CONTEXT = ("centroid_along", "centroid_side", "centroid_closing", "height", "approach_up",
+           "grip", "object_0", "object_1", "object_2")
+
+
+def context_features(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarray:
+    """:data:`CONTEXT` rows ``(len(which), 9)`` for the hypotheses ``which``."""
+    which = np.asarray(which, int)
+    points = ctx.points if ctx.points is not None and len(ctx.points) else np.array(
+        [b.center for b in ctx.boxes])
+    centroid = points.mean(axis=0)
+    offset = centroid - h.position[which]
+    approach, closing = h.approach[which], h.closing[which]
+    side = np.cross(approach, closing)
+    up = ctx.up if ctx.up is not None else np.array([0.0, 0.0, 1.0])
+    support = ctx.support_height if ctx.support_height is not None else float(
+        (points @ up).min())
+    grip = (np.zeros(len(which)) if ctx.grip is None
+            else np.nan_to_num(ctx.grip[which], nan=0.0))
+    whole = (ctx.boxes[ctx.whole].extents if ctx.whole is not None
+             else np.ptp(points, axis=0))
+    extents = np.broadcast_to(np.sort(np.asarray(whole, float))[::-1], (len(which), 3))
+    return np.column_stack([
+        np.einsum("ij,ij->i", offset, approach),
+        np.abs(np.einsum("ij,ij->i", offset, side)),
+        np.abs(np.einsum("ij,ij->i", offset, closing)),
+        h.target[which] @ up - support,
+        approach @ up,
+        grip,
+        extents,
+    ])
+
+
 @dataclass
 class Scored:
     """What the learned step knows of the hypotheses it scored: their indices
@@ -57,6 +101,9 @@ class Scored:
     rows: np.ndarray
     learned: dict[str, np.ndarray]
     grids: dict[int, np.ndarray] = field(default_factory=dict)
+    #: :data:`CONTEXT` rows of the candidates (computed for every plan: the teacher stores
+    #: them, and a model trained with them reads them).
+    context: np.ndarray = field(default_factory=lambda: np.zeros((0, len(CONTEXT))))
     relaxed: int | None = None
     ms: float = 0.0
 
@@ -68,7 +115,7 @@ class Scored:
 
 
 def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: list[Part],
-          points: np.ndarray, request: PlanRequest) -> Scored:
+          points: np.ndarray, request: PlanRequest, ctx: Context) -> Scored:
     """Grids, features and learned scores of the hypotheses no filter removed, box by box in
     the task's ``order`` until one keeps a hypothesis past the quality filter (the task falls
     back to the next box when that filter empties the first; later boxes are not needed).
@@ -78,7 +125,8 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
     verdict = verdicts["quality"] = Verdict(np.zeros(len(h), dtype=bool))
     scored = Scored(model, np.zeros(0, int), np.zeros((0, request.projection_cells ** 2 + 3)),
                     _learned(model, np.zeros((0, request.projection_cells ** 2 + 3)),
-                             np.zeros(0, int), verdict, request))
+                             np.zeros((0, len(CONTEXT))), np.zeros(0, int), verdict,
+                             request))
     boxes = [part.box for part in parts]
     for b in order:
         which = np.flatnonzero(kept & (h.box == b))
@@ -88,10 +136,12 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
                                      request.projection_cells)
         block = features(h, which, scored.grids, boxes)
         start = time.perf_counter()
-        learned = _learned(model, block, which, verdict, request)
+        around = context_features(h, which, ctx)
+        learned = _learned(model, block, around, which, verdict, request)
         scored.ms += (time.perf_counter() - start) * 1e3
         scored.candidates = np.concatenate([scored.candidates, which])
         scored.rows = np.concatenate([scored.rows, block])
+        scored.context = np.concatenate([scored.context, around])
         scored.learned = {k: np.concatenate([v, learned[k]]) for k, v in scored.learned.items()}
         if not verdict.removed[which].all():
             break
@@ -103,14 +153,16 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
     return scored
 
 
-def _learned(model: QualityModel | None, rows: np.ndarray, which: np.ndarray,
-             verdict: Verdict, request: PlanRequest) -> dict[str, np.ndarray]:
-    """The model's scores of the hypotheses ``which`` (feature ``rows``); the quality filter's
+def _learned(model: QualityModel | None, rows: np.ndarray, around: np.ndarray,
+             which: np.ndarray, verdict: Verdict, request: PlanRequest
+             ) -> dict[str, np.ndarray]:
+    """The model's scores of the hypotheses ``which`` (feature ``rows``, :data:`CONTEXT`
+    rows ``around``, read by a model trained with them); the quality filter's
     ``verdict`` marks those whose force closure is below the threshold, where the box's
     dimensions lie within the model's training data (``in_domain``)."""
     if model is None:
         return {}
-    learned = model.predict(rows, request.chosen_preshape())
+    learned = model.predict(rows, request.chosen_preshape(), context=around)
     known = model.in_domain(rows)
     learned["in_domain"] = known.astype(float)
     settings = request.filters.quality
@@ -134,6 +186,7 @@ class Ranked:
     hypotheses: np.ndarray
     scores: dict[str, np.ndarray]
     rows: np.ndarray
+    context: np.ndarray
 
 
 def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
@@ -161,7 +214,7 @@ def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
         best = twins_last(survivors, best)
     best = best[: request.max_results]
     return Ranked(survivors[best], {k: v[best] for k, v in scores.items()},
-                  scored.rows[at[best]])
+                  scored.rows[at[best]], scored.context[at[best]])
 
 
 def twins_last(survivors: np.ndarray, best: np.ndarray) -> np.ndarray:

@@ -532,6 +532,7 @@ class Plan(Model):
     #: Feature rows (228 for 15 × 15 grids) of the pre-grasps, in their order — for the
     #: learned ranking and the teacher; not part of the wire format.
     _features: np.ndarray | None = PrivateAttr(default=None)
+    _context: np.ndarray | None = PrivateAttr(default=None)
 
     pregrasps: list[Pregrasp]
     scene: dict | None = Field(None, description=(

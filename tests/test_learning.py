@@ -7,6 +7,7 @@ import pytest
 
 from boxgrasp import plan
 from boxgrasp.quality import QualityModel, shipped
+from boxgrasp.ranking import CONTEXT
 from boxgrasp.teacher.clouds import view_cloud
 from boxgrasp.teacher.dataset import PRESHAPES, generate, load
 from boxgrasp.teacher.evaluate import EMPTY, evaluate, mean_interval, planner_choices, roc_auc
@@ -30,6 +31,15 @@ def test_generation_writes_well_formed_labels(teacher):
     data = load(out)
     count = len(data["success"])
     assert data["features"].shape == (count, 228) and np.isfinite(data["features"]).all()
+    assert data["context"].shape == (count, len(CONTEXT)) and np.isfinite(data["context"]).all()
+    column = dict(zip(CONTEXT, data["context"].T, strict=True))
+    # Small objects on a table: the grasp near them, above the table, within their size.
+    assert (np.abs(column["approach_up"]) <= 1 + 1e-9).all()
+    assert (column["height"] > -0.01).all() and (column["height"] < 0.2).all()
+    assert (column["object_0"] >= column["object_1"]).all()
+    assert (column["object_1"] >= column["object_2"]).all()
+    assert (column["centroid_closing"] <= column["object_0"]).all()
+    assert (column["grip"] >= 0).all() and (column["grip"] > 0).any()
     for label in ("force_closure", "success"):
         assert set(np.unique(data[label])) <= {0.0, 1.0}
     assert (data["vol"] >= 0).all()
@@ -75,6 +85,38 @@ def test_training_lowers_the_loss_and_the_weights_load_and_rank(teacher, tmp_pat
         row = result[preshape]
         assert 0 <= row["random"] <= row["oracle"] <= 1
         assert 0 <= row["top1_vol"] <= row["oracle"]
+
+
+def test_a_model_trained_with_the_context_reads_it_and_plans_with_it(teacher, tmp_path,
+                                                                     monkeypatch):
+    from boxgrasp import quality
+
+    out, _ = teacher
+    model, curve = train(out, epochs=100, patience=100, context=True)
+    assert model.context == CONTEXT and model.w1.shape[0] == 228 + len(CONTEXT)
+    path = tmp_path / "quality.npz"
+    model.save(path)
+    loaded = QualityModel.load(path)
+    assert loaded.context == CONTEXT
+    data = load(out)
+    with pytest.raises(ValueError, match="context features"):
+        loaded.predict(data["features"], "backup")
+    scores = loaded.predict(data["features"], "backup", context=data["context"])
+    assert np.isfinite(scores["success"]).all()
+    # The context changes the scores: the same face grid, the object's centroid moved.
+    moved = data["context"].copy()
+    moved[:, 0] += 0.05
+    assert not np.allclose(loaded.predict(data["features"], "backup", context=moved)["success"],
+                           scores["success"])
+    # The planner gives the model its context.
+    monkeypatch.setitem(quality.SHIPPED_BY_HAND, "parallel_jaw", path)
+    quality.shipped.cache_clear()
+    try:
+        result = plan(shapes.cloud("T", n=4000, seed=1), up=[0, 0, 1])
+        assert result.versions["model"] == model.version and result.pregrasps
+        assert result._context.shape == (len(result.pregrasps), len(CONTEXT))
+    finally:
+        quality.shipped.cache_clear()
 
 
 def test_the_planners_own_first_choice_is_found_among_the_labelled_rows(teacher):

@@ -9,7 +9,8 @@ filters only — size, support and collision, with the hand moved clear as the p
 so the labels cover what the hand can reach, not
 only what the heuristics keep; a row is flagged ``pool`` when the default plan's heuristics
 (every filter but the learned one) would offer it. Each row is executed from the same saved
-physics state, and its 228 features are stored with the labels: ``eps``, ``vol`` (from the
+physics state, and its 228 features and :data:`~boxgrasp.ranking.CONTEXT` features are
+stored with the labels: ``eps``, ``vol`` (from the
 contacts after closing), ``force_closure`` (eps > 0) and ``success`` (lifted, held, shaken).
 One ``.npz`` per scene, so a run resumes where it stopped; ``generate`` spreads the scenes over
 processes and prints a summary.
@@ -40,7 +41,7 @@ RELAXED = {"occlusion": {"enabled": False}, "blocking": {"enabled": False},
            "visibility": {"enabled": False}, "quality": {"enabled": False}}
 #: The default plan's filters, without a learned model's: the pool a model is judged on.
 HEURISTIC = {"quality": {"enabled": False}}
-COLUMNS = ("features", "preshape", "pool", "box", *LABELS)
+COLUMNS = ("features", "context", "preshape", "pool", "box", *LABELS)
 
 
 def scene_file(out: Path, name: str, seed: int) -> Path:
@@ -48,7 +49,10 @@ def scene_file(out: Path, name: str, seed: int) -> Path:
 
 
 def _empty() -> dict[str, np.ndarray]:
-    return {"features": np.zeros((0, 228)), "preshape": np.zeros(0, np.int8),
+    from boxgrasp.ranking import CONTEXT
+
+    return {"features": np.zeros((0, 228)), "context": np.zeros((0, len(CONTEXT))),
+            "preshape": np.zeros(0, np.int8),
             "pool": np.zeros(0, bool), "box": np.zeros(0, np.int16),
             **{k: np.zeros(0) for k in LABELS}}
 
@@ -92,12 +96,14 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
             offered = {g.hypothesis for g in plans[preshape].pregrasps}
             for box in range(len(plans[preshape].boxes)):
                 reach = prepared.select(preshape=preshape, box=box, filters=RELAXED)
-                for grasp, features in zip(reach.pregrasps, reach._features, strict=True):
+                for grasp, features, around in zip(reach.pregrasps, reach._features,
+                                                   reach._context, strict=True):
                     if grasp.box != box:  # the task fell back to another box
                         continue
                     scene.p.restoreState(state, physicsClientId=scene.client)
                     outcome = execute(hand, body, grasp)
                     rows["features"].append(features)
+                    rows["context"].append(around)
                     rows["preshape"].append(index)
                     rows["pool"].append(grasp.hypothesis in offered)
                     rows["box"].append(box)
@@ -108,8 +114,8 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
         if not rows["success"]:
             return _empty()
         empty = _empty()
-        return {k: np.asarray(v, dtype=empty[k].dtype) if k != "features" else np.asarray(v)
-                for k, v in rows.items()}
+        return {k: np.asarray(v, dtype=empty[k].dtype) if k not in ("features", "context")
+                else np.asarray(v) for k, v in rows.items()}
     finally:
         scene.close()
 
@@ -191,6 +197,8 @@ def load(out: Path, *, validation: bool | None = None) -> dict[str, np.ndarray]:
     parts = []
     for index, path, name, _ in stored_scenes(out, validation=validation):
         with np.load(path) as data:
+            if "context" not in data:  # made before the context features were stored
+                raise SystemExit(f"{path} has no context features: make it again")
             part = {k: data[k] for k in COLUMNS}
         part["scene"] = np.full(len(part["success"]), index)
         part["object"] = np.full(len(part["success"]), name)

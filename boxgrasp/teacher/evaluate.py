@@ -41,7 +41,8 @@ def _scores(model: QualityModel, data: dict) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     for index, preshape in enumerate(PRESHAPES):
         rows = data["preshape"] == index
-        for key, value in model.predict(data["features"][rows], preshape).items():
+        for key, value in model.predict(data["features"][rows], preshape,
+                                        context=data["context"][rows]).items():
             out.setdefault(key, np.zeros(len(rows)))[rows] = value
     return out
 

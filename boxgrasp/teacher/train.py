@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from boxgrasp.quality import PROBABILITIES, QualityModel
+from boxgrasp.ranking import CONTEXT
 from boxgrasp.teacher.dataset import PRESHAPES, load
 
 HIDDEN = 30
@@ -110,12 +111,14 @@ def _fit(x, t, w, stop: np.ndarray, probability: np.ndarray, *, epochs: int, pat
 
 
 def train(data_dir: Path, *, variant: str = "preshape", epochs: int = 3000, seed: int = 0,
-          patience: int = 200, members: int = 1, version: str | None = None
-          ) -> tuple[QualityModel, list[float]]:
+          patience: int = 200, members: int = 1, version: str | None = None,
+          context: bool = False) -> tuple[QualityModel, list[float]]:
     """The trained model and its first member's training-loss curve (one value per epoch, full
     batch). ``members`` > 1: that many networks, each early-stopped on its own fold of the
     training objects and fitted on the rest, averaged — stored as one network with their
-    hidden layers side by side (``members`` × 30 units) and the mean of their outputs."""
+    hidden layers side by side (``members`` × 30 units) and the mean of their outputs.
+    ``context``: the network also reads the :data:`~boxgrasp.ranking.CONTEXT` features (where
+    the grasp sits on the whole object), after the paper's 228."""
     import torch
 
     if variant not in VARIANTS:
@@ -128,14 +131,16 @@ def train(data_dir: Path, *, variant: str = "preshape", epochs: int = 3000, seed
                          f"{len(np.unique(training['object']))} objects; generate more scenes")
     names = outputs(variant)
     probability = np.array([n.rpartition(".")[2] in PROBABILITIES for n in names])
-    mean = training["features"].mean(axis=0)
-    std = training["features"].std(axis=0) + 1e-6
+    inputs = (np.hstack([training["features"], training["context"]]) if context
+              else training["features"])
+    mean = inputs.mean(axis=0)
+    std = inputs.std(axis=0) + 1e-6
     y, m = targets(training, names)
     # Regression targets are standardised for training; the scale is folded back into the
     # last layer, so the saved network outputs the raw targets.
     shift = np.where(probability, 0.0, y.mean(axis=0))
     scale = np.where(probability, 1.0, y.std(axis=0) + 1e-6)
-    x = torch.tensor((training["features"] - mean) / std, dtype=torch.float32)
+    x = torch.tensor((inputs - mean) / std, dtype=torch.float32)
     t = torch.tensor((y - shift) / scale, dtype=torch.float32)
     w = torch.tensor(m, dtype=torch.float32)
     layers = [_fit(x, t, w, stop, probability, epochs=epochs, patience=patience,
@@ -147,7 +152,8 @@ def train(data_dir: Path, *, variant: str = "preshape", epochs: int = 3000, seed
     dims = training["features"][:, -3:]
     model = QualityModel(w1, b1, w2, b2, mean, std, VOL_SCALE,
                          version or f"quality-{variant}-{len(training['success'])}", names,
-                         np.stack([dims.min(axis=0), dims.max(axis=0)]))
+                         np.stack([dims.min(axis=0), dims.max(axis=0)]),
+                         CONTEXT if context else ())
     return model, layers[0][4]
 
 
@@ -162,9 +168,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="networks averaged (each stopped on its own fold of objects)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--version", help="the model version the plans report")
+    parser.add_argument("--context", action="store_true",
+                        help="also read where the grasp sits on the whole object "
+                             "(boxgrasp.ranking.CONTEXT)")
     args = parser.parse_args(argv)
     model, curve = train(args.data, variant=args.variant, epochs=args.epochs, seed=args.seed,
-                         members=args.members, version=args.version)
+                         members=args.members, version=args.version, context=args.context)
     model.save(args.out)
     print(f"{model.version}: {len(curve)} epochs, training loss {curve[0]:.4f} -> "
           f"{curve[-1]:.4f}; saved {args.out}")
