@@ -226,8 +226,9 @@ def test_the_planner_ranks_with_the_shipped_model():
     assert all(s.force_closure >= 0.5 for s, k in zip(scores, known, strict=True) if k)
     success = [s.success for s in scores]
     assert success == sorted(success, reverse=True)
-    # The scores are the model's, for the answer's own features and pre-shape.
-    again = model.predict(result._features, result.pregrasps[0].preshape)
+    # The scores are the model's, for the answer's own features, context and pre-shape.
+    again = model.predict(result._features, result.pregrasps[0].preshape,
+                          context=result._context)
     assert np.allclose(again["success"], success)
     # The paper's key ranks differently but keeps the same set.
     by_vol = plan(block, rank_by="vol", **options)
@@ -290,7 +291,8 @@ def test_each_hand_type_is_ranked_by_its_own_model(tmp_path, monkeypatch):
         result = plan(block, hand=ThreeFingerHand.PLANNER, **options)
         assert result.versions["model"] == three.version and result.pregrasps
         assert result.versions["model_taught_with"] == "three_finger"
-        again = three.predict(result._features, result.pregrasps[0].preshape)
+        again = three.predict(result._features, result.pregrasps[0].preshape,
+                              context=result._context)
         assert np.allclose(again["vol"], [g.scores.vol for g in result.pregrasps])
         other = plan(block, hand={"type": "five_finger"}, **options)
         assert other.versions["model"] == jaw.version
