@@ -118,9 +118,9 @@ def random_dots(path: str, size: int = 512, seed: int = 0) -> str:
     return path
 
 
-#: V-HACD's settings for a one-shape collision mesh (16 convex parts at 200k voxels: the
-#: parts' volume is within 10–17 % of a random_urdfs blob's, whose hull is 2–2.6 times it; the
-#: catalogue mug stays open, a ray down its middle meeting its floor, not its rim).
+#: V-HACD's settings for a one-shape collision mesh: 16 convex parts at 200k voxels, about 3 s
+#: per catalogue mesh, once. The catalogue mug stays open: a ray down its middle meets its
+#: inside at 7 cm (its lower part is filled), not the rim at 11 cm as its hull does.
 DECOMPOSITION = {"maxConvexHulls": 16, "resolution": 200_000}
 
 
