@@ -134,7 +134,9 @@ def _npy_header(body: bytes) -> tuple[int, np.dtype, tuple, int]:
                              f"got {dtype} {shape}", field="body", code="bad_shape")
         count = int(np.prod(shape[:-1], dtype=np.float64))
     size = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
-    if stream.tell() + size > len(body):
+    # A dimension no body this long could fill is a forged header even where another is 0
+    # (an "empty" (0, 2**40, 2**40) array overflows numpy's own size check).
+    if stream.tell() + size > len(body) or max(shape, default=0) * dtype.itemsize > len(body):
         raise InputError(f"the .npy header says {shape} of {dtype} ({size} bytes) but the body "
                          f"holds {len(body) - stream.tell()}", field="body", code="bad_encoding")
     return count, dtype, shape, stream.tell()

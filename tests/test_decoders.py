@@ -5,6 +5,7 @@ did not pay for."""
 import io
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -88,3 +89,16 @@ def test_an_organized_pcd_keeps_its_pixel_grid():
     view = from_points(points)
     assert view.organized and view.shape == (6, 8)
     assert view.nonfinite == int(np.isnan(grid[..., 0]).sum())
+
+
+def test_an_empty_npy_with_enormous_dimensions_is_a_422():
+    """Found by the header test: a zero dimension beside two of 2**40 makes an "empty" array
+    whose size overflows numpy's own check."""
+    import struct
+
+    text = repr({"descr": "<f8", "fortran_order": False, "shape": (0, 2**40, 2**40)}).encode()
+    text += b" " * (63 - (10 + len(text)) % 64) + b"\n"
+    body = b"\x93NUMPY\x01\x00" + struct.pack("<H", len(text)) + text + bytes(48)
+    with pytest.raises(InputError) as raised:
+        decoders.decode(decoders.NPY, body, (), LIMITS)
+    assert raised.value.field == "body" and raised.value.status == 422
