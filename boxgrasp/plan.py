@@ -280,10 +280,12 @@ def _runs(coordinate: np.ndarray | None) -> list[np.ndarray]:
     consecutive points are more than :data:`EDGE_GAP` apart, of at least
     :data:`~boxgrasp.points.MIN_POINTS` points each (index arrays); the whole band when no
     coordinate is given."""
-    if coordinate is None or not (np.diff(np.sort(coordinate)) > EDGE_GAP).any():
-        return [slice(None)]  # one run: the band as it is
+    if coordinate is None:
+        return [slice(None)]
     order = np.argsort(coordinate, kind="stable")
     cuts = np.flatnonzero(np.diff(coordinate[order]) > EDGE_GAP) + 1
+    if not len(cuts):
+        return [slice(None)]  # one run: the band as it is
     return [run for run in np.split(order, cuts) if len(run) >= MIN_POINTS]
 
 

@@ -338,9 +338,10 @@ def merge_floating(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
     tree = cKDTree(points[grounded])
     out = labels.copy()
     for part in np.flatnonzero(floating):
-        distance, nearest = tree.query(points[labels == part], distance_upper_bound=reach)
+        mine = labels == part
+        distance, nearest = tree.query(points[mine], distance_upper_bound=reach)
         if np.isfinite(distance).any():
-            out[labels == part] = labels[grounded[nearest[int(np.argmin(distance))]]]
+            out[mine] = labels[grounded[nearest[int(np.argmin(distance))]]]
     return out
 
 

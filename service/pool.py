@@ -375,23 +375,27 @@ class Pool:
         as missing until its replacement is up)."""
         return self.running and self.alive >= self.size
 
+    @property
+    def queued(self) -> int:
+        """Reservations no idle worker will take: a reservation is held from the request head
+        until the body is read and the job takes a worker, so idle workers already promised to
+        earlier heads are not free (negative: idle workers to spare)."""
+        return self.waiting - self.idle.qsize()
+
     def expected_wait(self) -> float:
         """How long a new job would wait for a worker (s): none when an idle worker is not yet
         promised to an earlier request, else its place in the queue over the workers, at the
         recent time per job."""
-        ahead = self.waiting - self.idle.qsize()  # reservations no idle worker will take
-        if ahead < 0:
+        if self.queued < 0:
             return 0.0
-        return (ahead + 1) / self.size * self.service_s
+        return (self.queued + 1) / self.size * self.service_s
 
     def admit(self, deadline: float) -> None:
         """:class:`Busy` at once when a job due by ``deadline`` cannot get a worker in time:
         the queue is full, or the expected wait is past the deadline."""
         if not self.running:
             raise NotRunning("the service is not accepting requests")
-        # A reservation is held from the request head until the body is read and the job
-        # takes a worker: idle workers already promised to earlier heads are not free.
-        queued = self.waiting - self.idle.qsize()
+        queued = self.queued
         if queued >= self.queue_depth:
             raise Busy(f"all {self.size} workers are busy or promised and {queued} "
                        f"requests wait (queue depth {self.queue_depth})")

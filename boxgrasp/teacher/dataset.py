@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from boxgrasp.ranking import CONTEXT
 from boxgrasp.teacher.objects import groups, is_validation, resolve
 from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE
 
@@ -49,8 +50,6 @@ def scene_file(out: Path, name: str, seed: int) -> Path:
 
 
 def _empty() -> dict[str, np.ndarray]:
-    from boxgrasp.ranking import CONTEXT
-
     return {"features": np.zeros((0, 228)), "context": np.zeros((0, len(CONTEXT))),
             "preshape": np.zeros(0, np.int8),
             "pool": np.zeros(0, bool), "box": np.zeros(0, np.int16),

@@ -132,13 +132,6 @@ def cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "boxgrasp"
 
 
-def _shapes_in(path: str) -> int:
-    """How many shapes (``o`` or ``g`` groups) a Wavefront file holds; pybullet makes each one a
-    convex part of a compound."""
-    with open(path, "rb") as file:
-        return sum(line.startswith((b"o ", b"g ")) for line in file)
-
-
 @functools.cache
 def collision_mesh(path: str) -> str:
     """The file pybullet should collide mesh ``path`` by. pybullet collides a one-shape mesh
@@ -150,10 +143,14 @@ def collision_mesh(path: str) -> str:
     teddy's) and convex ones are used as they are."""
     import hashlib
 
-    if not path.lower().endswith(".obj") or _shapes_in(path) > 1:
+    if not path.lower().endswith(".obj"):
         return path
     with open(path, "rb") as file:
-        digest = hashlib.sha256(file.read() + repr(sorted(DECOMPOSITION.items())).encode())
+        data = file.read()
+    # Each `o` or `g` group is a shape, which pybullet makes a convex part of a compound.
+    if sum(line.startswith((b"o ", b"g ")) for line in data.splitlines()) > 1:
+        return path
+    digest = hashlib.sha256(data + repr(sorted(DECOMPOSITION.items())).encode())
     out = cache_dir() / "collision" / f"{digest.hexdigest()[:20]}.obj"
     if out.exists():
         return str(out)
@@ -253,14 +250,12 @@ class Scene:
         self.p.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1],
                                  physicsClientId=self.client)
 
-    def add_mesh(self, name: str, position=(0.0, 0.0), yaw: float = 0.0,
-                 scale: float = 1.0) -> int:
-        """Drop a catalogue mesh (``duck``, ``mug``, …) at ``position`` (x, y) and ``yaw``,
-        ``scale`` times its catalogue size, colliding by its convex parts
-        (:func:`collision_mesh`)."""
+    def add_mesh(self, name: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
+        """Drop a catalogue mesh (``duck``, ``mug``, …) at ``position`` (x, y) and ``yaw``, at
+        its catalogue size (:data:`~boxgrasp.teacher.clouds.CATALOGUE`: the file's units in
+        metres), colliding by its convex parts (:func:`collision_mesh`)."""
         p = self.p
-        file, size, tilt = CATALOGUE[name]
-        scale *= size
+        file, scale, tilt = CATALOGUE[name]
         path = os.path.join(data_path(), file)
         orientation = p.getQuaternionFromEuler([np.radians(tilt), 0, yaw])
         visual = p.createVisualShape(p.GEOM_MESH, fileName=path, meshScale=[scale] * 3,
@@ -331,16 +326,14 @@ class Scene:
         self.objects[name if name not in self.objects else f"{name}#{body}"] = body
         return body
 
-    def add_urdf(self, name: str, path: str, position=(0.0, 0.0), yaw: float = 0.0,
-                 scale: float = 1.0) -> int:
+    def add_urdf(self, name: str, path: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
         """Drop a URDF object (a path, or one relative to pybullet_data such as
         ``random_urdfs/123/123.urdf``) at ``position`` (x, y) and ``yaw``, its lowest point
         1 cm above the table, so that it settles where it is put; a one-shape concave
         collision mesh collides by its convex parts (:func:`collision_urdf`)."""
         p = self.p
         body = p.loadURDF(collision_urdf(os.path.join(data_path(), path)), [*position, 0.5],
-                          p.getQuaternionFromEuler([0, 0, yaw]), globalScaling=scale,
-                          physicsClientId=self.client)
+                          p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=self.client)
         low, _ = p.getAABB(body, physicsClientId=self.client)
         where, orientation = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
         p.resetBasePositionAndOrientation(body, [where[0], where[1], where[2] - low[2] + 0.01],
