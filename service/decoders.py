@@ -6,8 +6,9 @@ two halves so that no request stalls another:
   compressed sizes, PLY ``element vertex``), the points a JSON body can hold (its brackets),
   the pixels an image's header says (Pillow reads the header, not the image) — and refuses what
   is over the limits (413) or malformed (422) before anything is parsed;
-* :func:`decode`, in a planner process, parses: JSON with orjson and the points straight to a
-  float array (numeric JSON as fast as binary), ``.npy`` with numpy's reader, PCD with pypcd4,
+* :func:`decode`, in a planner process, parses: a JSON PlanRequest's points with simdjson
+  straight into a float array (numeric JSON nearly as fast as binary), any other JSON with
+  orjson, ``.npy`` with numpy's reader, PCD with pypcd4,
   PLY's header with plyfile and its vertices with numpy, ROS 2 PointCloud2 (CDR) with rosbags,
   PNG/JPEG with OpenCV; the options of binary bodies are query parameters (vectors ``x,y,z``,
   nested fields with dots: ``hand.max_opening=0.1``).
@@ -228,11 +229,16 @@ def decode(kind: str, body: bytes, query: Iterable[tuple[str, str]] = (),
     """A body of media type ``kind``, decoded (see :class:`Decoded`)."""
     frame_id = None
     if kind == JSON:
-        message = _json(body, "body")
-        if isinstance(message, dict) and "images" in message:
-            options, images = _json_images(message)
-            return Decoded(None, options, images)
-        points, options = _json_request(message)
+        fast = _json_points(body)
+        if fast is not None:
+            points, message = fast
+        else:
+            message = _json(body, "body")
+            if isinstance(message, dict) and "images" in message:
+                options, images = _json_images(message)
+                return Decoded(None, options, images)
+            points = None
+        points, options = _json_request(message, points)
     elif kind == MULTIPART:
         raise ValueError("multipart bodies arrive as parts (see from_parts)")
     else:
@@ -280,14 +286,99 @@ def _too_deep(text: bytes | str) -> bool:
     return bool(len(brackets)) and int(np.cumsum(_DEPTH_STEP[brackets]).max()) > MAX_JSON_DEPTH
 
 
-def _json_request(message) -> tuple[np.ndarray, dict]:
+#: The bytes a JSON ``points`` array of numbers may hold, and the bytes that are not its
+#: punctuation (deleted to check its shape in one comparison).
+_POINT_BYTES = np.zeros(256, bool)
+_POINT_BYTES[list(b"0123456789+-.eE[], \t\r\n")] = True
+_NOT_POINT_PUNCTUATION = bytes(b for b in range(256) if b not in b"[],")
+_POINTS_KEY = b'"points"'
+
+
+def _point_punctuation(n: int) -> bytes:
+    """What ``[[x, y, z], ...]`` of ``n`` points leaves when the numbers and spaces are gone."""
+    return b"[" + b"[,,]," * (n - 1) + b"[,,]]" if n else b"[]"
+
+
+def _points_span(body: bytes, start: int) -> tuple[bytes, int] | None:
+    """The bytes of the ``[[x, y, z], ...]`` array that opens at ``start`` and its number of
+    points, when its punctuation has that shape: up to its first ``]]`` (what every encoder
+    writes without indentation), else up to the first byte no numeric array holds."""
+    close = body.find(b"]]", start)
+    if close >= 0 and (count := _point_count(span := body[start:close + 2])):
+        return span, count
+    allowed = _POINT_BYTES[np.frombuffer(body, np.uint8, offset=start)]
+    span = body[start:start + (len(allowed) if allowed.all() else int(np.argmin(allowed)))]
+    span = span.rstrip()
+    span = span[:-1].rstrip() if span.endswith(b",") else span
+    return (span, count) if (count := _point_count(span)) else None
+
+
+def _point_count(span: bytes) -> int:
+    """How many ``[x, y, z]`` the punctuation of ``span`` holds; 0 if it is not that shape."""
+    punctuation = span.translate(None, _NOT_POINT_PUNCTUATION)
+    count = (len(punctuation) - 1) // 5
+    return count if count and punctuation == _point_punctuation(count) else 0
+
+
+def _json_points(body: bytes) -> tuple[np.ndarray, dict] | None:
+    """The fast path for the JSON a controller sends: a PlanRequest whose ``points`` are
+    ``[[x, y, z], ...]``. The array's bytes are found in the body (the one ``"points"`` key at
+    the top level, then the bytes a numeric array can hold), its shape is checked on its
+    punctuation, simdjson parses its numbers straight into a float64 array (exactly as orjson
+    would read them, without a Python object per number) and orjson the small rest. None for
+    anything else — a point that is not three numbers, escaped quotes before the points, a
+    second ``points`` key, malformed or nested too deep — which then takes the general path, so a
+    refusal reads the same either way."""
+    import orjson
+    import simdjson
+
+    key = body.find(_POINTS_KEY)
+    if key < 0 or b'\\"' in body[:key]:
+        return None
+    # Outside strings before the key (no escaped quotes: every quote opens or closes one),
+    # the key must sit in the top-level object. What follows the array orjson reads: a
+    # second "points" there is refused below (the one it keeps is not the null put here).
+    outside = body[:key].split(b'"')
+    if len(outside) % 2 == 0:
+        return None
+    head = b"".join(outside[::2])
+    if head.count(b"{") + head.count(b"[") - head.count(b"}") - head.count(b"]") != 1:
+        return None
+    start = key + len(_POINTS_KEY)
+    after = body[start:start + 64].lstrip()
+    if not after.startswith(b":") or not after[1:].lstrip().startswith(b"["):
+        return None
+    start = body.index(b"[", start)
+    found = _points_span(body, start)
+    if found is None:
+        return None
+    span, count = found
+    end = start + len(span)
+    rest = body[:start] + b"null" + body[end:]
+    if _too_deep(rest):
+        return None
+    try:
+        message = orjson.loads(rest)
+        # A parser of its own: simdjson refuses to reuse one while a view into it lives.
+        flat = np.frombuffer(simdjson.Parser().parse(span).as_buffer(of_type="d"), np.float64)
+    except (ValueError, TypeError):  # not JSON, not numbers, too large a number
+        return None
+    if (not isinstance(message, dict) or "points" not in message or message["points"] is not None
+            or "images" in message or len(flat) != 3 * count):
+        return None
+    del message["points"]
+    return flat.reshape(count, 3).copy(), message
+
+
+def _json_request(message, points: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """A PlanRequest's points as a float array (numeric JSON is not validated number by
     number: the planner's door checks the array) and its other fields validated by
-    pydantic."""
+    pydantic; ``points`` when the fast path parsed them already."""
     if not isinstance(message, dict):
         raise InputError("the body must be a JSON object (a PlanRequest)", field="body",
                          code="bad_type")
-    points = message.pop("points", None)
+    if points is None:
+        points = message.pop("points", None)
     request = parse_request(message)
     options = request.model_dump(exclude={"points_b64"}, exclude_unset=True)
     if points is None:
@@ -295,6 +386,8 @@ def _json_request(message) -> tuple[np.ndarray, dict]:
     if request.points_b64 is not None:
         raise InputError("give either points or points_b64, not both", field="points",
                          code="invalid")
+    if isinstance(points, np.ndarray):
+        return points, options
     try:
         array = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError):

@@ -102,3 +102,68 @@ def test_an_empty_npy_with_enormous_dimensions_is_a_422():
     with pytest.raises(InputError) as raised:
         decoders.decode(decoders.NPY, body, (), LIMITS)
     assert raised.value.field == "body" and raised.value.status == 422
+
+
+def _general(body: bytes):
+    """What the general (orjson) path makes of a JSON body: (points, options) or the error."""
+    try:
+        message = decoders._json(body, "body")
+        return decoders._json_request(message)
+    except InputError as error:
+        return error.field, error.code, str(error)
+
+
+def test_json_points_take_the_fast_path_and_read_as_the_general_one():
+    """A PlanRequest's numbers in every JSON spelling (integers, exponents, 17 digits, minus
+    zero, spaces) come out of simdjson bit for bit as orjson reads them, other fields the same."""
+    import json
+
+    rng = np.random.default_rng(2)
+    floats = rng.normal(size=(300, 3)) * 10.0 ** rng.integers(-9, 9, size=(300, 3))
+    floats[0] = (-0.0, 0.0, 1e-300)
+    cases = [json.dumps({"points": floats.tolist(), "up": [0, 0, 1], "hand": {"max_opening": 0.08},
+                         "task": "pick"}).encode(),
+             json.dumps({"points": np.round(floats, 5).tolist()}, indent=2).encode(),
+             b'{ "points" : [ [1, 2, 3] , [4E2, -5e-1, 6.25] ], "max_results": 3 }']
+    for body in cases:
+        fast = decoders._json_points(body)
+        assert fast is not None
+        points, options = decoders._json_request(fast[1], fast[0])
+        reference, reference_options = _general(body)
+        assert points.dtype == np.float64 and points.shape == reference.shape
+        assert np.array_equal(points.view(np.int64), reference.view(np.int64))
+        assert options == reference_options
+
+
+@pytest.mark.parametrize("body", [
+    b'{"points": [[1, 2, 3], [1, 2]]}', b'{"points": [[1, 2, 3, 4], [1, 2]]}',
+    b'{"points": [[1, 2, [3]]]}', b'{"points": [[1, 2, "3"]]}', b'{"points": [[1, 2, NaN]]}',
+    b'{"points": [[1, 2, true]]}', b'{"points": [[1, 2, 3]],}', b'{"points": [[1, 2, 1e999]]}',
+    b'{"points": [[1, 2, 3]]', b'{"points": []}', b'{"points": [[]]}', b'{"points": [1, 2, 3]}',
+    b'{"points": [[1, 2, 18446744073709551616]]}', b'{"points": null, "up": [0, 0, 1]}',
+    b'{"points": [[1, 2, 3]], "points": [[4, 5, 6]]}', b'[[1, 2, 3]]', b'\xff',
+    b'{"points": [[1, 2, 3]], "task": "juggle"}', b'{"points": [[01, 2, 3]]}',
+    b'{"points": [[1, 2, 3]], "up": [0, 0]}', b'{"points": [[1, 2, 3]], "points_b64": "AAAA"}',
+    b'{"points": [[1, 2, 3]], "x": ' + b"[" * 40 + b"]" * 40 + b"}",
+])
+def test_json_the_fast_path_does_not_take_reads_as_before(body):
+    """Anything but three numbers a point (or any other field wrong) answers as the general
+    path does: the same points, or the same error naming the same field."""
+    fast = decoders._json_points(body)
+    if fast is None:
+        expected = _general(body)
+    else:
+        expected = _general(body)
+        try:
+            got = decoders._json_request(fast[1], fast[0])
+        except InputError as error:
+            got = (error.field, error.code, str(error))
+        assert type(got[0]) is type(expected[0])
+        assert (np.array_equal(got[0], expected[0]) if isinstance(got[0], np.ndarray)
+                else got == expected)
+    try:
+        decoded = decoders.decode(decoders.JSON, body, (), LIMITS)
+    except InputError as error:
+        assert (error.field, error.code, str(error)) == expected
+    else:
+        assert np.array_equal(decoded.points, expected[0])
