@@ -282,11 +282,14 @@ def _runs(coordinate: np.ndarray | None) -> list[np.ndarray]:
     coordinate is given."""
     if coordinate is None:
         return [slice(None)]
-    order = np.argsort(coordinate, kind="stable")
-    cuts = np.flatnonzero(np.diff(coordinate[order]) > EDGE_GAP) + 1
+    ordered = np.sort(coordinate)  # the values only: a sort, not an argsort, of the band
+    cuts = np.flatnonzero(np.diff(ordered) > EDGE_GAP) + 1
     if not len(cuts):
         return [slice(None)]  # one run: the band as it is
-    return [run for run in np.split(order, cuts) if len(run) >= MIN_POINTS]
+    # A point's run is how many runs start at or below it (equal values share a run).
+    label = np.searchsorted(ordered[cuts], coordinate, side="right")
+    runs = (np.flatnonzero(label == k) for k in range(len(cuts) + 1))
+    return [run for run in runs if len(run) >= MIN_POINTS]
 
 
 class _Stopwatch:
