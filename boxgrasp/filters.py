@@ -464,35 +464,54 @@ def _reach(h: Hypotheses, rows: np.ndarray, offset: np.ndarray, local: np.ndarra
     advance = np.minimum(limit, to_floor)
     grip = np.zeros(len(rows))
     if len(points):
-        # The points in each hypothesis's frame at its stand-off, an axis at a time: one
-        # matrix product (R, 3) x (3, M) each.
-        axes = frames.astype(np.float32)
-        x, y, z = ((axes[:, :, k] @ points.T) - np.einsum("ri,ri->r", axes[:, :, k],
-                                                          origin)[:, None].astype(np.float32)
-                   for k in range(3))
-        first = np.full(len(rows), np.inf)
-        for part in range(3):
-            c = local[rows, part].astype(np.float32)[:, None]
-            e = half[rows, part].astype(np.float32)[:, None]
-            ahead = ((np.abs(x - c[..., 0]) <= e[..., 0]) & (np.abs(y - c[..., 1]) <= e[..., 1])
-                     & (z >= c[..., 2] - e[..., 2]))
-            gap = np.where(ahead, z - (c[..., 2] + e[..., 2]), np.inf).min(axis=1)
-            first = np.minimum(first, gap)
-        advance = np.minimum(advance, first - STOP_SHORT)
-        # Between the fingers at that depth: the pad's width across, the opening along the
-        # closing, from the palm face to the fingertips.
-        pad = np.float32(ctx.hand.finger_width / 2)
-        opening = (h.opening[rows] / 2).astype(np.float32)[:, None]
-        tips = advance.astype(np.float32)[:, None]
-        between = ((np.abs(x) <= pad) & (np.abs(y) <= opening) & (z <= tips)
-                   & (z >= tips - np.float32(ctx.hand.finger_length)))
-        depth = np.where(between, z, np.inf)
-        third = np.partition(depth, 2, axis=1)[:, 2] if depth.shape[1] > 2 else np.full(
-            len(rows), np.inf)  # the material's top, past two stray points
-        grip = np.where(np.isfinite(third), advance - third, 0.0)
+        # A block of rows at a time, so that the (rows, points) temporaries stay in cache.
+        block = max(1, REACH_BLOCK // len(points))
+        for start in range(0, len(rows), block):
+            part = slice(start, start + block)
+            advance[part], grip[part] = _reach_points(
+                h.rotation[rows[part]], origin[part], local[rows[part]], half[rows[part]],
+                h.opening[rows[part]], advance[part], points, ctx.hand)
     by_floor = (to_floor <= advance + STOP_SHORT + 1e-9) & (to_floor < np.inf)
     grip = np.where(np.isfinite(advance), np.clip(grip, 0, None), 0.0)
     return advance, grip, by_floor
+
+
+#: About how many (hypothesis, point) pairs :func:`_reach` tests at once.
+REACH_BLOCK = 1 << 16
+
+
+def _reach_points(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, half: np.ndarray,
+                  opening: np.ndarray, advance: np.ndarray, points: np.ndarray,
+                  hand) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_reach` against the object's ``points (M, 3)`` for hands at ``frames (R, 3, 3)``
+    and ``origin (R, 3)`` (parts ``local``, ``half (R, 3, 3)``) opened to ``opening (R,)``
+    and come in at most ``advance (R,)``: the advance the points leave and the grip there."""
+    # The points in each hypothesis's frame at its stand-off, an axis at a time: one matrix
+    # product (R, 3) x (3, M) each.
+    axes = frames.astype(np.float32)
+    x, y, z = ((axes[:, :, k] @ points.T) - np.einsum("ri,ri->r", axes[:, :, k],
+                                                      origin)[:, None].astype(np.float32)
+               for k in range(3))
+    first = np.full(len(frames), np.inf)
+    for part in range(3):
+        c = local[:, part].astype(np.float32)[:, None]
+        e = half[:, part].astype(np.float32)[:, None]
+        ahead = ((np.abs(x - c[..., 0]) <= e[..., 0]) & (np.abs(y - c[..., 1]) <= e[..., 1])
+                 & (z >= c[..., 2] - e[..., 2]))
+        gap = np.where(ahead, z - (c[..., 2] + e[..., 2]), np.inf).min(axis=1)
+        first = np.minimum(first, gap)
+    advance = np.minimum(advance, first - STOP_SHORT)
+    # Between the fingers at that depth: the pad's width across, the opening along the
+    # closing, from the palm face to the fingertips.
+    pad = np.float32(hand.finger_width / 2)
+    opening = (opening / 2).astype(np.float32)[:, None]
+    tips = advance.astype(np.float32)[:, None]
+    between = ((np.abs(x) <= pad) & (np.abs(y) <= opening) & (z <= tips)
+               & (z >= tips - np.float32(hand.finger_length)))
+    depth = np.where(between, z, np.inf)
+    third = np.partition(depth, 2, axis=1)[:, 2] if depth.shape[1] > 2 else np.full(
+        len(frames), np.inf)  # the material's top, past two stray points
+    return advance, np.where(np.isfinite(third), advance - third, 0.0)
 
 
 def _lifted(h: Hypotheses, rows: np.ndarray, local, half, planned, need, points, floor,
