@@ -468,9 +468,10 @@ def _reach(h: Hypotheses, rows: np.ndarray, offset: np.ndarray, local: np.ndarra
         block = max(1, REACH_BLOCK // len(points))
         for start in range(0, len(rows), block):
             part = slice(start, start + block)
+            these = rows[part]
             advance[part], grip[part] = _reach_points(
-                h.rotation[rows[part]], origin[part], local[rows[part]], half[rows[part]],
-                h.opening[rows[part]], advance[part], points, ctx.hand)
+                frames[part], origin[part], local[these], half[these], h.opening[these],
+                advance[part], points, ctx.hand)
     by_floor = (to_floor <= advance + STOP_SHORT + 1e-9) & (to_floor < np.inf)
     grip = np.where(np.isfinite(advance), np.clip(grip, 0, None), 0.0)
     return advance, grip, by_floor

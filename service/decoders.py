@@ -329,7 +329,6 @@ def _json_points(body: bytes) -> tuple[np.ndarray, dict] | None:
     anything else — a point that is not three numbers, escaped quotes before the points, a
     second ``points`` key, malformed or nested too deep — which then takes the general path, so a
     refusal reads the same either way."""
-    import orjson
     import simdjson
 
     key = body.find(_POINTS_KEY)
@@ -354,11 +353,11 @@ def _json_points(body: bytes) -> tuple[np.ndarray, dict] | None:
         return None
     span, count = found
     end = start + len(span)
-    rest = body[:start] + b"null" + body[end:]
-    if _too_deep(rest):
+    try:  # the rest, read as the general path reads a body; a refusal is left to that path
+        message = _json(body[:start] + b"null" + body[end:], "body")
+    except InputError:
         return None
     try:
-        message = orjson.loads(rest)
         # A parser of its own: simdjson refuses to reuse one while a view into it lives.
         flat = np.frombuffer(simdjson.Parser().parse(span).as_buffer(of_type="d"), np.float64)
     except (ValueError, TypeError):  # not JSON, not numbers, too large a number

@@ -150,10 +150,8 @@ def test_json_the_fast_path_does_not_take_reads_as_before(body):
     """Anything but three numbers a point (or any other field wrong) answers as the general
     path does: the same points, or the same error naming the same field."""
     fast = decoders._json_points(body)
-    if fast is None:
-        expected = _general(body)
-    else:
-        expected = _general(body)
+    expected = _general(body)
+    if fast is not None:
         try:
             got = decoders._json_request(fast[1], fast[0])
         except InputError as error:
