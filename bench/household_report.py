@@ -46,8 +46,9 @@ def main() -> None:
         feasible[(s["name"], s["seed"])] |= s["feasible"]
     searched = {(s["name"], s["seed"]) for s in searches}
     names = sorted(by)
-    others = [k for k in ("object cloud", "camera cloud", "by_vol", "paper_rule", "random",
-                          "centroid", "root_box") if any(by[n][k] for n in names)]
+    others = [k for k in ("object cloud", "camera cloud", "largest_box", "by_vol",
+                          "paper_rule", "random", "centroid", "root_box")
+              if any(by[n][k] for n in names)]
     print("| object | success | first try | empty (a grasp holds) | first-try failures | "
           + " | ".join(f"{k} 1st" for k in others) + " |")
     print("|---" * (5 + len(others)) + "|")

@@ -41,9 +41,11 @@ def plan(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection, scor
     if not selection.kept.any():
         explanation = explain(h, selection, ctx, request.criterion())
     elif scored.relaxed is not None:
+        which = (f"box {scored.relaxed[0]}'s" if len(scored.relaxed) == 1
+                 else f"those of boxes {', '.join(map(str, scored.relaxed))}")
         explanation = (f"no hypothesis of any box reaches the force-closure probability "
                        f"{request.filters.quality.min_force_closure:.2f}; filters.quality."
-                       f"fallback ranks box {scored.relaxed}'s without the threshold (see each "
+                       f"fallback ranks {which} without the threshold (see each "
                        "pre-grasp's scores.force_closure)")
     quaternions = h.quaternions(ranked.hypotheses)
     pregrasps = [

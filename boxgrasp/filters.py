@@ -138,9 +138,11 @@ def order_boxes(criterion: str | int, boxes: Sequence[Box], centroid: np.ndarray
     next box. ``outermost``/``innermost``: distance of the box centre from the object's
     centroid; ``top``/``bottom``: height of the centre along ``up`` (required);
     ``nearest``: distance of the centre from the viewpoint; ``whole``: the box around the whole
-    object (``whole``, or the only box), then the parts, largest first; an int: that box, then
-    the rest."""
+    object (``whole``, or the only box), then the parts, largest first; ``any``: every box is
+    the task's (:func:`task`), listed largest first; an int: that box, then the rest."""
     count = len(boxes)
+    if criterion == "any":
+        criterion = "largest"
     if criterion == "whole":
         first = whole if whole is not None else 0
         rest = order_boxes("largest", boxes, centroid, viewpoint, up)
@@ -747,14 +749,20 @@ class Selection:
     seen: dict[str, np.ndarray]
 
 
-def task(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int]) -> Selection:
+def task(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int],
+         every: bool = False) -> Selection:
     """The task filter with fallback: the first box in the criterion's ``order`` whose
     hypotheses survive the other filters is the task's box; counts and blame follow
-    :data:`ORDER` (a hypothesis is blamed on the first filter that removes it)."""
+    :data:`ORDER` (a hypothesis is blamed on the first filter that removes it). With
+    ``every`` (the criterion ``any``) every box is the task's: the filter removes nothing, and
+    ``chosen`` is the first box in ``order`` that keeps a hypothesis. When no box keeps one,
+    either way, the first box's are counted and explained, and the others' blamed on their
+    own filters."""
     removed_any = np.logical_or.reduce([v.removed for v in verdicts.values()])
     survivor = next((b for b in order if (~removed_any & (h.box == b)).any()), None)
     chosen = order[0] if survivor is None else survivor
-    current = h.box == chosen
+    current = (np.ones(len(h), dtype=bool) if every and survivor is not None
+               else h.box == chosen)
     stages = [("task", int(current.sum()), int((~current).sum()))]
     seen = {}
     blame = np.full(len(h), "", dtype=object)

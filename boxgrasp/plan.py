@@ -175,7 +175,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     scored = ranking.score(hypotheses, verdicts, order, parts, points, request, context)
     filter_ms["quality"] = scored.ms
     lap("projection")
-    selection = task(hypotheses, verdicts, order)
+    selection = task(hypotheses, verdicts, order, every=criterion == "any")
     ranked = ranking.rank(hypotheses, np.flatnonzero(selection.kept), scored, context, request)
     lap("rank")
     counts = {**(counts or {}), "used": len(points)}

@@ -93,7 +93,7 @@ def context_features(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarr
 @dataclass
 class Scored:
     """What the learned step knows of the hypotheses it scored: their indices
-    (``candidates``), feature rows and scores in that order, each box's grids, the box the
+    (``candidates``), feature rows and scores in that order, each box's grids, the boxes the
     fallback relaxed the threshold for (None: it did not), the model and its time."""
 
     model: QualityModel | None
@@ -104,7 +104,7 @@ class Scored:
     #: :data:`CONTEXT` rows of the candidates (computed for every plan: the teacher stores
     #: them, and a model trained with them reads them).
     context: np.ndarray = field(default_factory=lambda: np.zeros((0, len(CONTEXT))))
-    relaxed: int | None = None
+    relaxed: list[int] | None = None
     ms: float = 0.0
 
     def position(self, count: int) -> np.ndarray:
@@ -118,8 +118,11 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
           points: np.ndarray, request: PlanRequest, ctx: Context) -> Scored:
     """Grids, features and learned scores of the hypotheses no filter removed, box by box in
     the task's ``order`` until one keeps a hypothesis past the quality filter (the task falls
-    back to the next box when that filter empties the first; later boxes are not needed).
-    Adds the ``quality`` verdict to ``verdicts``."""
+    back to the next box when that filter empties the first; later boxes are not needed) —
+    every box for the criterion ``any``, whose grasps are ranked together. When no scored
+    hypothesis passes the threshold, the fallback lets the first box's through (every
+    box's for ``any``). Adds the ``quality`` verdict to ``verdicts``."""
+    every = request.criterion() == "any"
     kept = ~np.logical_or.reduce([v.removed for v in verdicts.values()])
     model = shipped(request.hand.type) if request.projection_cells == CELLS else None
     verdict = verdicts["quality"] = Verdict(np.zeros(len(h), dtype=bool))
@@ -143,13 +146,15 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
         scored.rows = np.concatenate([scored.rows, block])
         scored.context = np.concatenate([scored.context, around])
         scored.learned = {k: np.concatenate([v, learned[k]]) for k, v in scored.learned.items()}
-        if not verdict.removed[which].all():
+        if not every and not verdict.removed[which].all():
             break
     if (request.filters.quality.fallback and len(scored.candidates)
             and verdict.removed[scored.candidates].all()):
-        scored.relaxed = int(h.box[scored.candidates[0]])  # the first box the heuristics keep
-        first = scored.candidates[h.box[scored.candidates] == scored.relaxed]
-        verdict.removed[first] = False
+        # The first box the heuristics keep, or every box they keep.
+        relaxed = scored.candidates if every else scored.candidates[
+            h.box[scored.candidates] == h.box[scored.candidates[0]]]
+        scored.relaxed = sorted(set(h.box[relaxed].tolist()), key=order.index)
+        verdict.removed[relaxed] = False
     return scored
 
 

@@ -52,6 +52,7 @@ class Task(StrEnum):
 
 
 class Criterion(StrEnum):
+    any = "any"  # every box: their survivors ranked together by the learned quality
     largest = "largest"
     smallest = "smallest"
     outermost = "outermost"
@@ -73,9 +74,12 @@ class HandType(StrEnum):
     five_finger = "five_finger"
 
 
-#: Task -> (box criterion, pre-shape): pick and show as the paper's T1 and T2.
+#: Task -> (box criterion, pre-shape): pick and show as the paper's T1 and T2, except that
+#: pick ranks every box's grasps together (``any``) where the paper takes the largest box: at
+#: true size the largest box is often the whole object, as wide as the hand opens, and its
+#: grasps fail where a part's hold (``box: "largest"`` is the paper's rule).
 TASKS: dict[str, tuple[str, str]] = {
-    "pick": ("largest", "backup"),
+    "pick": ("any", "backup"),
     "show": ("outermost", "pincher"),
     "push": ("nearest", "backup"),
     "handover": ("outermost", "pincher"),
@@ -338,7 +342,9 @@ class PlanRequest(Model):
     viewpoint: Vector = Field([0.0, 0.0, 0.0], description="camera position")
     up: Vector | None = Field(None, description="against gravity; enables the support filter")
     task: Task = Task.pick
-    box: Criterion | int | None = Field(None, description="box criterion or id (default: task's)")
+    box: Criterion | int | None = Field(None, description=(
+        "box criterion or id (default: the task's); `any`: every box, their grasps ranked "
+        "together"))
     hand: Hand = Hand()
     preshape: Preshape | None = Field(None, description="default: the task's")
     filters: Filters = Filters()

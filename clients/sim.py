@@ -17,6 +17,8 @@ ranking without the paper's force-closure threshold), ``by_vol`` (the threshold,
 ranked by the predicted vol, the paper's, instead of the lift-and-shake success),
 ``paper_rule`` (the threshold
 strictly: when it leaves nothing, no grasp; the default falls back to the task's first box), and
+``largest_box`` (the paper's task rule: only the largest box that keeps a grasp, where the
+default ranks every box's together), and
 baselines that ask the same service differently or not at all: ``centroid`` (a top-down
 grasp at the centroid of the segmented object points, closing along their smaller horizontal
 principal axis), ``root_box`` (no decomposition: the whole object's box, ``box=whole``, and
@@ -51,6 +53,7 @@ METHODS: dict[str, dict] = {
     # The paper's strict rule: when its threshold leaves nothing, nothing.
     "paper_rule": {"filters": {"quality": {"fallback": False}}},
     "root_box": {"box": "whole"},
+    "largest_box": {"box": "largest"},  # the paper's T1: the largest box's grasps only
     "random": {"filters": {"quality": {"enabled": False}}},
     "centroid": {},
 }

@@ -52,12 +52,14 @@ def test_paper_duck_example(duck):
     assert all(r.reason for r in result.rejected)
 
 
-def test_pick_takes_the_largest_box_with_a_power_grasp(duck):
-    parts = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", hand=WIDE_HAND,
-                 whole_object=False)
+def test_the_largest_box_rule_takes_the_largest_box_with_a_power_grasp(duck):
+    """The paper's T1 (``box: "largest"``): the largest box that keeps a hypothesis."""
+    parts = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", box="largest",
+                 hand=WIDE_HAND, whole_object=False)
     assert {g.box for g in parts.pregrasps} == {0}
     # With the whole object's box (the default) a hand that fits around it grasps it whole.
-    result = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", hand=WIDE_HAND)
+    result = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", box="largest",
+                  hand=WIDE_HAND)
     assert len(result.boxes) == len(parts.boxes) + 1
     assert [b.whole for b in result.boxes] == [False] * len(parts.boxes) + [True]
     whole = result.boxes[-1]
@@ -78,8 +80,8 @@ def test_pick_takes_the_largest_box_with_a_power_grasp(duck):
         assert part == sorted(part, reverse=True)
     assert ranks[0] == max(ranks)
     # The plain order on request: the same grasps, by the score alone.
-    plain = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", hand=WIDE_HAND,
-                 twins_last=False)
+    plain = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", box="largest",
+                 hand=WIDE_HAND, twins_last=False)
     success = [g.scores.success for g in plain.pregrasps]
     assert success == sorted(success, reverse=True)
     assert plain.pregrasps[0] == result.pregrasps[0]
@@ -100,7 +102,7 @@ def test_fallback_to_the_next_box_when_the_first_yields_nothing():
     parts = [shapes.cuboid([0, 0, 0.05], [0.1, 0.1, 0.1]),
              shapes.cuboid([0, 0, 0.14], [0.03, 0.03, 0.08])]
     points, _ = shapes.union_surface(parts, 8000, np.random.default_rng(0))
-    result = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick",
+    result = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick", box="largest",
                   hand={"max_opening": 0.05}, edge_parts=False)
     assert len(result.boxes) == 3 and result.boxes[2].whole
     assert result.pregrasps and {g.box for g in result.pregrasps} == {1}
@@ -124,7 +126,7 @@ def test_when_no_box_keeps_a_hypothesis_each_is_blamed_on_its_own_filter():
     """With several boxes and none keeping anything, a hypothesis of another box is not "not
     the task's box": it is blamed on the filter that removed it, with that filter's reason."""
     points = shapes.cloud("T", n=6000, seed=1)
-    result = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick",
+    result = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick", box="largest",
                   hand={"max_opening": 0.005})
     assert result.pregrasps == [] and len(result.boxes) > 1
     assert not [r for r in result.rejected if r.filter == "task"]
@@ -132,8 +134,37 @@ def test_when_no_box_keeps_a_hypothesis_each_is_blamed_on_its_own_filter():
     assert all(r.reason and r.code != "not_task_box" for r in result.rejected)
     assert "size filter removed the last" in result.explanation
     # With a hand that fits, the other boxes are the task's to remove again.
-    fits = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick")
+    fits = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick", box="largest")
     assert fits.pregrasps and any(r.code == "not_task_box" for r in fits.rejected)
+    # Pick's default (`any`): an empty plan is explained as the largest box's, the same words.
+    every = plan(points, viewpoint=[0.5, 0.4, 0.6], up=[0, 0, 1], task="pick",
+                 hand={"max_opening": 0.005})
+    assert every.pregrasps == [] and every.explanation == result.explanation
+    assert every.rejected == result.rejected
+    assert [(s.name, s.kept, s.removed) for s in every.stages] == [
+        (s.name, s.kept, s.removed) for s in result.stages]
+
+
+def test_pick_ranks_the_grasps_of_every_box_together():
+    """Pick's default box criterion, ``any``: the survivors of every box, ranked together by
+    the predicted success, where the paper's rule (``largest``) offers only the largest box's."""
+    parts = [shapes.cuboid([0, 0, 0.03], [0.07, 0.07, 0.06]),
+             shapes.cuboid([0, 0, 0.09], [0.03, 0.03, 0.06])]
+    points, _ = shapes.union_surface(parts, 8000, np.random.default_rng(0))
+    ask = {"viewpoint": [0.5, 0.4, 0.6], "up": [0, 0, 1], "task": "pick", "max_results": 200,
+           "twins_last": False}
+    every = plan(points, **ask)
+    largest = plan(points, box="largest", **ask)
+    assert len({g.box for g in largest.pregrasps}) == 1
+    assert {g.box for g in every.pregrasps} > {g.box for g in largest.pregrasps}
+    assert {s.name: s.removed for s in every.stages}["task"] == 0
+    assert not [r for r in every.rejected if r.filter == "task"]
+    success = [g.scores.success for g in every.pregrasps]
+    assert success == sorted(success, reverse=True)
+    assert success[0] >= max(g.scores.success for g in largest.pregrasps)
+    # Every grasp the largest box keeps is among them, with the same scores.
+    by_hypothesis = {g.hypothesis: g.scores for g in every.pregrasps}
+    assert all(by_hypothesis[g.hypothesis] == g.scores for g in largest.pregrasps)
 
 
 def test_request_contract_and_errors(duck):
