@@ -1,6 +1,8 @@
 """The objects of the teacher and the simulated-hand client: the household corpus at its true
 size, its split by object, and every object loading and settling on the table."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -75,12 +77,15 @@ def test_every_household_object_loads_and_settles_at_its_true_size(half):
 
 def test_a_one_shape_concave_mesh_collides_by_its_convex_parts(tmp_path, monkeypatch):
     """pybullet collides a one-shape mesh as its convex hull, which closes a mug's opening: the
-    catalogue mug collides by V-HACD parts made once into the cache, a ray down its middle
-    meets its floor, not the rim's height; meshes already in parts are used as they are."""
+    catalogue mug collides by the CoACD parts shipped with the package, a ray down its middle
+    meets its floor (9 mm up inside the 10 cm cup), not a filled lower half or the rim; a mesh
+    not shipped is decomposed once into the cache, into what is shipped; meshes already in
+    parts are used as they are."""
     import os
 
     import pybullet as p
 
+    from boxgrasp.teacher import render
     from boxgrasp.teacher.clouds import data_path
     from boxgrasp.teacher.objects import urdf_path
     from boxgrasp.teacher.render import Scene, _mesh_vertices, collision_mesh, collision_urdf
@@ -93,8 +98,8 @@ def test_a_one_shape_concave_mesh_collides_by_its_convex_parts(tmp_path, monkeyp
         scene = Scene()
         try:
             body = scene.add_mesh("mug")
-            made = list((tmp_path / "collision").glob("*.obj"))
-            assert len(made) == 1
+            assert not (tmp_path / "collision").exists()  # shipped: nothing made
+            assert len(p.getCollisionShapeData(body, -1, physicsClientId=scene.client)) > 10
             low, high = p.getAABB(body, physicsClientId=scene.client)
             # The cup is centred on its file's origin (the handle sticks out along +y): the
             # body's frame is at the middle of the mesh's bounds, its yaw 0.
@@ -104,12 +109,22 @@ def test_a_one_shape_concave_mesh_collides_by_its_convex_parts(tmp_path, monkeyp
             hit = p.rayTest([x, y, high[2] + 0.05], [x, y, low[2] - 0.05],
                             physicsClientId=scene.client)[0]
             assert hit[0] == body
-            assert hit[3][2] < high[2] - 0.03, (hit[3][2], high[2])  # in, not at the rim
-            collision_mesh.cache_clear()
-            again = scene.add_mesh("mug", (0.3, 0.0))  # from the cache: nothing new made
-            assert list((tmp_path / "collision").glob("*.obj")) == made
-            assert len(p.getCollisionShapeData(again, -1, physicsClientId=scene.client)) > 1
+            assert hit[3][2] < low[2] + 0.02, (hit[3][2], low[2])  # its floor, not its rim
         finally:
             scene.close()
+        # Not shipped (the bunny, with the shipped files set aside): made into the cache once,
+        # the same bytes as the shipped file.
+        bunny = os.path.join(data_path(), "bunny.obj")
+        shipped = collision_mesh(bunny)
+        assert shipped.startswith(str(render.SHIPPED_COLLISION))
+        monkeypatch.setattr(render, "SHIPPED_COLLISION", tmp_path / "none")
+        collision_mesh.cache_clear()
+        made = collision_mesh(bunny)
+        assert made.startswith(str(tmp_path / "collision"))
+        with open(made, "rb") as a, open(shipped, "rb") as b:
+            assert a.read() == b.read()
+        collision_mesh.cache_clear()
+        assert collision_mesh(bunny) == made  # from the cache
+        assert list((tmp_path / "collision").glob("*")) == [Path(made)]
     finally:
         collision_mesh.cache_clear()

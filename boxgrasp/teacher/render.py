@@ -118,10 +118,15 @@ def random_dots(path: str, size: int = 512, seed: int = 0) -> str:
     return path
 
 
-#: V-HACD's settings for a one-shape collision mesh: 16 convex parts at 200k voxels, about 3 s
-#: per catalogue mesh, once. The catalogue mug stays open: a ray down its middle meets its
-#: inside at 7 cm (its lower part is filled), not the rim at 11 cm as its hull does.
-DECOMPOSITION = {"maxConvexHulls": 16, "resolution": 200_000}
+#: CoACD's settings for a one-shape collision mesh (collision-aware convex decomposition: a
+#: part's concavity is measured by its distance to the mesh, so thin walls stay walls), about
+#: 30 s per catalogue mesh, once. The catalogue mug stays hollow: a ray down its middle meets
+#: its floor at 9 mm, as the mesh does (V-HACD's 16 parts, used before, filled its lower 60 %).
+DECOMPOSITION = {"threshold": 0.05, "mcts_iterations": 60, "mcts_max_depth": 2,
+                 "decimate": True, "max_ch_vertex": 64, "seed": 0}
+#: Decompositions shipped with the package (the catalogue's duck and mug), named as in the
+#: cache: a scene collides the same everywhere, and nothing is computed for them.
+SHIPPED_COLLISION = Path(__file__).parent / "collision"
 
 
 def cache_dir() -> Path:
@@ -138,9 +143,10 @@ def collision_mesh(path: str) -> str:
     as its **convex hull**: a blob's spans its concavities, a mug's closes its opening, so a
     hand would meet air where the camera sees the object and the object where it sees air.
     Such a mesh (an ``.obj`` of one shape that is not convex) is decomposed into convex parts
-    with V-HACD (:data:`DECOMPOSITION`), once: the parts are kept in :func:`cache_dir`, named by
-    the mesh's sha256. Meshes of several shapes (the household corpus's ``collision.obj``, the
-    teddy's) and convex ones are used as they are."""
+    with CoACD (:data:`DECOMPOSITION`), once: the parts are kept in :func:`cache_dir`, named by
+    the sha256 of the mesh and the settings (:data:`SHIPPED_COLLISION` first). Meshes of
+    several shapes (the household corpus's ``collision.obj``, the teddy's) and convex ones are
+    used as they are."""
     import hashlib
 
     if not path.lower().endswith(".obj"):
@@ -151,17 +157,21 @@ def collision_mesh(path: str) -> str:
     if sum(line.startswith((b"o ", b"g ")) for line in data.splitlines()) > 1:
         return path
     digest = hashlib.sha256(data + repr(sorted(DECOMPOSITION.items())).encode())
-    out = cache_dir() / "collision" / f"{digest.hexdigest()[:20]}.obj"
+    name = f"{digest.hexdigest()[:20]}.obj"
+    if (SHIPPED_COLLISION / name).exists():
+        return str(SHIPPED_COLLISION / name)
+    out = cache_dir() / "collision" / name
     if out.exists():
         return str(out)
+    import coacd
     import trimesh
-    import vhacdx
 
     mesh = trimesh.load(path, force="mesh")
     if mesh.is_convex:
         return path
-    parts = vhacdx.compute_vhacd(np.asarray(mesh.vertices, np.float64),
-                                 np.asarray(mesh.faces, np.uint32), **DECOMPOSITION)
+    coacd.set_log_level("error")
+    parts = coacd.run_coacd(coacd.Mesh(np.asarray(mesh.vertices, np.float64),
+                                       np.asarray(mesh.faces, np.int32)), **DECOMPOSITION)
     lines, offset = [], 1
     for number, (vertices, faces) in enumerate(parts):
         lines.append(f"o part{number}")
