@@ -121,11 +121,12 @@ def random_dots(path: str, size: int = 512, seed: int = 0) -> str:
 #: CoACD's settings for a one-shape collision mesh (collision-aware convex decomposition: a
 #: part's concavity is measured by its distance to the mesh, so thin walls stay walls), about
 #: 30 s per catalogue mesh, once. The catalogue mug stays hollow: a ray down its middle meets
-#: its floor at 9 mm, as the mesh does (V-HACD's 16 parts, used before, filled its lower 60 %).
+#: its floor, 9 mm up in the mesh (V-HACD's 16 parts, used before, filled its lower 60 %).
 DECOMPOSITION = {"threshold": 0.05, "mcts_iterations": 60, "mcts_max_depth": 2,
                  "decimate": True, "max_ch_vertex": 64, "seed": 0}
-#: Decompositions shipped with the package (the catalogue's duck and mug), named as in the
-#: cache: a scene collides the same everywhere, and nothing is computed for them.
+#: Decompositions shipped with the package (the catalogue's duck, mug and bunny), named as in
+#: the cache: a scene collides the same everywhere, and nothing is computed for them. Made by
+#: :func:`collision_mesh` with this folder set aside (CoACD is deterministic with its seed).
 SHIPPED_COLLISION = Path(__file__).parent / "collision"
 
 
