@@ -131,12 +131,14 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
                              np.zeros((0, len(CONTEXT))), np.zeros(0, int), verdict,
                              request))
     boxes = [part.box for part in parts]
-    for b in order:
-        which = np.flatnonzero(kept & (h.box == b))
-        if not len(which):
-            continue
-        scored.grids[b] = face_grids(boxes[b], points[parts[b].indices],
-                                     request.projection_cells)
+    pending = [b for b in order if (kept & (h.box == b)).any()]
+    # ``any`` scores every box in one pass (one call of the context and the model for all);
+    # the other criteria box by box, until one keeps a hypothesis.
+    for group in [pending] if every and pending else [[b] for b in pending]:
+        for b in group:
+            scored.grids[b] = face_grids(boxes[b], points[parts[b].indices],
+                                         request.projection_cells)
+        which = np.concatenate([np.flatnonzero(kept & (h.box == b)) for b in group])
         block = features(h, which, scored.grids, boxes)
         start = time.perf_counter()
         around = context_features(h, which, ctx)
