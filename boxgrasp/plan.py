@@ -172,10 +172,12 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
                         whole)
     verdicts, filter_ms = run_all(hypotheses, context)
     lap("filters")
-    scored = ranking.score(hypotheses, verdicts, order, parts, points, request, context)
+    every = criterion == "any"  # every box's grasps ranked together
+    scored = ranking.score(hypotheses, verdicts, order, parts, points, request, context,
+                           every=every)
     filter_ms["quality"] = scored.ms
     lap("projection")
-    selection = task(hypotheses, verdicts, order, every=criterion == "any")
+    selection = task(hypotheses, verdicts, order, every=every)
     ranked = ranking.rank(hypotheses, np.flatnonzero(selection.kept), scored, context, request)
     lap("rank")
     counts = {**(counts or {}), "used": len(points)}

@@ -115,14 +115,14 @@ class Scored:
 
 
 def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: list[Part],
-          points: np.ndarray, request: PlanRequest, ctx: Context) -> Scored:
+          points: np.ndarray, request: PlanRequest, ctx: Context, every: bool = False
+          ) -> Scored:
     """Grids, features and learned scores of the hypotheses no filter removed, box by box in
     the task's ``order`` until one keeps a hypothesis past the quality filter (the task falls
     back to the next box when that filter empties the first; later boxes are not needed) —
-    every box for the criterion ``any``, whose grasps are ranked together. When no scored
-    hypothesis passes the threshold, the fallback lets the first box's through (every
-    box's for ``any``). Adds the ``quality`` verdict to ``verdicts``."""
-    every = request.criterion() == "any"
+    every box with ``every`` (the criterion ``any``), whose grasps are ranked together. When
+    no scored hypothesis passes the threshold, the fallback lets the first box's through
+    (every box's with ``every``). Adds the ``quality`` verdict to ``verdicts``."""
     kept = ~np.logical_or.reduce([v.removed for v in verdicts.values()])
     model = shipped(request.hand.type) if request.projection_cells == CELLS else None
     verdict = verdicts["quality"] = Verdict(np.zeros(len(h), dtype=bool))
@@ -131,14 +131,15 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
                              np.zeros((0, len(CONTEXT))), np.zeros(0, int), verdict,
                              request))
     boxes = [part.box for part in parts]
-    pending = [b for b in order if (kept & (h.box == b)).any()]
-    # ``any`` scores every box in one pass (one call of the context and the model for all);
-    # the other criteria box by box, until one keeps a hypothesis.
+    members = {b: np.flatnonzero(kept & (h.box == b)) for b in order}
+    pending = [b for b in order if len(members[b])]
+    # ``every`` scores every box in one pass (one call of the context and the model for all);
+    # otherwise box by box, until one keeps a hypothesis.
     for group in [pending] if every and pending else [[b] for b in pending]:
         for b in group:
             scored.grids[b] = face_grids(boxes[b], points[parts[b].indices],
                                          request.projection_cells)
-        which = np.concatenate([np.flatnonzero(kept & (h.box == b)) for b in group])
+        which = np.concatenate([members[b] for b in group])
         block = features(h, which, scored.grids, boxes)
         start = time.perf_counter()
         around = context_features(h, which, ctx)

@@ -385,8 +385,6 @@ def _json_request(message, points: np.ndarray | None = None) -> tuple[np.ndarray
     if request.points_b64 is not None:
         raise InputError("give either points or points_b64, not both", field="points",
                          code="invalid")
-    if isinstance(points, np.ndarray):
-        return points, options
     try:
         array = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError):
