@@ -420,13 +420,14 @@ class _Splitter:
         if empty >= self.gain:
             trial.theta, trial.bound = empty, "box"
             return trial  # too small a share of the whole for any split of it to pass
-        searched = [search_hull(self.columns[:, h]) for h in halves]
+        columns = [self.columns[:, h] for h in halves]  # gathered once, for hull and fit
+        searched = [search_hull(c) for c in columns]
         lowest = self.scoped(box.volume, sum(hull.volume for _, hull in searched))
         if bound and lowest >= self.gain:
             trial.theta, trial.bound = lowest, "hulls"
             return trial  # no boxes around the halves can be smaller than their hulls
-        trial.fits = tuple(fit_hull(self.columns[:, h], frame, hull)
-                           for h, (frame, hull) in zip(halves, searched, strict=True))
+        trial.fits = tuple(fit_hull(c, frame, hull)
+                           for c, (frame, hull) in zip(columns, searched, strict=True))
         trial.theta = self.scoped(box.volume, sum(b.volume for b in trial.fits))
         return trial
 
@@ -509,12 +510,12 @@ class _VoxelGrid:
         """This cut and then the best cut of each half, as voxel bounding volumes over the
         box's."""
         halves = np.split(self.occupied, [proposal.k], axis=proposal.axis)
-        return sum(_Cuts(h).best_volume() for h in halves) / self.cuts.whole
+        return sum(_Cuts(h, faces=False).best_volume() for h in halves) / self.cuts.whole
 
     def compactness(self, proposal: _Proposal) -> float:
         """The larger of the two halves' fill ratios (occupied voxels over bounding voxels)."""
         halves = np.split(self.occupied, [proposal.k], axis=proposal.axis)
-        return max(int(h.sum()) / max(_Cuts(h).whole, 1) for h in halves)
+        return max(int(h.sum()) / max(_Cuts(h, faces=False).whole, 1) for h in halves)
 
     def three_cut_estimate(self, proposal: _Proposal) -> float:
         """This cut and then the best two cuts of each half (the tie-breaker of the lookahead)."""
@@ -569,7 +570,7 @@ def _two_cut_volume(counts: np.ndarray) -> float:
     best = cuts.best_volume()
     for proposal in _propose(counts, cuts):
         halves = np.split(occupied, [proposal.k], axis=proposal.axis)
-        best = min(best, sum(_Cuts(h).best_volume() for h in halves))
+        best = min(best, sum(_Cuts(h, faces=False).best_volume() for h in halves))
     return best
 
 
@@ -580,10 +581,11 @@ class _Cuts:
     prefix and suffix minima/maxima of each column's occupied range in the two face grids that
     contain that axis (the paper's projection grids). ``volumes[axis]`` holds the parts' summed
     bounding volume (voxels) for every cut, ``faces[axis]`` the 2D area ratio and occupancy jump
-    of every cut on each of the two grids, ``whole`` the block's bounding volume.
+    of every cut on each of the two grids (not computed with ``faces=False``: all that
+    :meth:`best_volume` needs), ``whole`` the block's bounding volume.
     """
 
-    def __init__(self, occupied: np.ndarray) -> None:
+    def __init__(self, occupied: np.ndarray, faces: bool = True) -> None:
         projections = [occupied.any(axis=a) for a in range(3)]  # projection along axis a
         # The 1D occupancy along each axis, its span and its parts' spans for every cut.
         along = (projections[2].any(axis=1), projections[2].any(axis=0),
@@ -608,13 +610,15 @@ class _Cuts:
             volume_a = parts_a[0] * spans[0][0] * spans[1][0]
             volume_b = parts_a[1] * spans[0][1] * spans[1][1]
             self.volumes.append(np.where(empty, np.inf, volume_a + volume_b).astype(float))
-            faces = []
+            if not faces:
+                continue
+            ratios_jumps = []
             for (low, high, across), (face_axis, grid) in zip(spans, grids, strict=True):
                 area = parts_a[0] * low + parts_a[1] * high
                 ratios = np.where(empty, np.inf, area / max(span_a[0] * across, 1))
                 jumps = np.abs(np.diff(grid.sum(axis=1))) / grid.shape[1]
-                faces.append((face_axis, ratios, jumps))
-            self.faces.append(faces)
+                ratios_jumps.append((face_axis, ratios, jumps))
+            self.faces.append(ratios_jumps)
 
     def best_volume(self) -> int:
         """The smaller of the block's bounding volume and the best single cut's."""

@@ -23,6 +23,7 @@ import numpy as np
 from boxgrasp.box import FACE_NAMES, Box
 from boxgrasp.errors import InputError
 from boxgrasp.hypotheses import Hypotheses
+from boxgrasp.points import column_max, column_min
 from boxgrasp.schema import Filters, Hand, PlanRequest
 
 ORDER = ("task", "size", "occlusion", "blocking", "visibility", "support", "approach_cone",
@@ -115,8 +116,8 @@ def thin_out(points: np.ndarray, spacing: float = POINT_SPACING,
              most: int = OBJECT_POINTS) -> np.ndarray:
     """One point ``(M, 3)`` per occupied cell of a grid of ``spacing`` over ``points (N, 3)``
     (the first in each), at most ``most`` of them: the shape, not the sensor's density."""
-    cells = np.floor((points - points.min(axis=0)) / spacing).astype(np.int64)
-    size = cells.max(axis=0) + 1
+    cells = np.floor((points - column_min(points)) / spacing).astype(np.int64)
+    size = column_max(cells) + 1
     keys = (cells[:, 0] * size[1] + cells[:, 1]) * size[2] + cells[:, 2]
     count, total = len(points), int(np.prod(size))
     if total <= 8 * count + 1_000_000:  # a table of the cells: no sort of every key
@@ -496,12 +497,21 @@ def _reach_points(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, hal
                                                       origin)[:, None].astype(np.float32)
                for k in range(3))
     first = np.full(len(frames), np.inf)
+    # In buffers of the block's size: these passes over (R, M) are the filter's cost.
+    buffer, ahead, also = np.empty_like(x), np.empty(x.shape, bool), np.empty(x.shape, bool)
     for part in range(3):
         c = local[:, part].astype(np.float32)[:, None]
         e = half[:, part].astype(np.float32)[:, None]
-        ahead = ((np.abs(x - c[..., 0]) <= e[..., 0]) & (np.abs(y - c[..., 1]) <= e[..., 1])
-                 & (z >= c[..., 2] - e[..., 2]))
-        gap = np.where(ahead, z - (c[..., 2] + e[..., 2]), np.inf).min(axis=1)
+        np.abs(np.subtract(x, c[..., 0], out=buffer), out=buffer)
+        np.less_equal(buffer, e[..., 0], out=ahead)
+        np.abs(np.subtract(y, c[..., 1], out=buffer), out=buffer)
+        ahead &= np.less_equal(buffer, e[..., 1], out=also)
+        ahead &= np.greater_equal(z, c[..., 2] - e[..., 2], out=also)
+        buffer.fill(np.inf)
+        np.copyto(buffer, z, where=ahead)
+        # The nearest point ahead, then its gap to the part's front (the same as the least
+        # gap: rounding is monotonic).
+        gap = buffer.min(axis=1) - (c[:, 0, 2] + e[:, 0, 2])
         first = np.minimum(first, gap)
     advance = np.minimum(advance, first - STOP_SHORT)
     # Between the fingers at that depth: the pad's width across, the opening along the
@@ -509,11 +519,18 @@ def _reach_points(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, hal
     pad = np.float32(hand.finger_width / 2)
     opening = (opening / 2).astype(np.float32)[:, None]
     tips = advance.astype(np.float32)[:, None]
-    between = ((np.abs(x) <= pad) & (np.abs(y) <= opening) & (z <= tips)
-               & (z >= tips - np.float32(hand.finger_length)))
-    depth = np.where(between, z, np.inf)
-    third = np.partition(depth, 2, axis=1)[:, 2] if depth.shape[1] > 2 else np.full(
-        len(frames), np.inf)  # the material's top, past two stray points
+    between = np.less_equal(np.abs(x, out=buffer), pad, out=ahead)
+    between &= np.less_equal(np.abs(y, out=buffer), opening, out=also)
+    between &= np.less_equal(z, tips, out=also)
+    between &= np.greater_equal(z, tips - np.float32(hand.finger_length), out=also)
+    depth = buffer
+    depth.fill(np.inf)
+    np.copyto(depth, z, where=between)
+    if depth.shape[1] > 2:  # the material's top, past two stray points
+        depth.partition(2, axis=1)
+        third = depth[:, 2]
+    else:
+        third = np.full(len(frames), np.inf)
     return advance, np.where(np.isfinite(third), advance - third, 0.0)
 
 

@@ -341,9 +341,10 @@ class _Hull:
             facing = (self.normals @ d.T) > 0  # (F, K)
             silhouette = (facing[self.facets[:, 0]] != facing[self.facets[:, 1]]).T  # (K, E)
             # Gather each direction's silhouette edges to the front (padding repeats edges).
-            width = max(1, int(silhouette.sum(axis=1).max()))
+            counts = silhouette.sum(axis=1)
+            width = max(1, int(counts.max()))
             order = np.argsort(~silhouette, axis=1, kind="stable")[:, :width]
-            valid = np.take_along_axis(silhouette, order, axis=1)
+            valid = np.arange(width) < counts[:, None]  # the silhouette edges come first
             edges = self.edges[order]  # (K, S, 3)
             # The outline's vertices are the silhouette edges' ends (padding adds hull points,
             # which project inside the outline and change no extent).
@@ -353,7 +354,7 @@ class _Hull:
             valid = np.ones(edges.shape[:2], dtype=bool)
             outline = np.broadcast_to(self.vertices, (count, *self.vertices.shape))
         flat_edges = np.einsum("kse,kte->kst", edges, plane)  # (K, S, 2)
-        length = np.linalg.norm(flat_edges, axis=2)
+        length = np.sqrt(flat_edges[..., 0] ** 2 + flat_edges[..., 1] ** 2)  # as norm(axis=2)
         valid &= length > 1e-12
         u = flat_edges / np.where(valid, length, 1.0)[:, :, None]
         flat = np.einsum("kme,kte->ktm", outline, plane)  # (K, 2, P)

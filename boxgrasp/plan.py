@@ -29,7 +29,7 @@ from boxgrasp.decompose import Decomposition, Part, fit_and_split
 from boxgrasp.errors import InputError
 from boxgrasp.filters import Context, order_boxes, run_all, task
 from boxgrasp.hypotheses import generate
-from boxgrasp.points import MIN_POINTS
+from boxgrasp.points import MIN_POINTS, column_mean
 from boxgrasp.ranking import model_version
 from boxgrasp.schema import Calibration, Plan, PlanRequest
 
@@ -168,7 +168,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     if criterion == "whole" and whole is None and len(parts) > 1:
         raise InputError("box 'whole' needs whole_object: the plan has only the parts",
                          field="box", code="unavailable")
-    order = order_boxes(criterion, boxes, points.mean(axis=0), context.viewpoint, context.up,
+    order = order_boxes(criterion, boxes, column_mean(points), context.viewpoint, context.up,
                         whole)
     verdicts, filter_ms = run_all(hypotheses, context)
     lap("filters")
@@ -252,11 +252,12 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
         sources = sorted(range(len(parts)), key=lambda b: (b != whole, -parts[b].box.volume))
         for b in sources[:EDGE_SOURCES]:
             box, indices = parts[b].box, parts[b].indices
+            wide = [axis for axis in range(3) if box.extents[axis] > usable and (
+                up is None or abs(box.rotation[:, axis] @ up) <= np.sqrt(0.5))]
+            if not wide:
+                continue  # the hand spans the box across up: no band to take off
             local = box.to_local(points[indices])
-            for axis in range(3):
-                if box.extents[axis] <= usable or (
-                        up is not None and abs(box.rotation[:, axis] @ up) > np.sqrt(0.5)):
-                    continue
+            for axis in wide:
                 # The band runs along the box's other axis across up (the longer one without it).
                 others = [k for k in range(3) if k != axis and (
                     up is None or abs(box.rotation[:, k] @ up) <= np.sqrt(0.5))]

@@ -29,6 +29,7 @@ from boxgrasp.decompose import Part
 from boxgrasp.errors import InputError
 from boxgrasp.filters import Context, Verdict
 from boxgrasp.hypotheses import Hypotheses
+from boxgrasp.points import column_max, column_min
 from boxgrasp.projection import CELLS, EMPTY, face_grids, features
 from boxgrasp.quality import QualityModel, shipped, taught_with
 from boxgrasp.schema import HandType, PlanRequest
@@ -77,7 +78,7 @@ def context_features(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarr
     grip = (np.zeros(len(which)) if ctx.grip is None
             else np.nan_to_num(ctx.grip[which], nan=0.0))
     whole = (ctx.boxes[ctx.whole].extents if ctx.whole is not None
-             else np.ptp(points, axis=0))
+             else column_max(points) - column_min(points))
     extents = np.broadcast_to(np.sort(np.asarray(whole, float))[::-1], (len(which), 3))
     return np.column_stack([
         np.einsum("ij,ij->i", offset, approach),

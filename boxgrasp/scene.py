@@ -33,7 +33,15 @@ from boxgrasp.box import Box, plane_basis
 from boxgrasp.errors import InputError
 from boxgrasp.limits import MAX_COORDINATE
 from boxgrasp.mvbb import fit_columns, upright_box
-from boxgrasp.points import MIN_POINTS
+from boxgrasp.points import (
+    MIN_POINTS,
+    column_max,
+    column_mean,
+    column_min,
+    row_all,
+    row_min,
+    row_norm,
+)
 from boxgrasp.schema import Calibration, PlanRequest, SceneBox, StereoOptions
 from boxgrasp.segment import choose, segment
 
@@ -114,7 +122,7 @@ def from_points(points, *, field: str = "points") -> View:
         if shape is not None:
             pixels = np.arange(received)
     else:
-        finite = np.flatnonzero(np.isfinite(array).all(axis=1))
+        finite = np.flatnonzero(row_all(np.isfinite(array)))
         array = array[finite]
         if shape is not None:
             pixels = finite
@@ -266,7 +274,7 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
         if up is not None and floor is None:
             plane = segmentation.plane
             if plane is not None:  # the table found under it, not the object's own bottom
-                center = points.mean(axis=0)
+                center = column_mean(points)
                 foot = center - (plane.normal @ center - plane.offset) * plane.normal
                 floor = float(foot @ up)
             else:
@@ -325,7 +333,7 @@ def hidden_share(points: np.ndarray, viewpoint, tolerance: float = 0.015,
         return 1.0
     u = (rays[front] @ right) / depth[front]
     v = (rays[front] @ down) / depth[front]
-    r = np.linalg.norm(rays[front], axis=1)
+    r = row_norm(rays[front])
     # The angular spacing from the area the points cover (occupied cells of a coarse grid).
     low = np.array([u.min(), v.min()])
     span = np.maximum(np.array([u.max(), v.max()]) - low, 1e-9)
@@ -336,11 +344,12 @@ def hidden_share(points: np.ndarray, viewpoint, tolerance: float = 0.015,
     iu = ((u - low[0]) / size).astype(np.int64)
     iv = ((v - low[1]) / size).astype(np.int64)
     key = iu * (int(iv.max()) + 1) + iv
-    order = np.lexsort((r, key))  # by bin, nearest first
-    first = np.r_[True, key[order][1:] != key[order][:-1]]
-    nearest = np.maximum.accumulate(np.where(first, np.arange(len(order)), 0))
-    ahead = r[order] - r[order][nearest]
-    hidden = (ahead > tolerance + slope * size * r[order]).sum() + (~front).sum()
+    if int(key.max()) >= 8 * len(key):  # sparse bins: number the occupied ones
+        key = np.unique(key, return_inverse=True)[1].ravel()
+    nearest = np.full(int(key.max()) + 1, np.inf)
+    np.minimum.at(nearest, key, r)  # each bin's nearest point
+    ahead = r - nearest[key]
+    hidden = (ahead > tolerance + slope * size * r).sum() + (~front).sum()
     return float(hidden) / len(points)
 
 
@@ -367,12 +376,12 @@ def fill_behind(points: np.ndarray, viewpoint, layers: int = 2, max_seeds: int =
     local = box.to_local(points[:: max(1, len(points) // max_seeds)])
     eye = box.to_local(np.asarray(viewpoint, float)[None])[0]
     rays = local - eye
-    rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
+    rays /= np.maximum(row_norm(rays), 1e-12)[:, None]
     half = box.half_extents
     with np.errstate(divide="ignore", invalid="ignore"):
         exit_at = np.where(rays > 0, (half - local) / rays,
                            np.where(rays < 0, (-half - local) / rays, np.inf))
-    depth = np.clip(exit_at.min(axis=1), 0.0, None)  # distance to the box's far side
+    depth = np.clip(row_min(exit_at), 0.0, None)  # distance to the box's far side
     steps = depth[:, None] * (np.arange(1, layers + 1) / layers)  # (N, layers)
     behind = box.to_world((local[:, None] + rays[:, None] * steps[:, :, None]).reshape(-1, 3))
     if up is not None:
@@ -397,9 +406,9 @@ def in_cavity(seen: np.ndarray, filled: np.ndarray, up) -> np.ndarray:
     up = np.asarray(up, float) / np.linalg.norm(up)
     plane = plane_basis(up)
     flat = seen @ plane
-    low = flat.min(axis=0) - 2 * CAVITY_CELL  # a margin of outside cells all round
+    low = column_min(flat) - 2 * CAVITY_CELL  # a margin of outside cells all round
     cells = ((flat - low) / CAVITY_CELL).astype(np.int64)
-    shape = tuple(cells.max(axis=0) + 3)
+    shape = tuple(column_max(cells) + 3)
     if np.prod(shape) > 1 << 20:  # larger than a table: not one container
         return np.zeros(len(filled), dtype=bool)
     key = cells[:, 0] * shape[1] + cells[:, 1]
@@ -424,7 +433,7 @@ def in_cavity(seen: np.ndarray, filled: np.ndarray, up) -> np.ndarray:
     bottom = height[basin & seen_cell].min() if (basin & seen_cell).any() else -np.inf
     floor = np.where(seen_cell, height, bottom)
     where = ((filled @ plane - low) / CAVITY_CELL).astype(np.int64)
-    inside = ((where >= 0) & (where < shape)).all(axis=1)
+    inside = row_all((where >= 0) & (where < shape))
     index = np.where(inside[:, None], where, 0)
     cell = index[:, 0] * shape[1] + index[:, 1]
     return inside & basin.ravel()[cell] & (filled @ up > floor.ravel()[cell] + CAVITY_CELL)

@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from boxgrasp.box import plane_basis
 from boxgrasp.errors import InputError
-from boxgrasp.points import MIN_POINTS
+from boxgrasp.points import MIN_POINTS, column_max, column_min, row_all
 
 #: Clusters whose footprints overlap by this share of the smaller one's are one object (see
 #: :func:`merge_stacked`).
@@ -151,7 +151,7 @@ def _carries(points: np.ndarray, height: np.ndarray, normal: np.ndarray, thresho
     flat = points @ plane_basis(normal)  # (N, 2)
     on = np.abs(height) < threshold
     low, high = np.percentile(flat[on], [2, 98], axis=0)
-    inside = ((flat >= low - margin) & (flat <= high + margin)).all(axis=1)
+    inside = row_all((flat >= low - margin) & (flat <= high + margin))
     above, below = height >= threshold, height <= -threshold
     if (below & inside).sum() > UNDER * on.sum():
         return False
@@ -184,8 +184,8 @@ def cluster(points: np.ndarray, tolerance: float = 0.01) -> np.ndarray:
     if not len(points):
         return np.zeros(0, dtype=np.int64)
     cell = tolerance
-    grid = ((points - points.min(axis=0)) * (1 / cell)).astype(np.int64) + 1  # a margin of 1
-    size = grid.max(axis=0) + 2
+    grid = ((points - column_min(points)) * (1 / cell)).astype(np.int64) + 1  # a margin of 1
+    size = column_max(grid) + 2
     keys = (grid[:, 0] * size[1] + grid[:, 1]) * size[2] + grid[:, 2]  # one int per cell
     total = int(np.prod(size))
     if total <= DENSE_CELLS:  # number the occupied cells by a dense count, without a sort
@@ -216,12 +216,12 @@ def merge_stacked(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
     (m) they cover seen along ``normal`` (up) — overlap by at least ``share`` of the smaller
     one's: parts one above the other are one object (a duck's head over its body, which the
     camera sees apart where the body hides the neck), or a stack grasped as one."""
-    if not len(labels):
-        return labels
+    count = int(labels.max()) + 1 if len(labels) else 0
+    if count < 2:
+        return labels  # one cluster (an object's own points): nothing to merge
     flat = np.floor(points @ plane_basis(normal) / cell)
-    flat = (flat - flat.min(axis=0)).astype(np.int64)
+    flat = (flat - column_min(flat)).astype(np.int64)
     cells = flat[:, 0] * (int(flat[:, 1].max()) + 1) + flat[:, 1]
-    count = int(labels.max()) + 1
     pairs = np.unique(cells * count + labels)  # (cell, cluster), sorted by cell
     cell_of, label_of = np.divmod(pairs, count)
     footprint = np.bincount(label_of, minlength=count)
@@ -322,10 +322,10 @@ def merge_floating(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
     on the support and comes within ``reach`` of it. Nothing rests in the air: a pitcher's or
     a mug's handle that the camera sees apart from the body (the gap where the handle meets
     it is hidden) is the body's, and its grasp is the object's, not an obstacle's."""
-    if not len(labels):
-        return labels
+    count = int(labels.max()) + 1 if len(labels) else 0
+    if count < 2:
+        return labels  # one cluster: none floats beside another
     height = points @ normal
-    count = int(labels.max()) + 1
     lowest = np.full(count, np.inf)
     np.minimum.at(lowest, labels, height)
     sizes = np.bincount(labels, minlength=count)

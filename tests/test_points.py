@@ -2,7 +2,17 @@ import numpy as np
 import pytest
 
 from boxgrasp import InputError, preprocess
-from boxgrasp.points import as_points, statistical_outliers, voxel_downsample
+from boxgrasp.points import (
+    as_points,
+    column_max,
+    column_mean,
+    column_min,
+    row_all,
+    row_min,
+    row_norm,
+    statistical_outliers,
+    voxel_downsample,
+)
 
 
 @pytest.mark.parametrize(
@@ -128,3 +138,25 @@ def test_coordinates_past_the_limit_are_refused_with_the_limit():
     with pytest.raises(InputError, match="beyond ±10000 m") as caught:
         preprocess(points)
     assert caught.value.field == "points" and caught.value.code == "out_of_range"
+
+
+@pytest.mark.parametrize("count", [1, 2, 7, 8, 9, 1000, 65_537])
+def test_column_and_row_reductions_give_numpys_values_bit_for_bit(count):
+    # The planner's results must not move by a rounding when a reduction is taken a column
+    # at a time: each helper equals the numpy call it replaces exactly, float for float.
+    rng = np.random.default_rng(count)
+    points = rng.standard_normal((count, 3)) * rng.random((count, 1)) * 10 + [1e3, -2.0, 0.5]
+    points[0, 1] = -np.inf
+    assert np.array_equal(column_min(points), points.min(axis=0))
+    assert np.array_equal(column_max(points), points.max(axis=0))
+    assert np.array_equal(row_min(points), points.min(axis=1))
+    finite = points.copy()
+    finite[0, 1] = 0.25
+    assert np.array_equal(column_mean(finite), finite.mean(axis=0))
+    assert np.array_equal(row_norm(finite), np.linalg.norm(finite, axis=1))
+    cells = np.floor(finite * 7).astype(np.int64)
+    assert np.array_equal(column_max(cells), cells.max(axis=0))
+    assert column_max(cells).dtype == np.int64
+    flags = finite > 0
+    assert np.array_equal(row_all(flags), flags.all(axis=1))
+    assert np.array_equal(row_all(flags[:, :2]), flags[:, :2].all(axis=1))
