@@ -29,10 +29,17 @@ def plane_basis(normal: np.ndarray) -> np.ndarray:
     """Two unit vectors ``(3, 2)`` (columns) spanning the plane square to the unit ``normal``
     (3,), right-handed with it: ``points @ plane_basis(normal)`` are their coordinates seen
     along it (a table's plane, a height map along ``up``)."""
-    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
-    first = np.cross(normal, helper)
+    a = [float(v) for v in normal]
+    b = [0.0, 0.0, 0.0]
+    b[int(np.argmin(np.abs(normal)))] = 1.0
+    first = np.array(_cross(a, b))  # np.cross's arithmetic, without its tens of µs a call
     first /= np.linalg.norm(first)
-    return np.stack([first, np.cross(normal, first)], axis=1)
+    second = _cross(a, first.tolist())
+    return np.array([[first[0], second[0]], [first[1], second[1]], [first[2], second[2]]])
+
+
+def _cross(a: list[float], b: list[float]) -> list[float]:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
 def _frozen(array) -> np.ndarray:

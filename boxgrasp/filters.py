@@ -496,16 +496,22 @@ def _reach_points(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, hal
     x, y, z = ((axes[:, :, k] @ points.T) - np.einsum("ri,ri->r", axes[:, :, k],
                                                       origin)[:, None].astype(np.float32)
                for k in range(3))
-    first = np.full(len(frames), np.inf)
+    # The parts as :func:`_hand_frame_parts` lays them out: the palm and both fingers centred
+    # on x, the fingers mirrored in y at the same depth. So |x| and |y| are taken once, and
+    # the fingers are tested as one: ||y| - offset| is either finger's |y - centre|.
+    ax, ay = np.abs(x, out=x), np.abs(y, out=y)
     # In buffers of the block's size: these passes over (R, M) are the filter's cost.
     buffer, ahead, also = np.empty_like(x), np.empty(x.shape, bool), np.empty(x.shape, bool)
-    for part in range(3):
+    first = np.full(len(frames), np.inf)
+    for part in (0, 1):  # the palm, the fingers
         c = local[:, part].astype(np.float32)[:, None]
         e = half[:, part].astype(np.float32)[:, None]
-        np.abs(np.subtract(x, c[..., 0], out=buffer), out=buffer)
-        np.less_equal(buffer, e[..., 0], out=ahead)
-        np.abs(np.subtract(y, c[..., 1], out=buffer), out=buffer)
-        ahead &= np.less_equal(buffer, e[..., 1], out=also)
+        np.less_equal(ax, e[..., 0], out=ahead)
+        if part == 0:
+            ahead &= np.less_equal(ay, e[..., 1], out=also)
+        else:
+            np.abs(np.subtract(ay, c[..., 1], out=buffer), out=buffer)
+            ahead &= np.less_equal(buffer, e[..., 1], out=also)
         ahead &= np.greater_equal(z, c[..., 2] - e[..., 2], out=also)
         buffer.fill(np.inf)
         np.copyto(buffer, z, where=ahead)
@@ -519,8 +525,8 @@ def _reach_points(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, hal
     pad = np.float32(hand.finger_width / 2)
     opening = (opening / 2).astype(np.float32)[:, None]
     tips = advance.astype(np.float32)[:, None]
-    between = np.less_equal(np.abs(x, out=buffer), pad, out=ahead)
-    between &= np.less_equal(np.abs(y, out=buffer), opening, out=also)
+    between = np.less_equal(ax, pad, out=ahead)
+    between &= np.less_equal(ay, opening, out=also)
     between &= np.less_equal(z, tips, out=also)
     between &= np.greater_equal(z, tips - np.float32(hand.finger_length), out=also)
     depth = buffer

@@ -119,9 +119,12 @@ def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float =
                         -1.0, 1.0)
         normals, offsets, distance = normals * flip[:, None], offsets * flip, distance * flip
     inliers = (np.abs(distance) < threshold).sum(axis=0)
-    for best in np.argsort(-inliers, kind="stable")[:candidates]:
-        if inliers[best] < 3:
-            break
+    order = np.argsort(-inliers, kind="stable")[:candidates]
+    order = order[inliers[order] >= 3]
+    # Most candidates of an object's own cloud are its top faces, with its sides under them:
+    # that first test of :func:`_carries` is made for all of them at once.
+    hollow = _points_under(scoring, distance[:, order], normals[order], threshold)
+    for best in order[~hollow]:
         if _carries(scoring, distance[:, best], normals[best], threshold):
             return _refine(scoring, distance[:, best], normals[best], offsets[best], threshold)
     return None
@@ -160,6 +163,34 @@ def _carries(points: np.ndarray, height: np.ndarray, normal: np.ndarray, thresho
     carried = np.percentile(flat[above], [2, 98], axis=0)
     return bool((above & inside).sum() >= CARRIED * above.sum()
                 and np.prod(high - low) >= SURROUND * np.prod(np.diff(carried, axis=0)))
+
+
+def _points_under(points: np.ndarray, heights: np.ndarray, normals: np.ndarray,
+                  threshold: float, margin: float = 0.01) -> np.ndarray:
+    """``(C,)`` bool: for each of ``C`` planes (the points' signed ``heights (N, C)`` above
+    them, ``normals (C, 3)``), whether more of the points than :data:`UNDER` of its inliers
+    lie under it within its extent: the first test of :func:`_carries`, with the same values
+    (its 2–98 % percentiles by numpy's linear rule, over each plane's inliers sorted first)."""
+    if not len(normals):
+        return np.zeros(0, dtype=bool)
+    flat = np.stack([points @ plane_basis(n) for n in normals])  # (C, N, 2)
+    on = (np.abs(heights) < threshold).T  # (C, N)
+    count = on.sum(axis=1)
+    ordered = np.sort(np.where(on[:, :, None], flat, np.inf), axis=1)  # inliers first
+    virtual = (count - 1)[:, None] * (np.array([2.0, 98.0]) / 100)  # (C, 2)
+    previous = np.minimum(np.floor(virtual), count[:, None] - 1).astype(np.intp)
+    following = np.minimum(previous + 1, count[:, None] - 1)
+    gamma = (virtual - previous)[:, :, None]  # (C, 2 percentiles, 1)
+    rows = np.arange(len(normals))[:, None]
+    a, b = ordered[rows, previous], ordered[rows, following]  # (C, 2 percentiles, 2 axes)
+    step = b - a
+    bounds = a + step * gamma
+    np.subtract(b, step * (1 - gamma), out=bounds, where=gamma >= 0.5)
+    low, high = bounds[:, :1] - margin, bounds[:, 1:] + margin  # (C, 1, 2)
+    inside = ((flat >= low) & (flat <= high))
+    inside = inside[:, :, 0] & inside[:, :, 1]
+    below = (heights <= -threshold).T
+    return (below & inside).sum(axis=1) > UNDER * count
 
 
 def _refine(points, height, normal, offset, threshold) -> Plane:

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from boxgrasp import InputError, plan
+from boxgrasp.box import plane_basis
 from boxgrasp.plan import plan_images
 from boxgrasp.scene import from_points, hidden_share
-from boxgrasp.segment import fit_plane
+from boxgrasp.segment import _carries, _points_under, fit_plane
 from boxgrasp.stereo import points_from_depth
 from boxgrasp.teacher.clouds import load_mesh, surface_points, view_cloud
 from boxgrasp.teacher.render import Scene, StereoCamera
@@ -114,6 +115,37 @@ def test_an_objects_own_points_give_no_support_plane():
     table = np.c_[rng.uniform(-0.3, 0.3, (20_000, 2)), rng.normal(scale=0.001, size=20_000)]
     plane = fit_plane(np.concatenate([table, duck]), up=[0, 0, 1])
     assert plane is not None and plane.normal[2] > 0.999 and abs(plane.offset) < 0.002
+
+
+def test_the_batched_under_test_decides_as_the_support_test_does():
+    """fit_plane turns down, all at once, the candidate planes with points under them within
+    their extent (the first test of :func:`_carries`); each verdict must be the one that test
+    reaches plane by plane with np.percentile, on an object's top faces, slices through it
+    and a table under it."""
+    rng = np.random.default_rng(4)
+    duck = view_cloud("duck", 20_000, camera_position=(0.35, -0.25, 0.35))
+    table = np.c_[rng.uniform(-0.3, 0.3, (6000, 2)), rng.normal(scale=0.001, size=6000)]
+    verdicts = []
+    for cloud in (duck, np.concatenate([table, duck]), shapes.cloud("box", n=4000)):
+        points = cloud[rng.integers(0, len(cloud), 2000)]
+        normals = rng.normal(size=(40, 3)) * [0.1, 0.1, 1.0]
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        anchors = points[rng.integers(0, len(points), 40)]
+        heights = points @ normals.T - np.einsum("ij,ij->i", normals, anchors)
+        normals[0], heights[:, 0] = (0.0, 0.0, 1.0), points[:, 2] - points[:, 2].min()
+        keep = (np.abs(heights) < 0.004).sum(axis=0) >= 3
+        normals, heights = normals[keep], heights[:, keep]
+        under = _points_under(points, heights, normals, 0.004)
+        for c, normal in enumerate(normals):
+            on = np.abs(heights[:, c]) < 0.004
+            flat = points @ plane_basis(normal)
+            low, high = np.percentile(flat[on], [2, 98], axis=0)
+            inside = ((flat >= low - 0.01) & (flat <= high + 0.01)).all(axis=1)
+            assert under[c] == (((heights[:, c] <= -0.004) & inside).sum() > 0.03 * on.sum())
+            if under[c]:
+                assert not _carries(points, heights[:, c], normal, 0.004)
+        verdicts.extend(under)
+    assert any(verdicts) and not all(verdicts)
 
 
 def test_a_flat_objects_own_cloud_keeps_its_top_face():
