@@ -13,6 +13,7 @@ from functools import cached_property
 import numpy as np
 
 from boxgrasp.errors import InputError
+from boxgrasp.points import minus, plus
 
 #: The smallest side length (m) a fitted box gets. Coplanar or collinear points would give a zero
 #: extent; the box is padded symmetrically to this thickness instead, so volumes, normals and
@@ -172,11 +173,11 @@ class Box:
 
     def to_local(self, points: np.ndarray) -> np.ndarray:
         """Points ``(N, 3)`` in the input frame → ``(N, 3)`` in the box frame (origin at centre)."""
-        return (np.asarray(points, dtype=np.float64) - self.center) @ self.rotation
+        return minus(np.asarray(points, dtype=np.float64), self.center) @ self.rotation
 
     def to_world(self, local: np.ndarray) -> np.ndarray:
         """Points ``(N, 3)`` in the box frame → ``(N, 3)`` in the input frame."""
-        return np.asarray(local, dtype=np.float64) @ self.rotation.T + self.center
+        return plus(np.asarray(local, dtype=np.float64) @ self.rotation.T, self.center)
 
     def contains(self, points: np.ndarray, tolerance: float = CONTAINS_TOLERANCE) -> np.ndarray:
         """Boolean ``(N,)``: which points lie inside, within ``tolerance`` of each half extent."""

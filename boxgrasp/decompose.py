@@ -51,7 +51,7 @@ import numpy as np
 from boxgrasp.box import FACE_NAMES, Box
 from boxgrasp.errors import InputError
 from boxgrasp.mvbb import fit_columns, fit_hull, search_hull
-from boxgrasp.points import MIN_POINTS, as_points
+from boxgrasp.points import MIN_POINTS, as_points, pick
 
 #: The paper's volume-gain threshold.
 GAIN = 0.93
@@ -408,7 +408,7 @@ class _Splitter:
         normal = box.rotation[:, proposal.axis]
         cut = Cut(proposal.axis, offset, proposal.face, box.center + normal * offset, normal.copy())
         below = local[proposal.axis] < offset
-        halves = (part.indices[below], part.indices[~below])
+        halves = (pick(part.indices, below), pick(part.indices, ~below))
         where = (f"cut normal to box axis {'xyz'[proposal.axis]} at {offset:+.4f} m "
                  f"(from the {proposal.face} grid, area ratio {proposal.ratio:.3f})")
         trial = _Trial(cut, halves, where, proposal.ratio)

@@ -29,7 +29,7 @@ from boxgrasp.decompose import Decomposition, Part, fit_and_split
 from boxgrasp.errors import InputError
 from boxgrasp.filters import Context, order_boxes, run_all, task
 from boxgrasp.hypotheses import generate
-from boxgrasp.points import MIN_POINTS, column_mean
+from boxgrasp.points import MIN_POINTS, column_mean, pick
 from boxgrasp.ranking import model_version
 from boxgrasp.schema import Calibration, Plan, PlanRequest
 
@@ -256,7 +256,8 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
                 up is None or abs(box.rotation[:, axis] @ up) <= np.sqrt(0.5))]
             if not wide:
                 continue  # the hand spans the box across up: no band to take off
-            local = box.to_local(points[indices])
+            # The whole object's box holds every point, in order: no copy of them.
+            local = box.to_local(points if len(indices) == len(points) else pick(points, indices))
             for axis in wide:
                 # The band runs along the box's other axis across up (the longer one without it).
                 others = [k for k in range(3) if k != axis and (
@@ -266,9 +267,10 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
                     inside = end * local[:, axis] >= box.half_extents[axis] - EDGE_BAND
                     if inside.sum() < MIN_POINTS:
                         continue
-                    for run in _runs(local[inside, along] if along is not None else None):
+                    for run in _runs(local[:, along][inside] if along is not None else None):
                         band = indices[inside][run]
-                        parts.append(Part(-1, Box.enclosing(points[band], box.rotation), band))
+                        fitted = Box.enclosing(pick(points, band), box.rotation)
+                        parts.append(Part(-1, fitted, band))
                         parents.append(b)
     return parts, whole, np.asarray(parents)
 

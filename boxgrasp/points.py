@@ -95,6 +95,37 @@ def column_mean(array: np.ndarray) -> np.ndarray:
     return np.array([np.cumsum(array[:, k])[-1] for k in range(array.shape[1])]) / len(array)
 
 
+def minus(array: np.ndarray, vector) -> np.ndarray:
+    """``array - vector`` of an ``(N, k)`` array and a ``(k,)`` vector (broadcast along a
+    short row, numpy's subtraction is as slow as its reductions)."""
+    return _by_column(np.subtract, array, vector)
+
+
+def plus(array: np.ndarray, vector) -> np.ndarray:
+    """``array + vector`` of an ``(N, k)`` array and a ``(k,)`` vector."""
+    return _by_column(np.add, array, vector)
+
+
+def _by_column(operation: np.ufunc, array: np.ndarray, vector) -> np.ndarray:
+    vector = np.asarray(vector)
+    if array.ndim != 2 or vector.shape != array.shape[1:]:
+        return operation(array, vector)  # any other shapes: numpy's broadcasting
+    out = np.empty(array.shape, np.result_type(array, vector))
+    for k in range(array.shape[1]):
+        operation(array[:, k], vector[k], out=out[:, k])
+    return out
+
+
+def pick(array: np.ndarray, which, axis: int = 0) -> np.ndarray:
+    """``array[which]`` (along ``axis``) by a boolean mask or an index array: numpy's
+    indexing copies several times slower than ``compress`` and ``take`` (a mask over 250k
+    points: 1.3 ms against 0.2 ms; rows of three: 2 ms against 0.4 ms)."""
+    which = np.asarray(which)
+    if which.dtype == bool:
+        return np.compress(which, array, axis=axis)
+    return np.take(array, which, axis=axis)
+
+
 def row_norm(array: np.ndarray) -> np.ndarray:
     """``np.linalg.norm(array, axis=1)`` of an ``(N, 3)`` array (squares summed left to
     right)."""

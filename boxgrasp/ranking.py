@@ -29,7 +29,7 @@ from boxgrasp.decompose import Part
 from boxgrasp.errors import InputError
 from boxgrasp.filters import Context, Verdict
 from boxgrasp.hypotheses import Hypotheses
-from boxgrasp.points import column_max, column_min
+from boxgrasp.points import column_max, column_min, pick
 from boxgrasp.projection import CELLS, EMPTY, face_grids, features
 from boxgrasp.quality import QualityModel, shipped, taught_with
 from boxgrasp.schema import HandType, PlanRequest
@@ -138,7 +138,7 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
     # otherwise box by box, until one keeps a hypothesis.
     for group in [pending] if every and pending else [[b] for b in pending]:
         for b in group:
-            scored.grids[b] = face_grids(boxes[b], points[parts[b].indices],
+            scored.grids[b] = face_grids(boxes[b], pick(points, parts[b].indices),
                                          request.projection_cells)
         which = np.concatenate([members[b] for b in group])
         block = features(h, which, scored.grids, boxes)

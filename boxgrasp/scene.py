@@ -38,6 +38,9 @@ from boxgrasp.points import (
     column_max,
     column_mean,
     column_min,
+    minus,
+    pick,
+    plus,
     row_all,
     row_min,
     row_norm,
@@ -123,7 +126,7 @@ def from_points(points, *, field: str = "points") -> View:
             pixels = np.arange(received)
     else:
         finite = np.flatnonzero(row_all(np.isfinite(array)))
-        array = array[finite]
+        array = pick(array, finite)
         if shape is not None:
             pixels = finite
     _check(array, field, received)
@@ -254,7 +257,7 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
                            tolerance=options.tolerance, min_cluster=options.min_cluster)
     near = None if options.object_point is None else np.asarray(options.object_point, float)
     chosen = choose(segmentation, view.points, options.object, near)
-    objects = [view.points[o].astype(np.float64) for o in segmentation.objects]
+    objects = [pick(view.points, o).astype(np.float64, copy=False) for o in segmentation.objects]
     # Other objects are obstacles for the collision filter: their boxes (only those that are
     # another chosen object's obstacle are fitted).
     others = {i: fit_columns(np.ascontiguousarray(points.T))
@@ -321,7 +324,7 @@ def hidden_share(points: np.ndarray, viewpoint, tolerance: float = 0.015,
     behind the viewpoint count as hidden. About 0 for one camera's view, near half for points
     all over an object."""
     points = points[:: max(1, len(points) // sample)]
-    rays = points - np.asarray(viewpoint, float)
+    rays = minus(points, np.asarray(viewpoint, float))
     forward = rays.sum(axis=0)
     if not np.linalg.norm(forward) > 0:
         return 1.0
@@ -331,9 +334,10 @@ def hidden_share(points: np.ndarray, viewpoint, tolerance: float = 0.015,
     front = depth > 1e-6
     if front.sum() < MIN_POINTS:
         return 1.0
-    u = (rays[front] @ right) / depth[front]
-    v = (rays[front] @ down) / depth[front]
-    r = row_norm(rays[front])
+    ahead = pick(rays, front)
+    u = (ahead @ right) / depth[front]
+    v = (ahead @ down) / depth[front]
+    r = row_norm(ahead)
     # The angular spacing from the area the points cover (occupied cells of a coarse grid).
     low = np.array([u.min(), v.min()])
     span = np.maximum(np.array([u.max(), v.max()]) - low, 1e-9)
@@ -375,12 +379,12 @@ def fill_behind(points: np.ndarray, viewpoint, layers: int = 2, max_seeds: int =
                else upright_box(points, up, floor))
     local = box.to_local(points[:: max(1, len(points) // max_seeds)])
     eye = box.to_local(np.asarray(viewpoint, float)[None])[0]
-    rays = local - eye
+    rays = minus(local, eye)
     rays /= np.maximum(row_norm(rays), 1e-12)[:, None]
     half = box.half_extents
     with np.errstate(divide="ignore", invalid="ignore"):
-        exit_at = np.where(rays > 0, (half - local) / rays,
-                           np.where(rays < 0, (-half - local) / rays, np.inf))
+        exit_at = np.where(rays > 0, plus(-local, half) / rays,  # half - local
+                           np.where(rays < 0, plus(-local, -half) / rays, np.inf))
     depth = np.clip(row_min(exit_at), 0.0, None)  # distance to the box's far side
     steps = depth[:, None] * (np.arange(1, layers + 1) / layers)  # (N, layers)
     behind = box.to_world((local[:, None] + rays[:, None] * steps[:, :, None]).reshape(-1, 3))
@@ -407,7 +411,7 @@ def in_cavity(seen: np.ndarray, filled: np.ndarray, up) -> np.ndarray:
     plane = plane_basis(up)
     flat = seen @ plane
     low = column_min(flat) - 2 * CAVITY_CELL  # a margin of outside cells all round
-    cells = ((flat - low) / CAVITY_CELL).astype(np.int64)
+    cells = (minus(flat, low) / CAVITY_CELL).astype(np.int64)
     shape = tuple(column_max(cells) + 3)
     if np.prod(shape) > 1 << 20:  # larger than a table: not one container
         return np.zeros(len(filled), dtype=bool)
@@ -432,7 +436,7 @@ def in_cavity(seen: np.ndarray, filled: np.ndarray, up) -> np.ndarray:
         return np.zeros(len(filled), dtype=bool)
     bottom = height[basin & seen_cell].min() if (basin & seen_cell).any() else -np.inf
     floor = np.where(seen_cell, height, bottom)
-    where = ((filled @ plane - low) / CAVITY_CELL).astype(np.int64)
+    where = (minus(filled @ plane, low) / CAVITY_CELL).astype(np.int64)
     inside = row_all((where >= 0) & (where < shape))
     index = np.where(inside[:, None], where, 0)
     cell = index[:, 0] * shape[1] + index[:, 1]

@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from boxgrasp.box import plane_basis
 from boxgrasp.errors import InputError
-from boxgrasp.points import MIN_POINTS, column_max, column_min, row_all
+from boxgrasp.points import MIN_POINTS, column_max, column_min, minus, pick, row_all
 
 #: Clusters whose footprints overlap by this share of the smaller one's are one object (see
 #: :func:`merge_stacked`).
@@ -215,7 +215,7 @@ def cluster(points: np.ndarray, tolerance: float = 0.01) -> np.ndarray:
     if not len(points):
         return np.zeros(0, dtype=np.int64)
     cell = tolerance
-    grid = ((points - column_min(points)) * (1 / cell)).astype(np.int64) + 1  # a margin of 1
+    grid = (minus(points, column_min(points)) * (1 / cell)).astype(np.int64) + 1  # a margin of 1
     size = column_max(grid) + 2
     keys = (grid[:, 0] * size[1] + grid[:, 1]) * size[2] + grid[:, 2]  # one int per cell
     total = int(np.prod(size))
@@ -383,11 +383,12 @@ def _objects(points: np.ndarray, keep: np.ndarray, tolerance: float, normal, lea
     clusters one above the other (:func:`merge_stacked`) and parts that float beside one
     that stands on the support at height ``floor`` (:func:`merge_floating`) are joined."""
     index = np.flatnonzero(keep)
-    labels = cluster(points[index], tolerance)
+    points = pick(points, index)
+    labels = cluster(points, tolerance)
     if normal is not None:
         normal = np.asarray(normal, float)
-        labels = merge_stacked(points[index], labels, normal)
-        labels = merge_floating(points[index], labels, normal, floor, least)
+        labels = merge_stacked(points, labels, normal)
+        labels = merge_floating(points, labels, normal, floor, least)
     sizes = np.bincount(labels) if len(labels) else np.zeros(0, dtype=np.int64)
     big = np.flatnonzero(sizes >= least)
     big = big[np.argsort(-sizes[big], kind="stable")]

@@ -7,6 +7,9 @@ from boxgrasp.points import (
     column_max,
     column_mean,
     column_min,
+    minus,
+    pick,
+    plus,
     row_all,
     row_min,
     row_norm,
@@ -160,3 +163,21 @@ def test_column_and_row_reductions_give_numpys_values_bit_for_bit(count):
     flags = finite > 0
     assert np.array_equal(row_all(flags), flags.all(axis=1))
     assert np.array_equal(row_all(flags[:, :2]), flags[:, :2].all(axis=1))
+
+
+def test_offsets_and_picks_are_numpys_operations_a_column_at_a_time():
+    rng = np.random.default_rng(3)
+    points = rng.standard_normal((5000, 3)) * 7
+    offset = rng.standard_normal(3)
+    assert np.array_equal(minus(points, offset), points - offset)
+    assert np.array_equal(plus(points, offset), points + offset)
+    single = points.astype(np.float32)
+    assert minus(single, offset).dtype == (single - offset).dtype
+    assert np.array_equal(minus(single, offset), single - offset)
+    assert np.array_equal(minus(points[0], offset), points[0] - offset)  # other shapes too
+    mask = rng.random(5000) < 0.3
+    index = rng.integers(0, 5000, 700)
+    assert np.array_equal(pick(points, mask), points[mask])
+    assert np.array_equal(pick(points, index), points[index])
+    assert np.array_equal(pick(points.T, mask, axis=1), points.T[:, mask])
+    assert np.array_equal(pick(np.arange(5000), mask), np.flatnonzero(mask))
