@@ -24,6 +24,7 @@ import base64
 import binascii
 import io
 import struct
+import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -303,7 +304,7 @@ def _points_span(body: bytes, start: int) -> tuple[bytes, int] | None:
     """The bytes of the ``[[x, y, z], ...]`` array that opens at ``start`` and its number of
     points, when its punctuation has that shape: up to its first ``]]`` (what every encoder
     writes without indentation), else up to the first byte no numeric array holds."""
-    close = body.find(b"]]", start)
+    close = _find_pair(body, start, ord("]"))
     if close >= 0 and (count := _point_count(span := body[start:close + 2])):
         return span, count
     allowed = _POINT_BYTES[np.frombuffer(body, np.uint8, offset=start)]
@@ -311,6 +312,15 @@ def _points_span(body: bytes, start: int) -> tuple[bytes, int] | None:
     span = span.rstrip()
     span = span[:-1].rstrip() if span.endswith(b",") else span
     return (span, count) if (count := _point_count(span)) else None
+
+
+def _find_pair(body: bytes, start: int, byte: int) -> int:
+    """Where ``byte`` first comes twice in a row in ``body`` from ``start`` on, or -1: a
+    point array's closing ``]]``. ``bytes.find`` stops at every single ``]`` of the points
+    (5.7 ms through 5.5 MB); numpy compares the whole stretch at once (1.4 ms)."""
+    view = np.frombuffer(body, np.uint8, offset=start)
+    hits = np.flatnonzero((view[:-1] == byte) & (view[1:] == byte))
+    return start + int(hits[0]) if len(hits) else -1
 
 
 def _point_count(span: bytes) -> int:
@@ -358,15 +368,35 @@ def _json_points(body: bytes) -> tuple[np.ndarray, dict] | None:
     except InputError:
         return None
     try:
-        # A parser of its own: simdjson refuses to reuse one while a view into it lives.
-        flat = np.frombuffer(simdjson.Parser().parse(span).as_buffer(of_type="d"), np.float64)
+        flat = _parse_numbers(simdjson, span)
     except (ValueError, TypeError):  # not JSON, not numbers, too large a number
         return None
     if (not isinstance(message, dict) or "points" not in message or message["points"] is not None
             or "images" in message or len(flat) != 3 * count):
         return None
     del message["points"]
-    return flat.reshape(count, 3).copy(), message
+    return flat.reshape(count, 3), message
+
+
+#: One simdjson parser per thread, reused: a new one allocates its buffers for every body
+#: (11.7 against 8.3 ms for the sample duck's 5.5 MB).
+_PARSERS = threading.local()
+
+
+def _parse_numbers(simdjson, span: bytes) -> np.ndarray:
+    """The numbers of the JSON array ``span``, flattened, as a float64 array of its own."""
+    parser = getattr(_PARSERS, "parser", None)
+    if parser is None:
+        parser = _PARSERS.parser = simdjson.Parser()
+    try:
+        document = parser.parse(span)
+    except RuntimeError:  # a proxy into the parser still lives (an earlier failure's)
+        parser = _PARSERS.parser = simdjson.Parser()
+        document = parser.parse(span)
+    # Copied out, and the proxy let go, before the parser reads the next body.
+    flat = np.frombuffer(document.as_buffer(of_type="d"), np.float64).copy()
+    del document
+    return flat
 
 
 def _json_request(message, points: np.ndarray | None = None) -> tuple[np.ndarray, dict]:

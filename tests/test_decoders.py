@@ -135,6 +135,19 @@ def test_json_points_take_the_fast_path_and_read_as_the_general_one():
         assert options == reference_options
 
 
+def test_json_points_outlive_the_next_body_and_a_refused_one():
+    """The fast path reuses one simdjson parser: the points it returned must stay as they
+    were while it reads the next body, one it refuses (a boolean, a number too large) too."""
+    first = decoders._json_points(b'{"points": [[1, 2, 3], [4, 5, 6]]}')[0]
+    for refused in (b'{"points": [[1, 2, true]]}', b'{"points": [[1, 2, 1e999]]}'):
+        assert decoders._json_points(refused) is None
+        second = decoders._json_points(b'{"points": [[7, 8, 9], [10, 11, 12], [13, 14, 15]]}')[0]
+        assert np.array_equal(first, [[1, 2, 3], [4, 5, 6]])
+        assert np.array_equal(second, [[7, 8, 9], [10, 11, 12], [13, 14, 15]])
+    assert decoders._find_pair(b"[[1, 2]] ]]", 0, ord("]")) == 6
+    assert decoders._find_pair(b"[[1, 2], 3]", 0, ord("]")) == -1
+
+
 @pytest.mark.parametrize("body", [
     b'{"points": [[1, 2, 3], [1, 2]]}', b'{"points": [[1, 2, 3, 4], [1, 2]]}',
     b'{"points": [[1, 2, [3]]]}', b'{"points": [[1, 2, "3"]]}', b'{"points": [[1, 2, NaN]]}',
