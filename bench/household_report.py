@@ -38,6 +38,8 @@ def main() -> None:
     by: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for suffix, tag in (("", None), ("_object", "object cloud"), ("_cloud", "camera cloud")):
         for t in load(prefix.with_name(prefix.name + suffix + ".json")):
+            if tag and t["method"] != "boxgrasp":
+                continue  # the other inputs' columns are the defaults'
             by[t["object"]][tag or t["method"]].append(t)
     feasible: dict[tuple, bool] = defaultdict(bool)
     path = prefix.with_name(prefix.name + "_feasibility.json")
@@ -46,7 +48,7 @@ def main() -> None:
         feasible[(s["name"], s["seed"])] |= s["feasible"]
     searched = {(s["name"], s["seed"]) for s in searches}
     names = sorted(by)
-    others = [k for k in ("object cloud", "camera cloud", "largest_box", "by_vol",
+    others = [k for k in ("object cloud", "camera cloud", "backup", "largest_box", "by_vol",
                           "paper_rule", "random", "centroid", "root_box")
               if any(by[n][k] for n in names)]
     print("| object | success | first try | empty (a grasp holds) | first-try failures | "

@@ -98,6 +98,7 @@ def rejections(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection
     # Python lists, not numpy scalars, in the per-rejection loop.
     flags = np.array([verdicts[n].removed for n in later]).T.tolist()  # (H, filters)
     boxes, degrees = h.box.tolist(), h.orientation_deg.astype(int).tolist()
+    preshapes = h.preshape.tolist()
     rejected = []
     for i in np.flatnonzero(selection.blame != "").tolist():
         name = selection.blame[i]
@@ -109,8 +110,8 @@ def rejections(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection
         else:
             code, reason = verdicts[name].codes[i], verdicts[name].reasons[i]
         rejected.append({"hypothesis": i, "box": boxes[i], "face": h.face_name(i),
-                         "orientation_deg": degrees[i], "filter": name, "code": code,
-                         "reason": reason, "also": also})
+                         "orientation_deg": degrees[i], "preshape": preshapes[i],
+                         "filter": name, "code": code, "reason": reason, "also": also})
     # One validation call for the whole list: pydantic-core loops in Rust.
     return _REJECTIONS.validate_python(rejected)
 
@@ -177,7 +178,7 @@ def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str
 def _pregrasp(rank: int, i: int, h: Hypotheses, quaternion, scores) -> Pregrasp:
     return Pregrasp(
         rank=rank, hypothesis=i, box=int(h.box[i]), face=h.face_name(i),
-        orientation_deg=int(h.orientation_deg[i]), preshape=h.preshape,
+        orientation_deg=int(h.orientation_deg[i]), preshape=str(h.preshape[i]),
         position=h.position[i].tolist(), quaternion=quaternion.tolist(),
         approach=h.approach[i].tolist(), closing=h.closing[i].tolist(),
         width=float(h.width[i]), opening=float(h.opening[i]), target=h.target[i].tolist(),

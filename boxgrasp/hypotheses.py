@@ -37,8 +37,11 @@ class Hypotheses:
     ``rotation (H, 3, 3)`` the hand frame; ``width`` (what the fingers close on: the box's
     extent along the closing direction), ``opening`` (how far the hand opens for it: the width
     and a clearance each side, at most the hand's opening), ``depth`` (box extent along the
-    approach) and ``unseen`` (the opening added where a finger's contact face is turned away
-    from the camera: where the box's far side is a guess) ``(H,)``.
+    approach), ``preshape`` (str) and ``unseen`` (the opening added where a finger's contact
+    face is turned away from the camera: where the box's far side is a guess) ``(H,)``.
+
+    :func:`join` puts sets one after the other (both pre-shapes of the same boxes: the second
+    set's hypothesis ``h`` is ``24 · boxes + h`` of the first's layout).
     """
 
     box: np.ndarray
@@ -55,7 +58,7 @@ class Hypotheses:
     width: np.ndarray
     opening: np.ndarray
     depth: np.ndarray
-    preshape: str
+    preshape: np.ndarray
     unseen: np.ndarray | None = None
 
     def __len__(self) -> int:
@@ -141,5 +144,13 @@ def generate(
         approach=approach, closing=closing, target=target, position=position,
         standoff=position - approach * standoff, rotation=hand, width=width,
         opening=np.minimum(width + 2 * clearance + margin, max_opening), depth=depth,
-        preshape=preshape, unseen=margin,
+        preshape=np.full(len(box), preshape), unseen=margin,
     )
+
+
+def join(sets: Sequence[Hypotheses]) -> Hypotheses:
+    """The hypotheses of ``sets`` one after the other, as one set."""
+    if len(sets) == 1:
+        return sets[0]
+    return Hypotheses(**{name: np.concatenate([getattr(s, name) for s in sets])
+                         for name in Hypotheses.__dataclass_fields__})

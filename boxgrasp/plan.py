@@ -28,7 +28,7 @@ from boxgrasp.box import Box
 from boxgrasp.decompose import Decomposition, Part, fit_and_split
 from boxgrasp.errors import InputError
 from boxgrasp.filters import Context, order_boxes, run_all, task
-from boxgrasp.hypotheses import generate
+from boxgrasp.hypotheses import generate, join
 from boxgrasp.points import MIN_POINTS, column_mean, pick
 from boxgrasp.ranking import model_version
 from boxgrasp.schema import Calibration, Plan, PlanRequest
@@ -155,11 +155,12 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     lap = _Stopwatch(timings)
     parts, whole, parents = candidates(decomposition, points, request, whole_box)
     boxes = [part.box for part in parts]
-    hypotheses = generate(boxes, finger_length=request.hand.finger_length,
-                          preshape=request.chosen_preshape(), standoff=request.standoff,
-                          max_opening=request.hand.max_opening,
-                          clearance=request.filters.size.clearance,
-                          viewpoint=request.viewpoint, unseen=request.filters.size.unseen)
+    hypotheses = join([generate(boxes, finger_length=request.hand.finger_length,
+                                preshape=preshape, standoff=request.standoff,
+                                max_opening=request.hand.max_opening,
+                                clearance=request.filters.size.clearance,
+                                viewpoint=request.viewpoint, unseen=request.filters.size.unseen)
+                       for preshape in preshapes(request)])
     lap("hypotheses")
     context = Context.of(boxes, request, whole, points=points, parents=parents)
     if context.up is not None and context.support_height is None:
@@ -208,6 +209,18 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
                 + (f"; {again.explanation}" if again.explanation else ""))
             return again
     return result
+
+
+def preshapes(request: PlanRequest) -> tuple[str, ...]:
+    """The pre-shapes a plan's hypotheses take: the request's (or its task's), or with
+    ``auto`` both — each hypothesis in each, the model's predicted success ranking them
+    together (one pre-shape holds where the other does not: a low blob squeezed at its
+    rounded foot by the backup's deep fingers slips out, at mid-height by the pincher's it
+    holds). Without a learned model, nothing tells them apart: ``auto`` is backup."""
+    chosen = request.chosen_preshape()
+    if chosen != "auto":
+        return (chosen,)
+    return ("backup", "pincher") if ranking.model_of(request) is not None else ("backup",)
 
 
 #: The band (m) an edge part takes off each end of a box too wide for the hand, and how many

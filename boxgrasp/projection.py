@@ -62,11 +62,13 @@ def features(
     if not len(which):
         cells = next(iter(grids.values())).shape[-1] if grids else CELLS
         return np.zeros((0, cells * cells + 3))
-    rows = []
+    rows, made = [], {}  # a hypothesis in both pre-shapes has one row
     for h in which:
         b, f, k = int(hypotheses.box[h]), int(hypotheses.face[h]), int(hypotheses.orientation[h])
-        face = boxes[b].faces[f]
-        length = face.lengths[1] if k % 2 == 0 else face.lengths[0]
-        dims = [hypotheses.width[h], length, face.depth]
-        rows.append(np.concatenate([oriented(grids[b][f], k).ravel(), dims]))
+        if (b, f, k) not in made:
+            face = boxes[b].faces[f]
+            length = face.lengths[1] if k % 2 == 0 else face.lengths[0]
+            dims = [hypotheses.width[h], length, face.depth]
+            made[b, f, k] = np.concatenate([oriented(grids[b][f], k).ravel(), dims])
+        rows.append(made[b, f, k])
     return np.array(rows)

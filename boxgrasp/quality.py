@@ -110,21 +110,31 @@ class QualityModel:
         x = (self.inputs(features, context) - self.mean) / self.std
         return np.tanh(x @ self.w1 + self.b1) @ self.w2 + self.b2
 
-    def predict(self, features: np.ndarray, preshape: str | None = None,
+    def predict(self, features: np.ndarray, preshape: str | np.ndarray | None = None,
                 context: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Scores ``(N,)`` each for ``features (N, 228)`` (and ``context``, see
         :meth:`inputs`): those of ``preshape`` for the per-pre-shape variant (required
-        there), the paper's three otherwise."""
-        if self.preshapes and preshape not in self.preshapes:
-            raise ValueError(f"this model scores pre-shapes {', '.join(self.preshapes)}; "
-                             f"got {preshape!r}")
+        there; one for every row, or each row's ``(N,)``), the paper's three otherwise."""
         out = self.raw(features, context)
-        prefix = f"{preshape}." if self.preshapes else ""
+        if np.ndim(preshape) == 1:  # each row its own: one network pass, each row's outputs
+            kinds, row_kind = np.unique(np.asarray(preshape, dtype=str), return_inverse=True)
+            kinds = kinds.tolist()
+        else:
+            kinds, row_kind = [preshape], np.zeros(len(out), dtype=np.intp)
+        if self.preshapes:
+            for kind in kinds:
+                if kind not in self.preshapes:
+                    raise ValueError(f"this model scores pre-shapes {', '.join(self.preshapes)}"
+                                     f"; got {kind!r}")
+        kinds = kinds or [self.preshapes[0] if self.preshapes else None]  # no rows
         scores = {}
         for score in SCORES:
-            if prefix + score not in self.outputs:
+            names = [f"{kind}.{score}" if self.preshapes else score for kind in kinds]
+            if any(name not in self.outputs for name in names):
                 continue
-            value = out[:, self.outputs.index(prefix + score)]
+            columns = np.array([self.outputs.index(name) for name in names])
+            value = (out[:, columns[0]] if len(columns) == 1
+                     else out[np.arange(len(out)), columns[row_kind]])
             if score == "vol":
                 value = np.expm1(np.maximum(value, 0)) / self.vol_scale
             elif score in PROBABILITIES:

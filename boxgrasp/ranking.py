@@ -125,12 +125,12 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
     no scored hypothesis passes the threshold, the fallback lets the first box's through
     (every box's with ``every``). Adds the ``quality`` verdict to ``verdicts``."""
     kept = ~np.logical_or.reduce([v.removed for v in verdicts.values()])
-    model = shipped(request.hand.type) if request.projection_cells == CELLS else None
+    model = model_of(request)
     verdict = verdicts["quality"] = Verdict(np.zeros(len(h), dtype=bool))
     scored = Scored(model, np.zeros(0, int), np.zeros((0, request.projection_cells ** 2 + 3)),
                     _learned(model, np.zeros((0, request.projection_cells ** 2 + 3)),
                              np.zeros((0, len(CONTEXT))), np.zeros(0, int), verdict,
-                             request))
+                             request, h.preshape[:0]))
     boxes = [part.box for part in parts]
     members = {b: np.flatnonzero(kept & (h.box == b)) for b in order}
     pending = [b for b in order if len(members[b])]
@@ -144,7 +144,7 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
         block = features(h, which, scored.grids, boxes)
         start = time.perf_counter()
         around = context_features(h, which, ctx)
-        learned = _learned(model, block, around, which, verdict, request)
+        learned = _learned(model, block, around, which, verdict, request, h.preshape[which])
         scored.ms += (time.perf_counter() - start) * 1e3
         scored.candidates = np.concatenate([scored.candidates, which])
         scored.rows = np.concatenate([scored.rows, block])
@@ -162,16 +162,23 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
     return scored
 
 
+def model_of(request: PlanRequest) -> QualityModel | None:
+    """The learned model a request's plan is ranked with: the one shipped for its hand,
+    when the projection grids are the size it reads."""
+    return shipped(request.hand.type) if request.projection_cells == CELLS else None
+
+
 def _learned(model: QualityModel | None, rows: np.ndarray, around: np.ndarray,
-             which: np.ndarray, verdict: Verdict, request: PlanRequest
+             which: np.ndarray, verdict: Verdict, request: PlanRequest, preshape: np.ndarray
              ) -> dict[str, np.ndarray]:
     """The model's scores of the hypotheses ``which`` (feature ``rows``, :data:`CONTEXT`
-    rows ``around``, read by a model trained with them); the quality filter's
+    rows ``around``, read by a model trained with them; each row its hypothesis's
+    ``preshape``); the quality filter's
     ``verdict`` marks those whose force closure is below the threshold, where the box's
     dimensions lie within the model's training data (``in_domain``)."""
     if model is None:
         return {}
-    learned = model.predict(rows, request.chosen_preshape(), context=around)
+    learned = model.predict(rows, preshape, context=around)
     known = model.in_domain(rows)
     learned["in_domain"] = known.astype(float)
     settings = request.filters.quality
@@ -220,18 +227,20 @@ def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
                          code="unavailable")
     best = np.argsort(-scores[key], kind="stable")
     if request.twins_last and request.hand.type == HandType.parallel_jaw:
-        best = twins_last(survivors, best)
+        best = twins_last(survivors, best, 24 * (int(h.box.max()) + 1) if len(h) else 24)
     best = best[: request.max_results]
     return Ranked(survivors[best], {k: v[best] for k, v in scores.items()},
                   scored.rows[at[best]], scored.context[at[best]])
 
 
-def twins_last(survivors: np.ndarray, best: np.ndarray) -> np.ndarray:
+def twins_last(survivors: np.ndarray, best: np.ndarray, per_preshape: int = 0) -> np.ndarray:
     """``best`` (positions in ``survivors``, ranked) with every hypothesis whose 180° twin
     ranks higher moved after all the others, each part in its rank order. Hypothesis ``h``'s
     twin is ``h ± 2`` (same box and face, orientation ``(h % 4 + 2) % 4``), so ``h // 4`` and
-    ``h % 2`` name the pair."""
-    hypothesis = survivors[best]
+    ``h % 2`` name the pair; with both pre-shapes (``per_preshape`` hypotheses each, the
+    second set after the first), the other pre-shape's hypothesis on the same line is a twin
+    too: a retry is a different grasp, not the same one deeper or shallower."""
+    hypothesis = survivors[best] % per_preshape if per_preshape else survivors[best]
     pair = hypothesis // 4 * 2 + hypothesis % 2
     _, first = np.unique(pair, return_index=True)  # the better of each pair
     lead = np.zeros(len(best), dtype=bool)

@@ -66,6 +66,9 @@ class Criterion(StrEnum):
 class Preshape(StrEnum):
     backup = "backup"  # power grasp: approach to contact, retreat a little, close all fingers
     pincher = "pincher"  # precision grasp: fingertips close on the face centres
+    # Both: every hypothesis in each pre-shape, ranked together by the model's predicted
+    # success (with no model: backup).
+    auto = "auto"
 
 
 class HandType(StrEnum):
@@ -77,9 +80,11 @@ class HandType(StrEnum):
 #: Task -> (box criterion, pre-shape): pick and show as the paper's T1 and T2, except that
 #: pick ranks every box's grasps together (``any``) where the paper takes the largest box: at
 #: true size the largest box is often the whole object, as wide as the hand opens, and its
-#: grasps fail where a part's hold (``box: "largest"`` is the paper's rule).
+#: grasps fail where a part's hold (``box: "largest"`` is the paper's rule); and pick takes
+#: each hypothesis in both pre-shapes (``auto``), the model's predicted success choosing,
+#: where the paper's T1 used the power grasp (``preshape: "backup"``).
 TASKS: dict[str, tuple[str, str]] = {
-    "pick": ("any", "backup"),
+    "pick": ("any", "auto"),
     "show": ("outermost", "pincher"),
     "push": ("nearest", "backup"),
     "handover": ("outermost", "pincher"),
@@ -493,6 +498,7 @@ class Rejection(Model):
     box: int
     face: str
     orientation_deg: int
+    preshape: str | None = Field(None, description="the pre-shape of the hypothesis")
     filter: str = Field(description="the first filter, in pipeline order, that removed it")
     code: str
     reason: str

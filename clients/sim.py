@@ -54,6 +54,7 @@ METHODS: dict[str, dict] = {
     "paper_rule": {"filters": {"quality": {"fallback": False}}},
     "root_box": {"box": "whole"},
     "largest_box": {"box": "largest"},  # the paper's T1: the largest box's grasps only
+    "backup": {"preshape": "backup"},  # one pre-shape, the power grasp (pick's before auto)
     "random": {"filters": {"quality": {"enabled": False}}},
     "centroid": {},
 }

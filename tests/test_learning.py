@@ -227,9 +227,18 @@ def test_the_planner_ranks_with_the_shipped_model():
     success = [s.success for s in scores]
     assert success == sorted(success, reverse=True)
     # The scores are the model's, for the answer's own features, context and pre-shape.
-    again = model.predict(result._features, result.pregrasps[0].preshape,
-                          context=result._context)
+    kinds = np.array([g.preshape for g in result.pregrasps])
+    again = model.predict(result._features, kinds, context=result._context)
     assert np.allclose(again["success"], success)
+    # Pick takes every hypothesis in both pre-shapes, each scored as its own pre-shape's (one
+    # network pass, each row's outputs), and its first choice is the better of the two plans'.
+    assert set(kinds) == {"backup", "pincher"}
+    for kind in ("backup", "pincher"):
+        alone = model.predict(result._features, kind, context=result._context)
+        assert np.array_equal(again["success"][kinds == kind], alone["success"][kinds == kind])
+    firsts = [plan(block, preshape=kind, **options).pregrasps[0] for kind in ("backup", "pincher")]
+    assert result.pregrasps[0].scores.success == pytest.approx(
+        max(g.scores.success for g in firsts))
     # The paper's key ranks differently but keeps the same set.
     by_vol = plan(block, rank_by="vol", **options)
     assert [g.scores.vol for g in by_vol.pregrasps] == sorted(
@@ -291,7 +300,7 @@ def test_each_hand_type_is_ranked_by_its_own_model(tmp_path, monkeypatch):
         result = plan(block, hand=ThreeFingerHand.PLANNER, **options)
         assert result.versions["model"] == three.version and result.pregrasps
         assert result.versions["model_taught_with"] == "three_finger"
-        again = three.predict(result._features, result.pregrasps[0].preshape,
+        again = three.predict(result._features, np.array([g.preshape for g in result.pregrasps]),
                               context=result._context)
         assert np.allclose(again["vol"], [g.scores.vol for g in result.pregrasps])
         other = plan(block, hand={"type": "five_finger"}, **options)

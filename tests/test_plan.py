@@ -53,13 +53,14 @@ def test_paper_duck_example(duck):
 
 
 def test_the_largest_box_rule_takes_the_largest_box_with_a_power_grasp(duck):
-    """The paper's T1 (``box: "largest"``): the largest box that keeps a hypothesis."""
+    """The paper's T1 (``box: "largest"``, ``preshape: "backup"``): the largest box that keeps
+    a hypothesis, grasped with the power grasp."""
     parts = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", box="largest",
-                 hand=WIDE_HAND, whole_object=False)
+                 preshape="backup", hand=WIDE_HAND, whole_object=False)
     assert {g.box for g in parts.pregrasps} == {0}
     # With the whole object's box (the default) a hand that fits around it grasps it whole.
     result = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", box="largest",
-                  hand=WIDE_HAND)
+                  preshape="backup", hand=WIDE_HAND)
     assert len(result.boxes) == len(parts.boxes) + 1
     assert [b.whole for b in result.boxes] == [False] * len(parts.boxes) + [True]
     whole = result.boxes[-1]
@@ -81,10 +82,32 @@ def test_the_largest_box_rule_takes_the_largest_box_with_a_power_grasp(duck):
     assert ranks[0] == max(ranks)
     # The plain order on request: the same grasps, by the score alone.
     plain = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", box="largest",
-                 hand=WIDE_HAND, twins_last=False)
+                 preshape="backup", hand=WIDE_HAND, twins_last=False)
     success = [g.scores.success for g in plain.pregrasps]
     assert success == sorted(success, reverse=True)
     assert plain.pregrasps[0] == result.pregrasps[0]
+
+
+def test_pick_takes_each_hypothesis_in_both_preshapes(duck):
+    """Pick's default pre-shape, ``auto``: every hypothesis as a power grasp and as a precision
+    grasp, ranked together by the model; the retries are other grasps (the same line in the
+    other pre-shape counts as a twin); every rejection says whose it is. Without a model
+    (grids it does not read) nothing tells the two apart, and ``auto`` is the power grasp."""
+    ask = {"viewpoint": CAMERA, "up": [0, 0, 1], "task": "pick"}
+    both = plan(duck, **ask)
+    backup = plan(duck, preshape="backup", **ask)
+    assert len(both.rejected) + both.stages[-1].kept == 2 * (
+        len(backup.rejected) + backup.stages[-1].kept)
+    assert {r.preshape for r in both.rejected} == {"backup", "pincher"}
+    assert {r.preshape for r in backup.rejected} == {"backup"}
+    assert {g.preshape for g in both.pregrasps} <= {"backup", "pincher"}
+    assert both.pregrasps[0].scores.success >= backup.pregrasps[0].scores.success
+    lines = [(g.box, g.face, g.orientation_deg % 180) for g in both.pregrasps]
+    lead = [i for i, line in enumerate(lines) if line not in lines[:i]]
+    assert lead == list(range(len(lead)))
+    geometric = plan(duck, projection_cells=10, **ask)
+    assert geometric.pregrasps and {g.preshape for g in geometric.pregrasps} == {"backup"}
+    assert {r.preshape for r in geometric.rejected} == {"backup"}
 
 
 def test_poses_are_consistent(duck):
@@ -117,7 +140,8 @@ def test_nothing_left_explains_the_smallest_change():
     points = shapes.cloud("box")  # 12 x 7 x 6 cm
     result = plan(points, viewpoint=[0.5, 0.4, 0.6], hand={"max_opening": 0.04})
     assert result.pregrasps == []
-    assert "size filter removed the last 24 hypotheses" in result.explanation
+    # 24 hypotheses (6 faces x 4 orientations) in each of pick's two pre-shapes.
+    assert "size filter removed the last 48 hypotheses" in result.explanation
     assert "smallest required opening is 0.064 m" in result.explanation  # 6 cm + 2 x 2 mm
     assert "the hand opens 0.040 m" in result.explanation
 
