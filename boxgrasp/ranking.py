@@ -227,21 +227,20 @@ def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
                          code="unavailable")
     best = np.argsort(-scores[key], kind="stable")
     if request.twins_last and request.hand.type == HandType.parallel_jaw:
-        best = twins_last(survivors, best, 24 * (int(h.box.max()) + 1) if len(h) else 24)
+        best = twins_last(h, survivors, best)
     best = best[: request.max_results]
     return Ranked(survivors[best], {k: v[best] for k, v in scores.items()},
                   scored.rows[at[best]], scored.context[at[best]])
 
 
-def twins_last(survivors: np.ndarray, best: np.ndarray, per_preshape: int = 0) -> np.ndarray:
-    """``best`` (positions in ``survivors``, ranked) with every hypothesis whose 180° twin
-    ranks higher moved after all the others, each part in its rank order. Hypothesis ``h``'s
-    twin is ``h ± 2`` (same box and face, orientation ``(h % 4 + 2) % 4``), so ``h // 4`` and
-    ``h % 2`` name the pair; with both pre-shapes (``per_preshape`` hypotheses each, the
-    second set after the first), the other pre-shape's hypothesis on the same line is a twin
-    too: a retry is a different grasp, not the same one deeper or shallower."""
-    hypothesis = survivors[best] % per_preshape if per_preshape else survivors[best]
-    pair = hypothesis // 4 * 2 + hypothesis % 2
+def twins_last(h: Hypotheses, survivors: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """``best`` (positions in ``survivors``, ranked) with every hypothesis whose twin ranks
+    higher moved after all the others, each part in its rank order. Twins share a box, a face
+    and a closing line: the 180° turn (orientation ``(k + 2) % 4``), and the same grasp in the
+    other pre-shape — a retry is a different grasp, not the same one turned, deeper or
+    shallower."""
+    hypothesis = survivors[best]
+    pair = (h.box[hypothesis] * 6 + h.face[hypothesis]) * 2 + h.orientation[hypothesis] % 2
     _, first = np.unique(pair, return_index=True)  # the better of each pair
     lead = np.zeros(len(best), dtype=bool)
     lead[first] = True

@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from boxgrasp.box import plane_basis
 from boxgrasp.errors import InputError
-from boxgrasp.points import MIN_POINTS, column_max, column_min, minus, pick, row_all
+from boxgrasp.points import MIN_POINTS, column_max, column_min, minus, pick
 
 #: Clusters whose footprints overlap by this share of the smaller one's are one object (see
 #: :func:`merge_stacked`).
@@ -122,10 +122,10 @@ def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float =
     order = np.argsort(-inliers, kind="stable")[:candidates]
     order = order[inliers[order] >= 3]
     # Most candidates of an object's own cloud are its top faces, with its sides under them:
-    # that first test of :func:`_carries` is made for all of them at once.
-    hollow = _points_under(scoring, distance[:, order], normals[order], threshold)
-    for best in order[~hollow]:
-        if _carries(scoring, distance[:, best], normals[best], threshold):
+    # their extents and that first test of :func:`_carries` are made for all at once.
+    extents = _extents(scoring, distance[:, order], normals[order], threshold)
+    for c, best in enumerate(order):
+        if _carried(extents, c, distance[:, best], threshold):
             return _refine(scoring, distance[:, best], normals[best], offsets[best], threshold)
     return None
 
@@ -151,29 +151,30 @@ def _carries(points: np.ndarray, height: np.ndarray, normal: np.ndarray, thresho
     extent (at least :data:`CARRIED` of the points above it: not a bowl's inner bottom, whose
     rim reaches beyond it), and the table reaches beyond it (an extent :data:`SURROUND` times
     the area of theirs: not an object's own bottom face, in a cloud of all its sides)."""
-    flat = points @ plane_basis(normal)  # (N, 2)
-    on = np.abs(height) < threshold
-    low, high = np.percentile(flat[on], [2, 98], axis=0)
-    inside = row_all((flat >= low - margin) & (flat <= high + margin))
-    above, below = height >= threshold, height <= -threshold
-    if (below & inside).sum() > UNDER * on.sum():
-        return False
-    if not above.any():
-        return True  # an empty table
-    carried = np.percentile(flat[above], [2, 98], axis=0)
-    return bool((above & inside).sum() >= CARRIED * above.sum()
-                and np.prod(high - low) >= SURROUND * np.prod(np.diff(carried, axis=0)))
+    return _carried(_extents(points, height[:, None], normal[None], threshold, margin), 0,
+                    height, threshold)
 
 
-def _points_under(points: np.ndarray, heights: np.ndarray, normals: np.ndarray,
-                  threshold: float, margin: float = 0.01) -> np.ndarray:
-    """``(C,)`` bool: for each of ``C`` planes (the points' signed ``heights (N, C)`` above
-    them, ``normals (C, 3)``), whether more of the points than :data:`UNDER` of its inliers
-    lie under it within its extent: the first test of :func:`_carries`, with the same values
-    (its 2–98 % percentiles by numpy's linear rule, over each plane's inliers sorted first)."""
-    if not len(normals):
-        return np.zeros(0, dtype=bool)
-    flat = np.stack([points @ plane_basis(n) for n in normals])  # (C, N, 2)
+@dataclass
+class _Extents:
+    """Candidate planes' extents over the same points: each point in each plane ``flat (C, N,
+    2)``, the inliers' 2–98 % range ``low, high (C, 2)``, which points lie within it grown by
+    the margin ``inside (C, N)``, and whether more than :data:`UNDER` of the inliers' count
+    lie under the plane there ``under (C,)``."""
+
+    flat: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    inside: np.ndarray
+    under: np.ndarray
+
+
+def _extents(points: np.ndarray, heights: np.ndarray, normals: np.ndarray,
+             threshold: float, margin: float = 0.01) -> _Extents:
+    """:class:`_Extents` of ``C`` planes (the points' signed ``heights (N, C)`` above them,
+    ``normals (C, 3)``), all at once: the percentiles by numpy's linear rule (np.percentile's
+    values), over each plane's inliers sorted first."""
+    flat = np.array([points @ plane_basis(n) for n in normals]).reshape(-1, len(points), 2)
     on = (np.abs(heights) < threshold).T  # (C, N)
     count = on.sum(axis=1)
     ordered = np.sort(np.where(on[:, :, None], flat, np.inf), axis=1)  # inliers first
@@ -186,11 +187,24 @@ def _points_under(points: np.ndarray, heights: np.ndarray, normals: np.ndarray,
     step = b - a
     bounds = a + step * gamma
     np.subtract(b, step * (1 - gamma), out=bounds, where=gamma >= 0.5)
-    low, high = bounds[:, :1] - margin, bounds[:, 1:] + margin  # (C, 1, 2)
-    inside = ((flat >= low) & (flat <= high))
+    low, high = bounds[:, 0], bounds[:, 1]  # (C, 2)
+    inside = (flat >= (low - margin)[:, None]) & (flat <= (high + margin)[:, None])
     inside = inside[:, :, 0] & inside[:, :, 1]
     below = (heights <= -threshold).T
-    return (below & inside).sum(axis=1) > UNDER * count
+    return _Extents(flat, low, high, inside, (below & inside).sum(axis=1) > UNDER * count)
+
+
+def _carried(extents: _Extents, c: int, height: np.ndarray, threshold: float) -> bool:
+    """:func:`_carries` for candidate ``c`` of ``extents`` (its points' ``height (N,)``)."""
+    if extents.under[c]:
+        return False
+    above = height >= threshold
+    if not above.any():
+        return True  # an empty table
+    carried = np.percentile(extents.flat[c][above], [2, 98], axis=0)
+    return bool((above & extents.inside[c]).sum() >= CARRIED * above.sum()
+                and np.prod(extents.high[c] - extents.low[c])
+                >= SURROUND * np.prod(np.diff(carried, axis=0)))
 
 
 def _refine(points, height, normal, offset, threshold) -> Plane:

@@ -339,8 +339,6 @@ def _json_points(body: bytes) -> tuple[np.ndarray, dict] | None:
     anything else — a point that is not three numbers, escaped quotes before the points, a
     second ``points`` key, malformed or nested too deep — which then takes the general path, so a
     refusal reads the same either way."""
-    import simdjson
-
     key = body.find(_POINTS_KEY)
     if key < 0 or b'\\"' in body[:key]:
         return None
@@ -368,7 +366,7 @@ def _json_points(body: bytes) -> tuple[np.ndarray, dict] | None:
     except InputError:
         return None
     try:
-        flat = _parse_numbers(simdjson, span)
+        flat = _parse_numbers(span)
     except (ValueError, TypeError):  # not JSON, not numbers, too large a number
         return None
     if (not isinstance(message, dict) or "points" not in message or message["points"] is not None
@@ -383,8 +381,10 @@ def _json_points(body: bytes) -> tuple[np.ndarray, dict] | None:
 _PARSERS = threading.local()
 
 
-def _parse_numbers(simdjson, span: bytes) -> np.ndarray:
+def _parse_numbers(span: bytes) -> np.ndarray:
     """The numbers of the JSON array ``span``, flattened, as a float64 array of its own."""
+    import simdjson
+
     parser = getattr(_PARSERS, "parser", None)
     if parser is None:
         parser = _PARSERS.parser = simdjson.Parser()

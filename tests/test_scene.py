@@ -9,7 +9,7 @@ from boxgrasp import InputError, plan
 from boxgrasp.box import plane_basis
 from boxgrasp.plan import plan_images
 from boxgrasp.scene import from_points, hidden_share
-from boxgrasp.segment import _carries, _points_under, fit_plane
+from boxgrasp.segment import _carries, _extents, fit_plane
 from boxgrasp.stereo import points_from_depth
 from boxgrasp.teacher.clouds import load_mesh, surface_points, view_cloud
 from boxgrasp.teacher.render import Scene, StereoCamera
@@ -135,7 +135,7 @@ def test_the_batched_under_test_decides_as_the_support_test_does():
         normals[0], heights[:, 0] = (0.0, 0.0, 1.0), points[:, 2] - points[:, 2].min()
         keep = (np.abs(heights) < 0.004).sum(axis=0) >= 3
         normals, heights = normals[keep], heights[:, keep]
-        under = _points_under(points, heights, normals, 0.004)
+        under = _extents(points, heights, normals, 0.004).under
         for c, normal in enumerate(normals):
             on = np.abs(heights[:, c]) < 0.004
             flat = points @ plane_basis(normal)
