@@ -57,6 +57,12 @@ class PlanError(Exception):
         self.field = field
         self.retry_after = retry_after
 
+    def __reduce__(self):
+        # Rebuilt from its fields: a worker process's error reaches the parent (the default
+        # calls __init__ with the message alone, which fails there and hangs a Pool).
+        return (type(self), (self.status, self.code, self.message, self.field,
+                             self.retry_after))
+
     @classmethod
     def from_body(cls, status: int, body: bytes, retry_after: float | None = None) -> PlanError:
         try:

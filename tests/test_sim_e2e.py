@@ -146,3 +146,29 @@ def test_a_saved_evaluation_is_reported_again(tmp_path, capsys):
     assert len(again["trials"]) == 12
     assert main(["report", str(saved), "--against", "random"]) == 0
     assert "random - boxgrasp over 6 paired trials" in capsys.readouterr().out
+
+
+def test_an_unreachable_service_ends_a_parallel_evaluation_with_its_error():
+    """Worker processes' errors reach the parent: ``--jobs 2`` against a port nobody listens
+    on exits with the client's 503 ``unreachable`` instead of hanging the pool (the error
+    must survive pickling)."""
+    import pickle
+    import socket
+    import subprocess
+    import sys
+
+    from clients.client import PlanError
+
+    error = pickle.loads(pickle.dumps(PlanError(503, "unreachable", "gone", "points", 1.5)))
+    assert (error.status, error.code, error.message, error.field, error.retry_after) == (
+        503, "unreachable", "gone", "points", 1.5)
+    with socket.socket() as probe:  # a free port, closed again: nothing listens on it
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    run = subprocess.run(
+        [sys.executable, "-m", "clients.sim", "eval", "--objects", "block", "--trials", "2",
+         "--tries", "1", "--methods", "boxgrasp", "--jobs", "2", "--via",
+         f"http://127.0.0.1:{port}"], capture_output=True, text=True, timeout=120,
+        cwd=Path(__file__).parent.parent)
+    assert run.returncode != 0
+    assert "503 unreachable" in run.stderr
