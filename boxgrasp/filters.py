@@ -404,6 +404,18 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         advance[bad[lifted]] = lift_advance[lifted]
         grip[bad[lifted]] = lift_grip[lifted]
         good[bad[lifted]] = True
+    if s.collision.widen == "always" and (~good & ~by_floor).any():
+        # Stopped on the object short of a grip: opened wider, the inner finger of a rim or
+        # an edge goes down beside the wall instead of onto the slope next to it.
+        bad = np.flatnonzero(~good & ~by_floor)
+        widened, wider, wide_advance, wide_grip = _widened(h, rows[bad], planned, need,
+                                                           points, floor, ctx)
+        fixed = bad[widened]
+        h.opening[rows[fixed]] = wider[widened]
+        offset[fixed] = 0.0
+        advance[fixed] = wide_advance[widened]
+        grip[fixed] = wide_grip[widened]
+        good[fixed] = True
     # Short of a grip: the plane stopped it (left as planned, for the support filter) or the
     # object did (stopped there, for the collision filter).
     keep = ~good & by_floor
@@ -571,6 +583,34 @@ def _lifted(h: Hypotheses, rows: np.ndarray, local, half, planned, need, points,
     best = np.argmax(ok, axis=1)  # the least lift that grips
     pick = np.arange(len(rows)) * count + best
     return ok.any(axis=1), shift[pick], advance[pick], grip[pick]
+
+
+def _widened(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx: Context):
+    """Hypotheses ``rows`` tried opened wider, by :data:`SHIFT_STEPS` fractions of what the
+    hand has left up to its ``max_opening``, in place: which grip (the least widening), their
+    opening, advance and grip ``(R,)`` each."""
+    spare = np.clip(ctx.hand.max_opening - h.opening[rows], 0, None)
+    steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
+    count = len(steps)
+    wider = h.opening[rows][:, None] + spare[:, None] * steps  # (R, S)
+    advance, grip = np.zeros(wider.shape), np.zeros(wider.shape)
+    ok = np.zeros(wider.shape, dtype=bool)
+    tried = np.flatnonzero(spare > 1e-6)
+    if len(tried):
+        repeated = np.repeat(rows[tried], count)
+        opened = Hypotheses(**{name: None if getattr(h, name) is None else
+                               getattr(h, name)[repeated]
+                               for name in Hypotheses.__dataclass_fields__
+                               if name != "opening"}, opening=wider[tried].ravel())
+        local, half = _hand_frame_parts(opened, ctx.hand)
+        these = np.arange(len(repeated))
+        reached, gripped, _ = _reach(opened, these, np.zeros((len(these), 3)), local, half,
+                                     planned[repeated], points, floor, ctx)
+        advance[tried], grip[tried] = reached.reshape(-1, count), gripped.reshape(-1, count)
+        ok[tried] = (gripped >= need[repeated] - 1e-9).reshape(-1, count)
+    best = np.argmax(ok, axis=1)  # the least widening that grips
+    pick = (np.arange(len(rows)), best)
+    return ok.any(axis=1), wider[pick], advance[pick], grip[pick]
 
 
 def _withdraw_from_obstacles(h: Hypotheses, rows: np.ndarray, need: np.ndarray,

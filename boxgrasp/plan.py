@@ -196,6 +196,8 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         # fitted to one noisy view) are allowed, and the plan says so.
         edge_on = request.model_copy(deep=True)
         edge_on.filters.visibility.min_cos = visible.edge_on_cos
+        if edge_on.filters.collision.widen == "fallback":
+            edge_on.filters.collision.widen = "never"  # tried below, then with faces edge-on
         start = time.perf_counter()
         again = select(points, decomposition, edge_on, counts=counts, timings=dict(timings),
                        whole_box=whole_box, scene=scene)
@@ -206,6 +208,24 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
             again.explanation = (
                 f"no face turned towards the camera leaves a grasp ({result.explanation}); "
                 f"faces seen edge-on, up to {limit:.1f}° from the view ray, are allowed"
+                + (f"; {again.explanation}" if again.explanation else ""))
+            return again
+    if not result.pregrasps and request.filters.collision.enabled and (
+            request.filters.collision.widen == "fallback"):
+        # Nothing grips at the opening each box needs: the hand opened wider, a finger goes
+        # down beside a rim's wall instead of onto the slope next to it. Only here: a wider
+        # hand ranked among the others was chosen over ones that hold.
+        widened = request.model_copy(deep=True)
+        widened.filters.collision.widen = "always"
+        start = time.perf_counter()
+        again = select(points, decomposition, widened, counts=counts, timings=dict(timings),
+                       whole_box=whole_box, scene=scene)
+        if again.pregrasps:
+            again.timings["widened_selection"] = (time.perf_counter() - start) * 1e3
+            again.timings["total"] = timings["total"] + again.timings["widened_selection"]
+            again.explanation = (
+                f"no hand opened as wide as its box needs keeps a grasp ({result.explanation})"
+                f"; opened wider, up to max_opening {request.hand.max_opening:.3f} m"
                 + (f"; {again.explanation}" if again.explanation else ""))
             return again
     return result

@@ -166,6 +166,11 @@ class ApproachCone(Switch):
 
 class CollisionFilter(Switch):
     clearance: float = Field(0.002, ge=0, le=0.05, description="margin around the hand, m")
+    widen: Literal["fallback", "always", "never"] = Field("fallback", description=(
+        "a hand stopped on the object short of a grip, opened wider (up to max_opening) so "
+        "that a finger goes down beside a wall, not onto it (a plate's or a bowl's rim): "
+        "`fallback` only when the plan would otherwise be empty (the plan says so), "
+        "`always`, or `never`"))
 
 
 class QualityFilter(Switch):

@@ -138,3 +138,28 @@ def test_an_edge_band_across_a_gap_is_two_parts():
     assert not [b for b in at_end if abs(b.center[1]) < 0.04]  # none in the gap
     for y in (-0.06, 0.06):  # each bar end its own part
         assert [b for b in at_end if abs(b.center[1] - y) < 0.01 and b.extents[1] < 0.03]
+
+
+def test_a_plate_rim_the_fitted_opening_cannot_grip_is_grasped_opened_wider():
+    """A 26 cm dinner plate (3.3 cm high, a sloped rim): the hand opened to the edge band's
+    width puts its inner finger on the slope, stopped before it grips 1 cm of the rim, so
+    every hypothesis goes. With ``widen: never`` the plan is empty; by default the plan is
+    made again with the hand opened wider, the inner finger down beside the wall, and says so."""
+    world, _ = drop("household/plate", seed=0)
+    try:
+        depth = world.depth_image(TABLE_CAMERA)  # one noisy image for both plans
+    finally:
+        world.close()
+    view = {"depth": depth, "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
+            "stereo": TABLE_RANGE}
+    strict = plan_images(**view, filters={"collision": {"widen": "never"}})
+    result = plan_images(**view)
+    assert strict.pregrasps == []
+    assert result.pregrasps, result.explanation
+    assert "opened wider, up to max_opening 0.080 m" in result.explanation
+    assert strict.explanation in result.explanation  # the first selection's reason, kept
+    clearance = 0.002  # filters.size.min_clearance: the least the fitted opening leaves
+    for grasp in result.pregrasps:
+        assert grasp.width + 2 * clearance < grasp.opening <= 0.08 + 1e-9
+        corners = hand_corners(grasp, Hand())
+        assert corners[:, 2].min() > 0.004  # the fingertips above the table
