@@ -64,6 +64,9 @@ class Context:
     #: fingers at its pose) and whether the object's own points stop the hand short of one.
     grip: np.ndarray | None = None
     stopped: np.ndarray | None = None
+    #: How many of those would grip opened to the hand's ``max_opening`` (counted with
+    #: ``widen: fallback``).
+    widenable: int = 0
 
     @classmethod
     def of(cls, boxes: list[Box], request: PlanRequest, whole: int | None = None, *,
@@ -404,6 +407,13 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         advance[bad[lifted]] = lift_advance[lifted]
         grip[bad[lifted]] = lift_grip[lifted]
         good[bad[lifted]] = True
+    ctx.widenable = 0
+    if s.collision.widen == "fallback" and (~good & ~by_floor).any():
+        # Only whether it would help (plan.select's fallback), at every step: which grips
+        # is not monotonic in the opening (a finger that clears the slope at 2/5 can land on
+        # the next wall at 3/5).
+        ctx.widenable = int(_widened(h, rows[~good & ~by_floor], planned, need, points, floor,
+                                     ctx)[0].sum())
     if s.collision.widen == "always" and (~good & ~by_floor).any():
         # Stopped on the object short of a grip: opened wider, the inner finger of a rim or
         # an edge goes down beside the wall instead of onto the slope next to it.

@@ -196,8 +196,6 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         # fitted to one noisy view) are allowed, and the plan says so.
         edge_on = request.model_copy(deep=True)
         edge_on.filters.visibility.min_cos = visible.edge_on_cos
-        if edge_on.filters.collision.widen == "fallback":
-            edge_on.filters.collision.widen = "never"  # tried below, then with faces edge-on
         start = time.perf_counter()
         again = select(points, decomposition, edge_on, counts=counts, timings=dict(timings),
                        whole_box=whole_box, scene=scene)
@@ -210,8 +208,11 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
                 f"faces seen edge-on, up to {limit:.1f}° from the view ray, are allowed"
                 + (f"; {again.explanation}" if again.explanation else ""))
             return again
+        # Nothing either with faces seen edge-on, nor opened wider among them (the edge-on
+        # selection's own fallback): the seen faces alone, opened wider, leave no more.
+        return result
     if not result.pregrasps and request.filters.collision.enabled and (
-            request.filters.collision.widen == "fallback"):
+            request.filters.collision.widen == "fallback") and context.widenable:
         # Nothing grips at the opening each box needs: the hand opened wider, a finger goes
         # down beside a rim's wall instead of onto the slope next to it. Only here: a wider
         # hand ranked among the others was chosen over ones that hold.

@@ -163,3 +163,26 @@ def test_a_plate_rim_the_fitted_opening_cannot_grip_is_grasped_opened_wider():
         assert grasp.width + 2 * clearance < grasp.opening <= 0.08 + 1e-9
         corners = hand_corners(grasp, Hand())
         assert corners[:, 2].min() > 0.004  # the fingertips above the table
+
+
+def test_a_plan_that_grips_at_the_fitted_opening_is_not_widened():
+    """The fallback changes only empty plans: an upright cup's plan is the same with
+    ``widen: never`` and by default, every hand opened to what its box needs."""
+    world, _ = drop("household/orange_cup", seed=0)
+    try:
+        depth = world.depth_image(TABLE_CAMERA)
+    finally:
+        world.close()
+    view = {"depth": depth, "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
+            "stereo": TABLE_RANGE}
+    strict = plan_images(**view, filters={"collision": {"widen": "never"}})
+    result = plan_images(**view)
+    assert result.pregrasps
+    assert [g.model_dump() for g in result.pregrasps] == [g.model_dump()
+                                                          for g in strict.pregrasps]
+    assert "opened wider" not in (result.explanation or "")
+    # Opened wider in every plan, some of the hands the cup's body stopped short grip.
+    collision = lambda p: next(s for s in p.stages if s.name == "collision")  # noqa: E731
+    wide = plan_images(**view, filters={"collision": {"widen": "always"}})
+    assert collision(wide).removed < collision(strict).removed
+    assert collision(wide).kept > collision(strict).kept
