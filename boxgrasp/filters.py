@@ -64,9 +64,7 @@ class Context:
     #: fingers at its pose) and whether the object's own points stop the hand short of one.
     grip: np.ndarray | None = None
     stopped: np.ndarray | None = None
-    #: How many of those would grip opened to the hand's ``max_opening`` (counted with
-    #: ``widen: fallback``).
-    widenable: int = 0
+    _widen_args: tuple | None = None
 
     @classmethod
     def of(cls, boxes: list[Box], request: PlanRequest, whole: int | None = None, *,
@@ -101,6 +99,17 @@ class Context:
         family = np.where(parents >= 0, parents, np.arange(count))  # an edge part's source
         ignore[:count, :count] |= family[:, None] == family[None, :]
         return ignore
+
+    def would_widen(self) -> bool:
+        """Whether a hand :func:`clear_hand` left stopped on the object short of a grip (with
+        ``widen: fallback``) grips opened wider: at every step, which grips is not monotonic
+        in the opening (a finger that clears a rim's slope at 2/5 can land on the next wall
+        at 3/5)."""
+        if self._widen_args is None:
+            return False
+        stuck, planned, need, points, floor = self._widen_args
+        return bool(_widened(stuck, np.arange(len(stuck)), planned, need, points, floor,
+                             self)[0].any())
 
     def hand_parts(self, h: Hypotheses) -> tuple[np.ndarray, ...]:
         """The hand's palm and fingers at every hypothesis (see :func:`_finger_boxes`), once."""
@@ -407,13 +416,15 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         advance[bad[lifted]] = lift_advance[lifted]
         grip[bad[lifted]] = lift_grip[lifted]
         good[bad[lifted]] = True
-    ctx.widenable = 0
+    ctx._widen_args = None
     if s.collision.widen == "fallback" and (~good & ~by_floor).any():
-        # Only whether it would help (plan.select's fallback), at every step: which grips
-        # is not monotonic in the opening (a finger that clears the slope at 2/5 can land on
-        # the next wall at 3/5).
-        ctx.widenable = int(_widened(h, rows[~good & ~by_floor], planned, need, points, floor,
-                                     ctx)[0].sum())
+        # Kept (as they are before this moves them) for the question plan.select's fallback
+        # asks of an empty plan: would one of them grip opened wider?
+        stuck = rows[~good & ~by_floor]
+        ctx._widen_args = (Hypotheses(**{name: None if getattr(h, name) is None else
+                                         getattr(h, name)[stuck]
+                                         for name in Hypotheses.__dataclass_fields__}),
+                           planned[stuck], need[stuck], points, floor)
     if s.collision.widen == "always" and (~good & ~by_floor).any():
         # Stopped on the object short of a grip: opened wider, the inner finger of a rim or
         # an edge goes down beside the wall instead of onto the slope next to it.

@@ -212,7 +212,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         # selection's own fallback): the seen faces alone, opened wider, leave no more.
         return result
     if not result.pregrasps and request.filters.collision.enabled and (
-            request.filters.collision.widen == "fallback") and context.widenable:
+            request.filters.collision.widen == "fallback") and context.would_widen():
         # Nothing grips at the opening each box needs: the hand opened wider, a finger goes
         # down beside a rim's wall instead of onto the slope next to it. Only here: a wider
         # hand ranked among the others was chosen over ones that hold.
