@@ -421,10 +421,7 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         # Kept (as they are before this moves them) for the question plan.select's fallback
         # asks of an empty plan: would one of them grip opened wider?
         stuck = rows[~good & ~by_floor]
-        ctx._widen_args = (Hypotheses(**{name: None if getattr(h, name) is None else
-                                         getattr(h, name)[stuck]
-                                         for name in Hypotheses.__dataclass_fields__}),
-                           planned[stuck], need[stuck], points, floor)
+        ctx._widen_args = (h.take(stuck), planned[stuck], need[stuck], points, floor)
     if s.collision.widen == "always" and (~good & ~by_floor).any():
         # Stopped on the object short of a grip: opened wider, the inner finger of a rim or
         # an edge goes down beside the wall instead of onto the slope next to it.
@@ -432,8 +429,7 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         widened, wider, wide_advance, wide_grip = _widened(h, rows[bad], planned, need,
                                                            points, floor, ctx)
         fixed = bad[widened]
-        h.opening[rows[fixed]] = wider[widened]
-        offset[fixed] = 0.0
+        h.opening[rows[fixed]] = wider[widened]  # not lifted: those that were grip already
         advance[fixed] = wide_advance[widened]
         grip[fixed] = wide_grip[widened]
         good[fixed] = True
@@ -608,8 +604,8 @@ def _lifted(h: Hypotheses, rows: np.ndarray, local, half, planned, need, points,
 
 def _widened(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx: Context):
     """Hypotheses ``rows`` tried opened wider, by :data:`SHIFT_STEPS` fractions of what the
-    hand has left up to its ``max_opening``, in place: which grip (the least widening), their
-    opening, advance and grip ``(R,)`` each."""
+    hand has left up to its ``max_opening`` (``h`` is not changed): which grip (the least
+    widening), their opening, advance and grip ``(R,)`` each."""
     spare = np.clip(ctx.hand.max_opening - h.opening[rows], 0, None)
     steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
     count = len(steps)
@@ -619,10 +615,7 @@ def _widened(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx:
     tried = np.flatnonzero(spare > 1e-6)
     if len(tried):
         repeated = np.repeat(rows[tried], count)
-        opened = Hypotheses(**{name: None if getattr(h, name) is None else
-                               getattr(h, name)[repeated]
-                               for name in Hypotheses.__dataclass_fields__
-                               if name != "opening"}, opening=wider[tried].ravel())
+        opened = h.take(repeated, opening=wider[tried].ravel())
         local, half = _hand_frame_parts(opened, ctx.hand)
         these = np.arange(len(repeated))
         reached, gripped, _ = _reach(opened, these, np.zeros((len(these), 3)), local, half,

@@ -68,6 +68,13 @@ class Hypotheses:
     def orientation_deg(self) -> np.ndarray:
         return self.orientation * 90
 
+    def take(self, which: np.ndarray, **replace: np.ndarray) -> Hypotheses:
+        """Hypotheses ``which`` (indices, repeats allowed) as a set of their own (copies),
+        with the arrays named in ``replace`` given instead."""
+        return Hypotheses(**{name: replace[name] if name in replace else
+                             None if getattr(self, name) is None else getattr(self, name)[which]
+                             for name in Hypotheses.__dataclass_fields__})
+
     def face_name(self, h: int) -> str:
         return FACE_NAMES[int(self.face[h])]
 
