@@ -23,7 +23,7 @@ import numpy as np
 from boxgrasp.box import FACE_NAMES, Box
 from boxgrasp.errors import InputError
 from boxgrasp.hypotheses import Hypotheses
-from boxgrasp.points import column_max, column_min, minus
+from boxgrasp.points import column_max, column_min, minus, pick
 from boxgrasp.schema import Filters, Hand, PlanRequest
 
 ORDER = ("task", "size", "occlusion", "blocking", "visibility", "support", "approach_cone",
@@ -496,17 +496,71 @@ def _reach(h: Hypotheses, rows: np.ndarray, offset: np.ndarray, local: np.ndarra
     advance = np.minimum(limit, to_floor)
     grip = np.zeros(len(rows))
     if len(points):
-        # A block of rows at a time, so that the (rows, points) temporaries stay in cache.
-        block = max(1, REACH_BLOCK // len(points))
-        for start in range(0, len(rows), block):
-            part = slice(start, start + block)
-            these = rows[part]
-            advance[part], grip[part] = _reach_points(
-                frames[part], origin[part], local[these], half[these], h.opening[these],
-                advance[part], points, ctx.hand)
+        # The hands of one face at a time (one approach), each group against the points in
+        # the box around what its hands sweep (about a tenth of the object's, on one view).
+        low, high = _swept_bounds(frames, origin, local[rows], half[rows], h.opening[rows],
+                                  advance, ctx.hand)
+        columns = np.ascontiguousarray(points.T)  # a coordinate at a time, for the cut
+        low, high = low.astype(points.dtype), high.astype(points.dtype)  # padded: safe
+        key = h.box[rows] * 6 + h.face[rows]
+        order = np.argsort(key, kind="stable")
+        cuts = np.flatnonzero(np.diff(key[order])) + 1
+        for group in np.split(order, cuts):
+            near = _within(points, columns, column_min(low[group]), column_max(high[group]))
+            if not len(near):
+                continue  # nothing in the way nor between the fingers: as they are
+            block = max(1, REACH_BLOCK // len(near))
+            for start in range(0, len(group), block):
+                part = group[start:start + block]
+                these = rows[part]
+                advance[part], grip[part] = _reach_points(
+                    frames[part], origin[part], local[these], half[these], h.opening[these],
+                    advance[part], near, ctx.hand)
     by_floor = (to_floor <= advance + STOP_SHORT + 1e-9) & (to_floor < np.inf)
     grip = np.where(np.isfinite(advance), np.clip(grip, 0, None), 0.0)
     return advance, grip, by_floor
+
+
+def _swept_bounds(frames, origin, local, half, opening, advance, hand):
+    """World-frame bounds ``(R, 3)`` each of everything :func:`_reach_points` looks at for
+    each hand, padded by :data:`SWEPT_PAD`: its palm and fingers from the stand-off ``origin``
+    up to ``advance`` along the approach and :data:`STOP_SHORT` beyond (a point farther on
+    leaves the advance as it is), and the space between the fingers a finger length back
+    from any depth it may stop at (a point stops a part no farther back than the part is
+    deep). A point outside changes neither the advance nor the grip. A hand that cannot
+    come in (``advance`` -inf) sees nothing: its bounds are empty."""
+    reach = np.abs(local) + half  # (R, parts, 3)
+    across = np.maximum(reach[:, :, 0].max(axis=1), hand.finger_width / 2)
+    closing = np.maximum(reach[:, :, 1].max(axis=1), opening / 2)
+    finite = np.isfinite(advance)
+    depth = np.where(finite, advance, 0.0)
+    tip = np.minimum(depth, -2 * half[:, :, 2].max(axis=1) - STOP_SHORT)
+    back = np.minimum((local[:, :, 2] - half[:, :, 2]).min(axis=1), tip - hand.finger_length)
+    front = depth + (local[:, :, 2] + half[:, :, 2]).max(axis=1) + STOP_SHORT
+    zeros = np.zeros(len(advance))
+    centre = np.stack([zeros, zeros, (back + front) / 2], axis=1)
+    extent = np.stack([across, closing, (front - back) / 2], axis=1) + SWEPT_PAD
+    middle = origin + np.einsum("rij,rj->ri", frames, centre)
+    radius = np.einsum("rij,rj->ri", np.abs(frames), extent)
+    low, high = middle - radius, middle + radius
+    low[~finite], high[~finite] = np.inf, -np.inf
+    return low, high
+
+
+#: Padding (m) of :func:`_swept_bounds`: far beyond the float32 rounding of the reach test.
+SWEPT_PAD = 1e-3
+
+
+def _within(points: np.ndarray, columns: np.ndarray, low: np.ndarray,
+            high: np.ndarray) -> np.ndarray:
+    """The ``points (M, 3)`` (``columns``: the same, ``(3, M)``) inside the axis-aligned
+    bounds ``low``, ``high (3,)``, in order."""
+    inside = np.greater_equal(columns[0], low[0])
+    inside &= np.less_equal(columns[0], high[0])
+    for k in (1, 2):
+        inside &= np.greater_equal(columns[k], low[k])
+        inside &= np.less_equal(columns[k], high[k])
+    return pick(points, inside)
 
 
 #: About how many (hypothesis, point) pairs :func:`_reach` tests at once.

@@ -222,3 +222,34 @@ def test_order_boxes_by_criterion():
         order_boxes("top", boxes, centroid, view, None)
     with pytest.raises(InputError, match="box 5 does not exist"):
         order_boxes(5, boxes, centroid, view, up)
+
+
+def test_the_reach_test_against_the_points_near_each_face_equals_it_against_all():
+    """The reach test runs each face's hands against the points in the box around what they
+    sweep: the advance and the grip are exactly those of every hand against every point,
+    here for hands on three boxes among points spread well beyond them (and a hand that
+    cannot come in at all)."""
+    from boxgrasp.filters import _hand_frame_parts, _reach, _reach_points
+
+    rng = np.random.default_rng(3)
+    boxes = [Box(np.array([0.0, 0.0, 0.03]), EYE, np.array([0.05, 0.04, 0.06])),
+             Box(np.array([0.25, 0.1, 0.02]), EYE, np.array([0.03, 0.09, 0.04])),
+             Box(np.array([-0.2, 0.2, 0.05]), EYE, np.array([0.07, 0.02, 0.1]))]
+    points = np.concatenate([b.center + (rng.random((600, 3)) - 0.5) * b.extents * 1.3
+                             for b in boxes] + [rng.uniform(-0.4, 0.4, (100, 3))])
+    ctx = context(boxes, up=(0.0, 0.0, 1.0), support=0.0)
+    h = generate(boxes, finger_length=0.05, preshape="pincher", max_opening=0.08,
+                 clearance=0.005, standoff=0.1)
+    rows = np.arange(len(h))
+    local, half = _hand_frame_parts(h, ctx.hand)
+    planned = np.einsum("ij,ij->i", h.position - h.standoff, h.approach)
+    planned[5] = -np.inf  # it cannot come in: nothing is looked at for it
+    points = points.astype(np.float32)
+    advance, grip, _ = _reach(h, rows, np.zeros((len(h), 3)), local, half, planned, points,
+                              None, ctx)
+    every, held = _reach_points(h.rotation, h.standoff, local, half, h.opening, planned,
+                                points, ctx.hand)
+    held = np.where(np.isfinite(every), np.clip(held, 0, None), 0.0)
+    assert np.isfinite(every).sum() > 50 and (held > 0).sum() > 10  # the case is not empty
+    np.testing.assert_array_equal(advance, every)
+    np.testing.assert_array_equal(grip, held)
