@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydantic import ValidationError
-from scipy.ndimage import grey_erosion
 
 from boxgrasp.box import Box, plane_basis
 from boxgrasp.errors import InputError
@@ -399,6 +398,18 @@ CAVITY_CELL = 0.005
 CAVITY_DEPTH = 0.015
 
 
+def _erode(grid: np.ndarray) -> np.ndarray:
+    """Each cell of ``grid (n, m)`` the least of its 3 x 3 neighbourhood, as scipy's
+    ``grey_erosion(size=3)``; the outermost cells are left as they are (the flood of
+    :func:`in_cavity` keeps them at -inf, the least there is), which spares the padding.
+    Two passes of two minima instead of scipy's call, which costs several times more on the
+    small grids of one object."""
+    rows = np.minimum(np.minimum(grid[:-2], grid[1:-1]), grid[2:])  # (n - 2, m)
+    out = grid.copy()
+    out[1:-1, 1:-1] = np.minimum(np.minimum(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
+    return out
+
+
 def in_cavity(seen: np.ndarray, filled: np.ndarray, up) -> np.ndarray:
     """``(F,)`` bool: which of the ``filled (F, 3)`` points lie in the open cavity of a
     container the view ``seen (N, 3)`` looks into. An oblique camera sees over a cup's rim
@@ -426,7 +437,7 @@ def in_cavity(seen: np.ndarray, filled: np.ndarray, up) -> np.ndarray:
     flood = np.full(shape, np.inf)
     flood[[0, -1], :], flood[:, [0, -1]] = -np.inf, -np.inf
     for _ in range(sum(shape)):
-        spread = np.maximum(level, np.minimum(flood, grey_erosion(flood, size=3)))
+        spread = np.maximum(level, _erode(flood))
         if np.array_equal(spread, flood):
             break
         flood = spread

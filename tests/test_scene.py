@@ -215,3 +215,18 @@ def test_organized_clouds_keep_their_pixel_grid(table_scene):
     with pytest.raises(InputError) as error:
         from_points(np.zeros((4, 5, 2)))
     assert error.value.field == "points" and "(H, W, 3)" in error.value.message
+
+
+def test_the_cavity_flood_erodes_as_scipy_does():
+    """``_erode`` (two passes of minima) gives scipy's 3 x 3 grey erosion on grids whose
+    outermost cells are -inf, as the cavity flood keeps them."""
+    from scipy.ndimage import grey_erosion
+
+    from boxgrasp.scene import _erode
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        grid = rng.normal(size=(rng.integers(3, 40), rng.integers(3, 40)))
+        grid[rng.random(grid.shape) < 0.2] = np.inf  # not yet reached by the flood
+        grid[[0, -1], :], grid[:, [0, -1]] = -np.inf, -np.inf
+        np.testing.assert_array_equal(_erode(grid), grey_erosion(grid, size=3))
