@@ -341,8 +341,9 @@ def hidden_share(points: np.ndarray, viewpoint, tolerance: float = 0.015,
     low = np.array([u.min(), v.min()])
     span = np.maximum(np.array([u.max(), v.max()]) - low, 1e-9)
     coarse = 48
-    cells = np.minimum(((np.c_[u, v] - low) / span * coarse).astype(np.int64), coarse - 1)
-    occupied = len(np.unique(cells[:, 0] * coarse + cells[:, 1]))
+    cu, cv = (np.minimum(((c - low[k]) / span[k] * coarse).astype(np.int64), coarse - 1)
+              for k, c in enumerate((u, v)))
+    occupied = int(np.count_nonzero(np.bincount(cu * coarse + cv, minlength=coarse ** 2)))
     size = 2 * np.sqrt(occupied * (span[0] / coarse) * (span[1] / coarse) / len(u))
     iu = ((u - low[0]) / size).astype(np.int64)
     iv = ((v - low[1]) / size).astype(np.int64)
