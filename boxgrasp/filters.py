@@ -417,15 +417,15 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         grip[bad[lifted]] = lift_grip[lifted]
         good[bad[lifted]] = True
     ctx._widen_args = None
-    if s.collision.widen == "fallback" and (~good & ~by_floor).any():
+    bad = np.flatnonzero(~good & ~by_floor)  # stopped on the object short of a grip
+    if len(bad) and s.collision.widen == "fallback":
         # Kept (as they are before this moves them) for the question plan.select's fallback
         # asks of an empty plan: would one of them grip opened wider?
-        stuck = rows[~good & ~by_floor]
+        stuck = rows[bad]
         ctx._widen_args = (h.take(stuck), planned[stuck], need[stuck], points, floor)
-    if s.collision.widen == "always" and (~good & ~by_floor).any():
-        # Stopped on the object short of a grip: opened wider, the inner finger of a rim or
-        # an edge goes down beside the wall instead of onto the slope next to it.
-        bad = np.flatnonzero(~good & ~by_floor)
+    elif len(bad) and s.collision.widen == "always":
+        # Opened wider, the inner finger of a rim or an edge goes down beside the wall
+        # instead of onto the slope next to it.
         widened, wider, wide_advance, wide_grip = _widened(h, rows[bad], planned, need,
                                                            points, floor, ctx)
         fixed = bad[widened]

@@ -190,45 +190,48 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     timings = lap.timings
     timings["total"] = sum(v for k, v in timings.items() if k != "total")
     result.timings = timings  # the model copied the dict; give it the finished one
-    visible = request.filters.visibility
-    if not result.pregrasps and visible.enabled and visible.edge_on_cos < visible.min_cos:
-        # No face the camera saw leaves a grasp: the faces it saw edge-on (a wall band's end,
-        # fitted to one noisy view) are allowed, and the plan says so.
-        edge_on = request.model_copy(deep=True)
-        edge_on.filters.visibility.min_cos = visible.edge_on_cos
-        start = time.perf_counter()
-        again = select(points, decomposition, edge_on, counts=counts, timings=dict(timings),
-                       whole_box=whole_box, scene=scene)
-        if again.pregrasps:  # its stages are the second selection's; the total, both
-            again.timings["edge_on_selection"] = (time.perf_counter() - start) * 1e3
-            again.timings["total"] = timings["total"] + again.timings["edge_on_selection"]
-            limit = np.degrees(np.arccos(visible.edge_on_cos))
-            again.explanation = (
-                f"no face turned towards the camera leaves a grasp ({result.explanation}); "
-                f"faces seen edge-on, up to {limit:.1f}° from the view ray, are allowed"
-                + (f"; {again.explanation}" if again.explanation else ""))
-            return again
-        # Nothing either with faces seen edge-on, nor opened wider among them (the edge-on
-        # selection's own fallback): the seen faces alone, opened wider, leave no more.
+    if result.pregrasps:
         return result
-    if not result.pregrasps and request.filters.collision.enabled and (
-            request.filters.collision.widen == "fallback") and context.would_widen():
+
+    def again(stage: str, setting: tuple[str, str, object], cause: str, remedy: str):
+        """The selection made again with one filter ``setting`` (filter, field, value)
+        changed: its plan when that keeps a pre-grasp — its stages the second selection's,
+        the total both (``stage``: the second's time), the explanation saying why — else
+        None."""
+        changed = request.model_copy(deep=True)
+        section, name, value = setting
+        setattr(getattr(changed.filters, section), name, value)
+        start = time.perf_counter()
+        second = select(points, decomposition, changed, counts=counts, timings=dict(timings),
+                        whole_box=whole_box, scene=scene)
+        if not second.pregrasps:
+            return None
+        second.timings[stage] = (time.perf_counter() - start) * 1e3
+        second.timings["total"] = timings["total"] + second.timings[stage]
+        second.explanation = (f"{cause} ({result.explanation}); {remedy}"
+                              + (f"; {second.explanation}" if second.explanation else ""))
+        return second
+
+    visible = request.filters.visibility
+    if visible.enabled and visible.edge_on_cos < visible.min_cos:
+        # No face the camera saw leaves a grasp: the faces it saw edge-on (a wall band's end,
+        # fitted to one noisy view) are allowed, and the plan says so. When that leaves
+        # nothing either, nor opened wider among them (the edge-on selection's own fallback
+        # below), the seen faces alone, opened wider, leave no more.
+        limit = np.degrees(np.arccos(visible.edge_on_cos))
+        return again("edge_on_selection", ("visibility", "min_cos", visible.edge_on_cos),
+                     "no face turned towards the camera leaves a grasp",
+                     f"faces seen edge-on, up to {limit:.1f}° from the view ray, are allowed"
+                     ) or result
+    collision = request.filters.collision
+    if collision.enabled and collision.widen == "fallback" and context.would_widen():
         # Nothing grips at the opening each box needs: the hand opened wider, a finger goes
         # down beside a rim's wall instead of onto the slope next to it. Only here: a wider
         # hand ranked among the others was chosen over ones that hold.
-        widened = request.model_copy(deep=True)
-        widened.filters.collision.widen = "always"
-        start = time.perf_counter()
-        again = select(points, decomposition, widened, counts=counts, timings=dict(timings),
-                       whole_box=whole_box, scene=scene)
-        if again.pregrasps:
-            again.timings["widened_selection"] = (time.perf_counter() - start) * 1e3
-            again.timings["total"] = timings["total"] + again.timings["widened_selection"]
-            again.explanation = (
-                f"no hand opened as wide as its box needs keeps a grasp ({result.explanation})"
-                f"; opened wider, up to max_opening {request.hand.max_opening:.3f} m"
-                + (f"; {again.explanation}" if again.explanation else ""))
-            return again
+        return again("widened_selection", ("collision", "widen", "always"),
+                     "no hand opened as wide as its box needs keeps a grasp",
+                     f"opened wider, up to max_opening {request.hand.max_opening:.3f} m"
+                     ) or result
     return result
 
 

@@ -21,6 +21,18 @@ def depth_plan(world, **options):
                        stereo=TABLE_RANGE, **options)
 
 
+def one_view(name: str) -> dict:
+    """One depth image of object ``name`` dropped at seed 0, as :func:`plan_images`' keyword
+    arguments with `up`: planned several ways, the same noisy image each time."""
+    world, _ = drop(name, seed=0)
+    try:
+        depth = world.depth_image(TABLE_CAMERA)
+    finally:
+        world.close()
+    return {"depth": depth, "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
+            "stereo": TABLE_RANGE}
+
+
 def hand_corners(grasp, hand: Hand) -> np.ndarray:
     """The corners ``(24, 3)`` of the palm and the two open fingers of a pre-grasp, as the
     planner models the hand."""
@@ -145,13 +157,7 @@ def test_a_plate_rim_the_fitted_opening_cannot_grip_is_grasped_opened_wider():
     width puts its inner finger on the slope, stopped before it grips 1 cm of the rim, so
     every hypothesis goes. With ``widen: never`` the plan is empty; by default the plan is
     made again with the hand opened wider, the inner finger down beside the wall, and says so."""
-    world, _ = drop("household/plate", seed=0)
-    try:
-        depth = world.depth_image(TABLE_CAMERA)  # one noisy image for both plans
-    finally:
-        world.close()
-    view = {"depth": depth, "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
-            "stereo": TABLE_RANGE}
+    view = one_view("household/plate")  # one noisy image for every plan below
     strict = plan_images(**view, filters={"collision": {"widen": "never"}})
     result = plan_images(**view)
     assert strict.pregrasps == []
@@ -168,13 +174,7 @@ def test_a_plate_rim_the_fitted_opening_cannot_grip_is_grasped_opened_wider():
 def test_a_plan_that_grips_at_the_fitted_opening_is_not_widened():
     """The fallback changes only empty plans: an upright cup's plan is the same with
     ``widen: never`` and by default, every hand opened to what its box needs."""
-    world, _ = drop("household/orange_cup", seed=0)
-    try:
-        depth = world.depth_image(TABLE_CAMERA)
-    finally:
-        world.close()
-    view = {"depth": depth, "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
-            "stereo": TABLE_RANGE}
+    view = one_view("household/orange_cup")  # one noisy image for every plan below
     strict = plan_images(**view, filters={"collision": {"widen": "never"}})
     result = plan_images(**view)
     assert result.pregrasps
