@@ -108,8 +108,10 @@ class Context:
         if self._widen_args is None:
             return False
         stuck, planned, need, points, floor = self._widen_args
-        return bool(_widened(stuck, np.arange(len(stuck)), planned, need, points, floor,
-                             self)[0].any())
+        rows = np.arange(len(stuck))
+        widened = _widened(stuck, rows, planned, need, points, floor, self)[0]
+        return bool(widened.any() or _slid(stuck, rows[~widened], planned, need, points,
+                                          floor, self)[0].any())
 
     def hand_parts(self, h: Hypotheses) -> tuple[np.ndarray, ...]:
         """The hand's palm and fingers at every hypothesis (see :func:`_finger_boxes`), once."""
@@ -386,10 +388,12 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
     it, or a part the planned depth would have pushed the fingers into. A side grasp that
     gets less (a low object: the palm, deeper than the fingers are wide, meets the table
     first) is tried lifted along ``up``, the least lift that grips winning. A pose that meets
-    another object's box is withdrawn along the approach, as far as its grip allows. What
-    stays short of a grip is left for the support filter (the plane stopped it: left at the
-    planned pose) or the collision filter (the object did: :attr:`Context.stopped`). Changes
-    ``h`` in place; returns how many moved."""
+    another object's box is withdrawn along the approach, as far as its grip allows. One the
+    object stopped short is, with ``widen`` (``always``; ``fallback``: only for an empty plan,
+    see :func:`boxgrasp.plan.select`), tried opened wider (:func:`_widened`), then moved
+    along its face (:func:`_slid`). What stays short of a grip is left for the support
+    filter (the plane stopped it: left at the planned pose) or the collision filter (the
+    object did: :attr:`Context.stopped`). Changes ``h`` in place; returns how many moved."""
     s = ctx.settings
     rows = np.arange(len(h)) if which is None else np.flatnonzero(which)
     ctx.grip = np.full(len(h), np.nan)
@@ -433,6 +437,17 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         advance[fixed] = wide_advance[widened]
         grip[fixed] = wide_grip[widened]
         good[fixed] = True
+        # Still short: moved along the face, a finger goes down beside what stopped it.
+        bad = bad[~widened]
+        if len(bad):
+            slid, slide, opened, slid_advance, slid_grip = _slid(h, rows[bad], planned, need,
+                                                                 points, floor, ctx)
+            fixed = bad[slid]
+            h.opening[rows[fixed]] = opened[slid]
+            offset[fixed] = slide[slid]
+            advance[fixed] = slid_advance[slid]
+            grip[fixed] = slid_grip[slid]
+            good[fixed] = True
     # Short of a grip: the plane stopped it (left as planned, for the support filter) or the
     # object did (stopped there, for the collision filter).
     keep = ~good & by_floor
@@ -662,23 +677,60 @@ def _widened(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx:
     widening), their opening, advance and grip ``(R,)`` each."""
     spare = np.clip(ctx.hand.max_opening - h.opening[rows], 0, None)
     steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
-    count = len(steps)
     wider = h.opening[rows][:, None] + spare[:, None] * steps  # (R, S)
-    advance, grip = np.zeros(wider.shape), np.zeros(wider.shape)
-    ok = np.zeros(wider.shape, dtype=bool)
-    tried = np.flatnonzero(spare > 1e-6)
+    ok, pick, advance, grip = _first_grip(h, rows, spare > 1e-6, wider, None, planned, need,
+                                          points, floor, ctx)
+    return ok, wider[pick], advance, grip
+
+
+def _slid(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx: Context):
+    """Hypotheses ``rows`` tried moved along their face, across the closing (the hand's x),
+    by :data:`SHIFT_STEPS` fractions each way of what keeps the finger pads on the face, at
+    the opening they have and at ``max_opening`` (``h`` is not changed): a finger stopped by a
+    part that joins the face's middle (a frame's bar where its stem meets it, a handle's root)
+    goes down beside it. Which grip (the least move, then the fitted opening before the wide
+    one), their stand-off offset, opening, advance and grip ``(R,)`` each."""
+    boxes = ctx.boxes
+    across = h.rotation[rows][:, :, 0]  # the hand's x: along the face, square to the closing
+    extents = np.array([boxes[b].half_extents for b in h.box[rows]]).reshape(-1, 3)
+    frames = np.array([boxes[b].rotation for b in h.box[rows]]).reshape(-1, 3, 3)
+    length = np.einsum("ik,ik->i", np.abs(np.einsum("ij,ijk->ik", across, frames)), extents)
+    most = np.clip(length - ctx.hand.finger_width / 2, 0, None)
+    steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
+    # The tries of a row in order of preference: each step out, both ways, fitted then wide.
+    fraction = np.repeat(steps, 4) * np.tile([1, -1, 1, -1], len(steps))
+    wide = np.tile([False, False, True, True], len(steps))
+    offset = across[:, None] * (most[:, None] * fraction)[:, :, None]  # (R, S, 3)
+    opening = np.where(wide, np.maximum(ctx.hand.max_opening, h.opening[rows][:, None]),
+                       h.opening[rows][:, None])  # (R, S)
+    ok, pick, advance, grip = _first_grip(h, rows, most > 1e-6, opening, offset, planned, need,
+                                          points, floor, ctx)
+    return ok, offset[pick], opening[pick], advance, grip
+
+
+def _first_grip(h: Hypotheses, rows: np.ndarray, tried: np.ndarray, opening: np.ndarray,
+                offset: np.ndarray | None, planned, need, points, floor, ctx: Context):
+    """Hypotheses ``rows`` tried (those ``tried (R,)``) at each of ``S`` changed poses:
+    ``opening (R, S)``, the stand-off moved by ``offset (R, S, 3)`` (None: not moved). Which
+    grip at one of them, the first that does ``(R,)`` (as an index pair into ``(R, S)``;
+    0 where none does), and the advance and grip there ``(R,)``."""
+    count = opening.shape[1]
+    advance, grip = np.zeros(opening.shape), np.zeros(opening.shape)
+    ok = np.zeros(opening.shape, dtype=bool)
+    tried = np.flatnonzero(tried)
     if len(tried):
         repeated = np.repeat(rows[tried], count)
-        opened = h.take(repeated, opening=wider[tried].ravel())
-        local, half = _hand_frame_parts(opened, ctx.hand)
+        changed = h.take(repeated, opening=opening[tried].ravel())
+        local, half = _hand_frame_parts(changed, ctx.hand)
         these = np.arange(len(repeated))
-        reached, gripped, _ = _reach(opened, these, np.zeros((len(these), 3)), local, half,
-                                     planned[repeated], points, floor, ctx)
+        moved = (np.zeros((len(these), 3)) if offset is None
+                 else offset[tried].reshape(-1, 3))
+        reached, gripped, _ = _reach(changed, these, moved, local, half, planned[repeated],
+                                     points, floor, ctx)
         advance[tried], grip[tried] = reached.reshape(-1, count), gripped.reshape(-1, count)
         ok[tried] = (gripped >= need[repeated] - 1e-9).reshape(-1, count)
-    best = np.argmax(ok, axis=1)  # the least widening that grips
-    pick = (np.arange(len(rows)), best)
-    return ok.any(axis=1), wider[pick], advance[pick], grip[pick]
+    pick = (np.arange(len(rows)), np.argmax(ok, axis=1))  # the first that grips
+    return ok.any(axis=1), pick, advance[pick], grip[pick]
 
 
 def _withdraw_from_obstacles(h: Hypotheses, rows: np.ndarray, need: np.ndarray,

@@ -225,13 +225,14 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
                      ) or result
     collision = request.filters.collision
     if collision.enabled and collision.widen == "fallback" and context.would_widen():
-        # Nothing grips at the opening each box needs: the hand opened wider, a finger goes
-        # down beside a rim's wall instead of onto the slope next to it. Only here: a wider
-        # hand ranked among the others was chosen over ones that hold.
+        # Nothing grips at the opening each box needs, at the middle of its face: the hand
+        # opened wider, a finger goes down beside a rim's wall instead of onto the slope next
+        # to it; or moved along the face, beside a part that joins its middle. Only here: a
+        # wider hand ranked among the others was chosen over ones that hold.
         return again("widened_selection", ("collision", "widen", "always"),
                      "no hand opened as wide as its box needs keeps a grasp",
-                     f"opened wider, up to max_opening {request.hand.max_opening:.3f} m"
-                     ) or result
+                     f"opened wider, up to max_opening {request.hand.max_opening:.3f} m, or "
+                     "moved along the face beside what stopped it") or result
     return result
 
 

@@ -168,9 +168,10 @@ class CollisionFilter(Switch):
     clearance: float = Field(0.002, ge=0, le=0.05, description="margin around the hand, m")
     widen: Literal["fallback", "always", "never"] = Field("fallback", description=(
         "a hand stopped on the object short of a grip, opened wider (up to max_opening) so "
-        "that a finger goes down beside a wall, not onto it (a plate's or a bowl's rim): "
-        "`fallback` only when the plan would otherwise be empty (the plan says so), "
-        "`always`, or `never`"))
+        "that a finger goes down beside a wall, not onto it (a plate's or a bowl's rim), or "
+        "else moved along its face so that a finger goes down beside a part joining the "
+        "face's middle (a bar's stem): `fallback` only when the plan would otherwise be empty "
+        "(the plan says so), `always`, or `never`"))
 
 
 class QualityFilter(Switch):

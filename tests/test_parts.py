@@ -171,6 +171,36 @@ def test_a_plate_rim_the_fitted_opening_cannot_grip_is_grasped_opened_wider():
         assert corners[:, 2].min() > 0.004  # the fingertips above the table
 
 
+def test_a_bar_whose_middle_a_stem_joins_is_grasped_beside_the_stem():
+    """An I-shaped slab lying flat (random/200 at true size: two 2.5 cm bars 9.5 cm long, a
+    3.3 cm stem between them, 3.3 cm high): the slab is wider than the hand every way, and a
+    hand at the middle of a bar puts its inner finger on the stem, so every hypothesis goes.
+    By default the plan is made again with the hands moved along the bar, the inner finger
+    down beside the stem; the first of them lifts the slab in pybullet."""
+    world, body = drop("random/200", seed=0)
+    try:
+        view = {"depth": world.depth_image(TABLE_CAMERA),
+                "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
+                "stereo": TABLE_RANGE}
+        strict = plan_images(**view, filters={"collision": {"widen": "never"}})
+        result = plan_images(**view)
+        assert strict.pregrasps == []
+        assert result.pregrasps, result.explanation
+        assert "moved along the face" in result.explanation
+        boxes = {b.id: b for b in result.boxes}
+        for grasp in result.pregrasps:
+            box = boxes[grasp.box]
+            frame = Rotation.from_quat(grasp.quaternion).as_matrix()
+            offset = np.asarray(grasp.position) - np.asarray(box.center)
+            along = abs(offset @ frame[:, 0])  # across the closing, on the face
+            assert along > 0.01, (grasp.box, along)  # not at the face's middle
+            assert hand_corners(grasp, Hand())[:, 2].min() > 0.004  # above the table
+        outcome = execute(PandaHand(world.client), body, result.pregrasps[0])
+    finally:
+        world.close()
+    assert outcome.success, outcome.reason
+
+
 def test_a_plan_that_grips_at_the_fitted_opening_is_not_widened():
     """The fallback changes only empty plans: an upright cup's plan is the same with
     ``widen: never`` and by default, every hand opened to what its box needs."""

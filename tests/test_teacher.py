@@ -1,6 +1,8 @@
 """The teacher's pieces: GraspIt!-style quality from contacts, and the floating Panda hand
 executing pre-grasps planned from a rendered depth image (real pybullet physics)."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -121,3 +123,22 @@ def test_the_three_finger_hand_wraps_or_pinches(block_scene):
         # Closing on the block leaves the fingers apart by about its size, not shut.
         assert any(0.03 < o.width < 0.12 for o in outcomes if o.success) or not lifted[preshape]
     assert lifted["backup"] >= 2 and lifted["backup"] + lifted["pincher"] >= 3, lifted
+
+
+def test_a_hand_urdf_is_written_once_for_every_process(tmp_path):
+    """Every process that builds a hand loads the same file, named by its content in this
+    user's folder of the temporary directory: runs of the simulated client with many worker
+    processes leave one file per hand, not a folder per process."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    code = ("from boxgrasp.teacher.hands import _urdf; "
+            "print(_urdf('panda_hand')); print(_urdf('three_finger'))")
+    runs = [subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                           text=True, check=True).stdout.split() for _ in range(3)]
+    assert runs[0] == runs[1] == runs[2]
+    assert all(os.path.isfile(path) for path in runs[0])
+    everything = [p for p in tmp_path.rglob("*") if p.is_file()]
+    assert sorted(map(str, everything)) == sorted(runs[0])  # nothing else left behind
+    assert "<robot" in open(runs[0][0]).read()

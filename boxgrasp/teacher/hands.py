@@ -20,7 +20,9 @@ whether the object is still between the fingers.
 from __future__ import annotations
 
 import functools
+import hashlib
 import os
+import stat
 import tempfile
 from dataclasses import dataclass, field
 
@@ -106,14 +108,32 @@ def _three_finger_urdf(mount: float = 0.045, spread: float = 0.025, proximal: fl
 
 @functools.cache
 def _urdf(kind: str) -> str:
-    """A hand's URDF, written once per process (the Panda's names the meshes in pybullet_data
-    by absolute path)."""
-    path = os.path.join(tempfile.mkdtemp(prefix="boxgrasp-hand-"), f"{kind}.urdf")
+    """A hand's URDF as a file pybullet can load (the Panda's names the meshes in
+    pybullet_data by absolute path): named by its content in this user's own folder of the
+    temporary directory, written once (atomically, so processes side by side share it), not
+    a new copy per process left behind."""
     text = (_panda_urdf(os.path.join(data_path(), "franka_panda", "meshes"))
             if kind == "panda_hand" else _three_finger_urdf())
-    with open(path, "w") as handle:
-        handle.write(text)
+    folder = _own_folder(os.path.join(tempfile.gettempdir(), f"boxgrasp-{os.getuid()}"))
+    path = os.path.join(folder, f"{kind}-{hashlib.sha256(text.encode()).hexdigest()[:16]}.urdf")
+    if not os.path.exists(path):
+        with tempfile.NamedTemporaryFile("w", dir=folder, suffix=".part", delete=False) as out:
+            out.write(text)
+        os.replace(out.name, path)
     return path
+
+
+def _own_folder(path: str) -> str:
+    """``path`` as a folder only this user can write to, made if missing; a private new one
+    when something else holds the name (another user's folder, a link)."""
+    try:
+        os.mkdir(path, 0o700)
+    except FileExistsError:
+        pass
+    info = os.lstat(path)
+    if stat.S_ISDIR(info.st_mode) and info.st_uid == os.getuid() and not info.st_mode & 0o022:
+        return path
+    return tempfile.mkdtemp(prefix="boxgrasp-hand-")
 
 
 @dataclass
