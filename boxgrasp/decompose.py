@@ -341,8 +341,9 @@ class _Splitter:
             self.scoped(box.volume, box.volume * grid.fill) < self.lookahead_gain
         ):
             # Lookahead: the cut whose halves split best in turn (the two-cut estimate).
-            for proposal in proposals:
-                proposal.estimate = grid.two_cut_estimate(proposal)
+            for proposal, estimate in zip(proposals, grid.two_cut_estimates(proposals),
+                                          strict=True):
+                proposal.estimate = float(estimate)
             # Near-ties are common (a table: the top off, or two legs with a slice of the top)
             # and voxel noise would decide them; when the split will be taken, one more level
             # of cuts decides, then the cut that frees the most compact part (the top plate
@@ -354,8 +355,8 @@ class _Splitter:
                     proposal.deeper = grid.three_cut_estimate(proposal)
                 deepest = min(p.deeper for p in tied)
                 tied = [p for p in tied if p.deeper <= deepest + LOOKAHEAD_TIE]
-                for proposal in tied:
-                    proposal.compact = grid.compactness(proposal)
+                for proposal, compact in zip(tied, grid.compactness(tied), strict=True):
+                    proposal.compact = float(compact)
             second = max(tied, key=lambda p: (p.compact, p.balance, -p.estimate))
             theta2 = self.scoped(box.volume, box.volume * second.estimate)
             if theta2 < self.lookahead_gain:
@@ -369,9 +370,10 @@ class _Splitter:
                     return
         look = f" and two-cut estimate Θ₂ = {theta2:.3f} ≥ {self.lookahead_gain:.3f}" if (
             theta2 is not None) else ""
-        sign = {None: "=", "box": "≥", "hulls": "≥"}[trial.bound]
+        sign = "=" if trial.bound is None else "≥"
         why = {None: "", "box": " (this box is too small a share of the whole)",
-               "hulls": " (the halves' convex hulls)"}[trial.bound]
+               "hulls": " (the halves' convex hulls)",
+               "box_and_hull": " (one half's box, the other's convex hull)"}[trial.bound]
         self.record(part, trial.cut, code="gain_too_small", area_ratio=first.ratio,
                     gain=trial.theta, lookahead_gain=theta2,
                     reason=f"{trial.where}: volume gain Θ {sign} {trial.theta:.3f}{why} ≥ "
@@ -401,8 +403,9 @@ class _Splitter:
         cluster, not the end of a real part). With ``bound``, a split that cannot pass is
         turned down before its boxes are fitted — its Θ then a lower bound (:attr:`_Trial.bound`
         says from what): when even halves of no volume would leave Θ ≥ ``gain`` (a box that is
-        a small share of the whole), or when the convex hulls of the halves do (no box around
-        a half is smaller than its hull). The decision is the same as with the fits."""
+        a small share of the whole), when the convex hulls of the halves do (no box around
+        a half is smaller than its hull), or the box of the half with the larger hull and the
+        other's hull. The decision is the same as with the fits."""
         box = part.box
         offset = -float(box.half_extents[proposal.axis]) + proposal.k * grid.size
         normal = box.rotation[:, proposal.axis]
@@ -426,8 +429,16 @@ class _Splitter:
         if bound and lowest >= self.gain:
             trial.theta, trial.bound = lowest, "hulls"
             return trial  # no boxes around the halves can be smaller than their hulls
-        trial.fits = tuple(fit_hull(c, frame, hull)
-                           for c, (frame, hull) in zip(columns, searched, strict=True))
+        # The half with the larger hull first: when its box and the other's hull already
+        # leave Θ ≥ gain, the other box need not be fitted.
+        big = int(searched[1][1].volume > searched[0][1].volume)
+        first = fit_hull(columns[big], *searched[big])
+        lowest = self.scoped(box.volume, first.volume + searched[1 - big][1].volume)
+        if bound and lowest >= self.gain:
+            trial.theta, trial.bound = lowest, "box_and_hull"
+            return trial
+        other = fit_hull(columns[1 - big], *searched[1 - big])
+        trial.fits = (first, other) if big == 0 else (other, first)
         trial.theta = self.scoped(box.volume, sum(b.volume for b in trial.fits))
         return trial
 
@@ -460,8 +471,8 @@ class _Trial:
     fits: tuple[Box, ...] = ()
     theta: float = math.inf
     theta2: float | None = None
-    #: None: ``theta`` is from the fitted boxes; ``"box"`` or ``"hulls"``: it is a lower bound
-    #: (see :meth:`_Splitter.evaluate`), and there are no fits.
+    #: None: ``theta`` is from the fitted boxes; ``"box"``, ``"hulls"`` or ``"box_and_hull"``:
+    #: it is a lower bound (see :meth:`_Splitter.evaluate`), and there are no fits.
     bound: str | None = None
 
     @property
@@ -506,16 +517,19 @@ class _VoxelGrid:
     def proposals(self) -> list[_Proposal]:
         return _propose(self.counts, self.cuts)
 
-    def two_cut_estimate(self, proposal: _Proposal) -> float:
-        """This cut and then the best cut of each half, as voxel bounding volumes over the
-        box's."""
-        halves = np.split(self.occupied, [proposal.k], axis=proposal.axis)
-        return sum(_Cuts(h, faces=False).best_volume() for h in halves) / self.cuts.whole
+    def two_cut_estimates(self, proposals: list[_Proposal]) -> np.ndarray:
+        """For each proposal ``(P,)``: its cut and then the best cut of each half, as voxel
+        bounding volumes over the box's."""
+        _, best = _best_volumes(_halves(self.occupied, proposals))
+        return best.reshape(-1, 2).sum(axis=1) / self.cuts.whole
 
-    def compactness(self, proposal: _Proposal) -> float:
-        """The larger of the two halves' fill ratios (occupied voxels over bounding voxels)."""
-        halves = np.split(self.occupied, [proposal.k], axis=proposal.axis)
-        return max(int(h.sum()) / max(_Cuts(h, faces=False).whole, 1) for h in halves)
+    def compactness(self, proposals: list[_Proposal]) -> np.ndarray:
+        """For each proposal ``(P,)``: the larger of its two halves' fill ratios (occupied
+        voxels over bounding voxels)."""
+        halves = _halves(self.occupied, proposals)
+        whole, _ = _best_volumes(halves)
+        fill = halves.sum(axis=(1, 2, 3)) / np.maximum(whole, 1)
+        return fill.reshape(-1, 2).max(axis=1)
 
     def three_cut_estimate(self, proposal: _Proposal) -> float:
         """This cut and then the best two cuts of each half (the tie-breaker of the lookahead)."""
@@ -568,10 +582,56 @@ def _two_cut_volume(counts: np.ndarray) -> float:
         return 0.0
     cuts = _Cuts(occupied)
     best = cuts.best_volume()
-    for proposal in _propose(counts, cuts):
-        halves = np.split(occupied, [proposal.k], axis=proposal.axis)
-        best = min(best, sum(_Cuts(h, faces=False).best_volume() for h in halves))
+    proposals = _propose(counts, cuts)
+    if proposals:
+        _, halves = _best_volumes(_halves(occupied, proposals))
+        best = min(best, float(halves.reshape(-1, 2).sum(axis=1).min()))
     return best
+
+
+def _halves(occupied: np.ndarray, proposals: list[_Proposal]) -> np.ndarray:
+    """The two halves of a voxel block that each proposal's cut leaves, as blocks of its own
+    shape with the other half's layers emptied, ``(2P, ...)``: proposal ``i``'s below the cut
+    at ``2i``, above it at ``2i + 1`` (an emptied layer changes no span: the same volumes as
+    the halves cut out)."""
+    blocks = np.repeat(occupied[None], 2 * len(proposals), axis=0)
+    for i, proposal in enumerate(proposals):
+        above = [slice(None)] * 3
+        above[proposal.axis] = slice(proposal.k, None)
+        below = [slice(None)] * 3
+        below[proposal.axis] = slice(None, proposal.k)
+        blocks[(2 * i, *above)] = False
+        blocks[(2 * i + 1, *below)] = False
+    return blocks
+
+
+def _best_volumes(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:class:`_Cuts` ``(block, faces=False)`` for many voxel blocks of one shape at once,
+    ``blocks (B, n0, n1, n2)``: each one's bounding volume (:attr:`_Cuts.whole`) and the
+    smaller of that and its best single cut's (:meth:`_Cuts.best_volume`), ``(B,)`` each."""
+    projections = [blocks.any(axis=1 + a) for a in range(3)]  # (B, ., .) along axis a
+    along = (projections[2].any(axis=2), projections[2].any(axis=1),
+             projections[0].any(axis=1))
+    layers = [_layer_spans(filled) for filled in along]
+    whole = layers[0][0][0] * layers[1][0][0] * layers[2][0][0]
+    best = whole.astype(float)
+    for axis in range(3):
+        parts_a, parts_b = layers[axis][1]
+        if not parts_a.shape[1]:
+            continue
+        spans = []
+        for face_axis in range(3):
+            if face_axis == axis:
+                continue
+            grid = projections[face_axis]
+            if 3 - face_axis - axis < axis:  # put `axis` first
+                grid = grid.transpose(0, 2, 1)
+            spans.append(_ranges(grid))
+        volumes = np.where((parts_a == 0) | (parts_b == 0), np.inf,
+                           parts_a * spans[0][0] * spans[1][0]
+                           + parts_b * spans[0][1] * spans[1][1])
+        best = np.minimum(best, volumes.min(axis=1))
+    return whole, best
 
 
 class _Cuts:
@@ -631,25 +691,31 @@ class _Cuts:
 
 def _layer_spans(filled: np.ndarray):
     """For a 1D occupancy ``(n,)``: ``(whole_span,), (span_a (n-1,), span_b (n-1,))`` — the
-    occupied span of the whole and of parts ``[0, k]`` and ``[k + 1, n)`` for every cut."""
-    n = len(filled)
+    occupied span of the whole and of parts ``[0, k]`` and ``[k + 1, n)`` for every cut.
+    Leading axes ``(..., n)`` are blocks of their own (:func:`_best_volumes`)."""
+    n = filled.shape[-1]
     index = np.arange(n)
     first = np.where(filled, index, n)
     last = np.where(filled, index, -1)
-    whole = max(0, int(last.max()) - int(first.min()) + 1) if n else 0
-    a = np.maximum.accumulate(last)[:-1] - np.minimum.accumulate(first)[:-1] + 1
-    b = (np.maximum.accumulate(last[::-1])[::-1][1:]
-         - np.minimum.accumulate(first[::-1])[::-1][1:] + 1)
+    whole = (np.maximum(0, last.max(axis=-1) - first.min(axis=-1) + 1) if n
+             else np.zeros(filled.shape[:-1], dtype=int))
+    a = (np.maximum.accumulate(last, axis=-1)[..., :-1]
+         - np.minimum.accumulate(first, axis=-1)[..., :-1] + 1)
+    b = (np.maximum.accumulate(last[..., ::-1], axis=-1)[..., ::-1][..., 1:]
+         - np.minimum.accumulate(first[..., ::-1], axis=-1)[..., ::-1][..., 1:] + 1)
     return (whole,), (np.maximum(a, 0), np.maximum(b, 0))
 
 
 def _ranges(grid: np.ndarray):
     """Occupied span along the second axis of a 2D grid ``(n, m)``, for parts ``[0, k]`` and
-    ``[k + 1, n)`` of every cut along the first axis, and for the whole grid."""
-    n, m = grid.shape
-    filled = grid.any(axis=1)
-    low = np.where(filled, np.argmax(grid, axis=1), m)
-    high = np.where(filled, m - 1 - np.argmax(grid[:, ::-1], axis=1), -1)
-    a = np.maximum.accumulate(high) - np.minimum.accumulate(low) + 1
-    b = np.maximum.accumulate(high[::-1])[::-1][1:] - np.minimum.accumulate(low[::-1])[::-1][1:] + 1
-    return np.maximum(a[:-1], 0), np.maximum(b, 0), max(0, int(a[-1])) if n else 0
+    ``[k + 1, n)`` of every cut along the first axis, and for the whole grid. Leading axes
+    ``(..., n, m)`` are grids of their own (:func:`_best_volumes`)."""
+    n, m = grid.shape[-2:]
+    filled = grid.any(axis=-1)
+    low = np.where(filled, np.argmax(grid, axis=-1), m)
+    high = np.where(filled, m - 1 - np.argmax(grid[..., ::-1], axis=-1), -1)
+    a = np.maximum.accumulate(high, axis=-1) - np.minimum.accumulate(low, axis=-1) + 1
+    b = (np.maximum.accumulate(high[..., ::-1], axis=-1)[..., ::-1][..., 1:]
+         - np.minimum.accumulate(low[..., ::-1], axis=-1)[..., ::-1][..., 1:] + 1)
+    return (np.maximum(a[..., :-1], 0), np.maximum(b, 0),
+            np.maximum(a[..., -1], 0) if n else 0)

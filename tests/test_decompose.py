@@ -69,7 +69,9 @@ def test_single_box_is_not_split_and_records_why():
     (step,) = result.steps
     assert step.code == "gain_too_small" and not step.accepted
     assert step.gain >= 0.93
-    assert f"Θ = {step.gain:.3f}" in step.reason and "kept whole" in step.reason
+    # Θ itself, or the bound that already turned the split down (see the bound test below).
+    assert (f"Θ = {step.gain:.3f}" in step.reason or f"Θ ≥ {step.gain:.3f}" in step.reason)
+    assert "kept whole" in step.reason
 
 
 def test_outlier_cluster_split_records_the_noise():
@@ -216,9 +218,10 @@ def test_table_is_five_boxes_for_every_seed(noise):
 
 @pytest.mark.parametrize("name", ["table", "mug", "duck", "L", "view"])
 def test_splits_turned_down_by_a_bound_are_the_ones_the_fits_turn_down(name):
-    """A split whose halves' hulls (or a box too small a share of the whole) already leave
-    Θ ≥ gain is turned down before its boxes are fitted: the same boxes and steps as with
-    every split fitted, each bound at most the fitted Θ, and the reason says it is a bound."""
+    """A split whose halves' hulls (or a box too small a share of the whole, or one half's box
+    and the other's hull) already leave Θ ≥ gain is turned down before its boxes are fitted:
+    the same boxes and steps as with every split fitted, each bound at most the fitted Θ, and
+    the reason says it is a bound."""
     from boxgrasp.decompose import (
         GAIN,
         GRID_CELLS,
@@ -247,3 +250,6 @@ def test_splits_turned_down_by_a_bound_are_the_ones_the_fits_turn_down(name):
     assert all("Θ =" in s.reason for s in fitted.steps if s.code == "gain_too_small")
     if name == "table":  # its legs are small shares of the whole: turned down unfitted
         assert sum("Θ ≥" in s.reason for s in bounded.steps) >= 4
+    else:  # a part kept whole: the larger half's box and the other's hull already say so
+        assert any("one half's box, the other's convex hull" in s.reason
+                   for s in bounded.steps)
