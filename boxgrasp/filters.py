@@ -334,6 +334,11 @@ def _hand_frame_parts(h: Hypotheses, hand: Hand) -> tuple[np.ndarray, np.ndarray
 
 #: The least depth (m) a raised hypothesis keeps its fingers on the object (see below).
 MIN_GRIP = 0.01
+#: A box thinner than twice :data:`MIN_GRIP` along the approach is gripped by this fraction of
+#: its depth: 80 % of the half a pincher plans to close on. The box reaches up to the highest
+#: of its noisy points, so the material the fingers find below that is always a little less
+#: than the half: a bar at the half itself turned down every pincher on such a box.
+THIN_GRIP = 0.4
 
 
 def lowest_point(centers, half, rotations, up: np.ndarray) -> np.ndarray:
@@ -383,11 +388,11 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
     along the approach until the palm or a finger would meet a point of the object (the
     object's own points, :attr:`Context.points`; without them, points on the faces of its
     boxes) or the support plane, or until it reaches the planned grasp, whichever is first; it
-    grasps there when at least :data:`MIN_GRIP` of the object (half the box, when that is
-    thinner) lies between its fingers — the rim of a cup, whose inner finger goes down into
-    it, or a part the planned depth would have pushed the fingers into. A side grasp that
-    gets less (a low object: the palm, deeper than the fingers are wide, meets the table
-    first) is tried lifted along ``up``, the least lift that grips winning. A pose that meets
+    grasps there when at least :data:`MIN_GRIP` of the object (:data:`THIN_GRIP` of the box's
+    depth, when that is less) lies between its fingers — the rim of a cup, whose inner finger
+    goes down into it, or a part the planned depth would have pushed the fingers into. A side
+    grasp that gets less (a low object: the palm, deeper than the fingers are wide, meets the
+    table first) is tried lifted along ``up``, the least lift that grips winning. A pose that meets
     another object's box is withdrawn along the approach, as far as its grip allows. One the
     object stopped short is, with ``widen`` (``always``; ``fallback``: only for an empty plan,
     see :func:`boxgrasp.plan.select`), tried opened wider (:func:`_widened`), then moved
@@ -406,7 +411,7 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         return 0
     local, half = _hand_frame_parts(h, ctx.hand)
     planned = np.einsum("ij,ij->i", h.position - h.standoff, h.approach)
-    need = np.minimum(MIN_GRIP, h.depth / 2)  # a thin object is gripped by its half
+    need = np.minimum(MIN_GRIP, THIN_GRIP * h.depth)  # a thin object: most of its half
     advance, grip, by_floor = _reach(h, rows, np.zeros((len(rows), 3)), local, half, planned,
                                      points, floor, ctx)
     good = grip >= need[rows] - 1e-9
@@ -861,7 +866,7 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
             verdict.codes[i] = "object_in_the_way"
             verdict.reasons[i] = (f"the hand meets the object itself with "
                                   f"{max(ctx.grip[i], 0.0):.3f} m of it between the fingers; "
-                                  f"a grip needs {min(MIN_GRIP, h.depth[i] / 2):.3f} m")
+                                  f"a grip needs {min(MIN_GRIP, THIN_GRIP * h.depth[i]):.3f} m")
     if ctx.obstacles:
         centers, half, rotations = ctx.hand_parts(h)
         none = np.zeros((len(rows), len(ctx.obstacles)), dtype=bool)

@@ -253,3 +253,39 @@ def test_the_reach_test_against_the_points_near_each_face_equals_it_against_all(
     assert np.isfinite(every).sum() > 50 and (held > 0).sum() > 10  # the case is not empty
     np.testing.assert_array_equal(advance, every)
     np.testing.assert_array_equal(grip, held)
+
+
+def test_a_pincher_on_a_thin_box_keeps_its_grip_through_the_noise_of_the_top():
+    """A pincher goes half a thin box's depth down. On a rim band 1.5 cm high seen with 1 mm
+    of depth noise, the box reaches up to the highest point, so the fingers find a little
+    less than that half of material between them: the grip a box this thin needs (80 % of
+    its half) keeps the grasp, and a hand stopped on the top with less is still refused."""
+    from boxgrasp.filters import THIN_GRIP
+
+    rng = np.random.default_rng(0)
+    count = 4000
+    top = np.c_[rng.uniform(-0.06, 0.06, count), rng.uniform(-0.0125, 0.0125, count),
+                0.015 + rng.normal(0, 0.001, count)]
+    walls = np.c_[rng.uniform(-0.06, 0.06, count), rng.choice([-0.0125, 0.0125], count),
+                  rng.uniform(0, 0.015, count)]
+    points = np.concatenate([top, walls])
+    band = [Box.enclosing(points, EYE)]
+    ctx = context(band, viewpoint=(0.3, -0.3, 0.4), up=(0, 0, 1), support=0.0)
+    ctx.points = points.astype(np.float32)
+    h = hypotheses(band, ctx, "pincher")
+    across = pick(h, 0, 4, 90)  # top-down (+z face), closing across the band
+    assert abs(h.closing[across][1]) == 1
+    found, _ = run_all(h, ctx)
+    depth = band[0].extents[2]
+    assert depth < 0.02
+    assert THIN_GRIP * depth <= ctx.grip[across] < depth / 2  # less than the planned half
+    assert not found["collision"].removed[across]
+    # Stopped on the top by a 5 mm ridge: a grip of 2-3 mm is not one.
+    ridge = np.c_[rng.uniform(-0.06, 0.06, 500), np.full(500, 0.0125 + 0.012),
+                  rng.uniform(0.015, 0.020, 500)]
+    ctx.points = np.concatenate([points, ridge]).astype(np.float32)
+    ctx.grip = ctx.stopped = None
+    ctx._hand_parts = None
+    h = hypotheses(band, ctx, "pincher")
+    found, _ = run_all(h, ctx)
+    assert found["collision"].removed[across]
