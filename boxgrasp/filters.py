@@ -334,11 +334,20 @@ def _hand_frame_parts(h: Hypotheses, hand: Hand) -> tuple[np.ndarray, np.ndarray
 
 #: The least depth (m) a raised hypothesis keeps its fingers on the object (see below).
 MIN_GRIP = 0.01
-#: A box thinner than twice :data:`MIN_GRIP` along the approach is gripped by this fraction of
-#: its depth: 80 % of the half a pincher plans to close on. The box reaches up to the highest
-#: of its noisy points, so the material the fingers find below that is always a little less
-#: than the half: a bar at the half itself turned down every pincher on such a box.
+#: A box thinner than twice :data:`MIN_GRIP` along the approach is gripped by half its depth;
+#: by a pincher, which plans to close on that half, by this fraction of its depth (80 % of the
+#: half). The box reaches up to the highest of its noisy points, so the material a pincher's
+#: fingers find below it is always a little less than the half: a bar at the half itself
+#: turned down every pincher on such a box. A backup goes in to the box's whole depth, and one
+#: stopped short of its half was stopped by something.
 THIN_GRIP = 0.4
+
+
+def grip_needed(h: Hypotheses) -> np.ndarray:
+    """The material ``(H,)`` (m along the approach) each hypothesis's fingers must have
+    between them to grip (see :data:`MIN_GRIP` and :data:`THIN_GRIP`)."""
+    share = np.where(h.preshape == "pincher", THIN_GRIP, 0.5)
+    return np.minimum(MIN_GRIP, share * h.depth)
 
 
 def lowest_point(centers, half, rotations, up: np.ndarray) -> np.ndarray:
@@ -411,7 +420,7 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         return 0
     local, half = _hand_frame_parts(h, ctx.hand)
     planned = np.einsum("ij,ij->i", h.position - h.standoff, h.approach)
-    need = np.minimum(MIN_GRIP, THIN_GRIP * h.depth)  # a thin object: most of its half
+    need = grip_needed(h)
     advance, grip, by_floor = _reach(h, rows, np.zeros((len(rows), 3)), local, half, planned,
                                      points, floor, ctx)
     good = grip >= need[rows] - 1e-9
@@ -861,12 +870,13 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
         return verdict
     rows = np.arange(len(h)) if which is None else np.flatnonzero(which)
     if ctx.stopped is not None:
+        need = grip_needed(h)
         for i in rows[ctx.stopped[rows]]:
             removed[i] = True
             verdict.codes[i] = "object_in_the_way"
             verdict.reasons[i] = (f"the hand meets the object itself with "
                                   f"{max(ctx.grip[i], 0.0):.3f} m of it between the fingers; "
-                                  f"a grip needs {min(MIN_GRIP, THIN_GRIP * h.depth[i]):.3f} m")
+                                  f"a grip needs {need[i]:.3f} m")
     if ctx.obstacles:
         centers, half, rotations = ctx.hand_parts(h)
         none = np.zeros((len(rows), len(ctx.obstacles)), dtype=bool)
