@@ -397,14 +397,14 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
     along the approach until the palm or a finger would meet a point of the object (the
     object's own points, :attr:`Context.points`; without them, points on the faces of its
     boxes) or the support plane, or until it reaches the planned grasp, whichever is first; it
-    grasps there when at least :data:`MIN_GRIP` of the object (:data:`THIN_GRIP` of the box's
-    depth, when that is less) lies between its fingers — the rim of a cup, whose inner finger
+    grasps there when at least :data:`MIN_GRIP` of the object (less on a thin box:
+    :func:`grip_needed`) lies between its fingers — the rim of a cup, whose inner finger
     goes down into it, or a part the planned depth would have pushed the fingers into. A side
     grasp that gets less (a low object: the palm, deeper than the fingers are wide, meets the
-    table first) is tried lifted along ``up``, the least lift that grips winning. A pose that meets
-    another object's box is withdrawn along the approach, as far as its grip allows. One the
-    object stopped short is, with ``widen`` (``always``; ``fallback``: only for an empty plan,
-    see :func:`boxgrasp.plan.select`), tried opened wider (:func:`_widened`), then moved
+    table first) is tried lifted along ``up``, the least lift that grips winning. A pose that
+    meets another object's box is withdrawn along the approach, as far as its grip allows. One
+    the object stopped short is, with ``widen`` (``always``; ``fallback``: only for an empty
+    plan, see :func:`boxgrasp.plan.select`), tried opened wider (:func:`_widened`), then moved
     along its face (:func:`_slid`). What stays short of a grip is left for the support
     filter (the plane stopped it: left at the planned pose) or the collision filter (the
     object did: :attr:`Context.stopped`). Changes ``h`` in place; returns how many moved."""

@@ -258,8 +258,9 @@ def test_the_reach_test_against_the_points_near_each_face_equals_it_against_all(
 def test_a_pincher_on_a_thin_box_keeps_its_grip_through_the_noise_of_the_top():
     """A pincher goes half a thin box's depth down. On a rim band 1.5 cm high seen with 1 mm
     of depth noise, the box reaches up to the highest point, so the fingers find a little
-    less than that half of material between them: the grip a pincher on a box this thin needs (80 % of
-    its half) keeps the grasp, and a hand stopped on the top with less is still refused."""
+    less than that half of material between them: the grip a pincher on a box this thin
+    needs (80 % of its half) keeps the grasp, and a hand stopped on the top with less is
+    still refused."""
     from boxgrasp.filters import THIN_GRIP
 
     rng = np.random.default_rng(0)
