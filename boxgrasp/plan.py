@@ -261,10 +261,11 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
     from):
 
     * the decomposition's parts;
-    * with ``whole_object``, when there are several parts, the whole object's box: the upright
-      box a single view was filled in (``whole_box``: an object at rest stands on its support,
-      so its top takes top-down grasps and its sides level ones; the root MVBB of a noisy view
-      leans), else the decomposition's root box;
+    * with ``whole_object``, when there are several parts (or one whose box leans,
+      :data:`LEAN_DEG`, and the view was filled in an upright box), the whole object's box:
+      the upright box a single view was filled in (``whole_box``: an object at rest stands on
+      its support, so its top takes top-down grasps and its sides level ones; the root MVBB
+      of a noisy view leans), else the decomposition's root box;
     * with ``edge_parts``, for the :data:`EDGE_SOURCES` largest of those that are wider than
       the hand opens along an axis across ``up`` (any axis without it): the band of
       :data:`EDGE_BAND` at each end of that axis, fitted to the points in it in the box's
@@ -276,7 +277,9 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
       edge of a solid (no room for the inner finger)."""
     parts = list(decomposition.boxes)
     whole = None
-    if request.whole_object and len(parts) > 1 and decomposition.root is not None:
+    if request.whole_object and decomposition.root is not None and (
+            len(parts) > 1 or (whole_box is not None and request.up is not None
+                               and _leans(parts[0].box, request.up))):
         root = decomposition.root
         if whole_box is not None:
             root = Part(root.node, whole_box, root.indices)
@@ -311,6 +314,17 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
                         parts.append(Part(-1, fitted, band))
                         parents.append(b)
     return parts, whole, np.asarray(parents)
+
+
+#: A single part's box leans when none of its axes is within this angle (degrees) of ``up``:
+#: the minimum-volume box of one view of a thin object lying flat (a fork's curved tines) may
+#: roll, and its top-down grasps put a finger under the table; the upright box is added.
+LEAN_DEG = 15.0
+
+
+def _leans(box: Box, up) -> bool:
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    return float(np.abs(box.rotation.T @ up).max()) < np.cos(np.radians(LEAN_DEG))
 
 
 #: A gap (m) along an edge band that parts it: what lies either side is two pieces of rim or

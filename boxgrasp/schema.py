@@ -377,8 +377,9 @@ class PlanRequest(Model):
         "also take hypotheses from the box around the whole object: a hand that fits around it "
         "grasps it whole, the parts serve where it does not (the task's criterion orders it "
         "with the parts: it is the largest box). For a single view filled behind with `up`, "
-        "that box stands upright (one axis along up), as an object at rest does; otherwise "
-        "it is the decomposition's root box"))
+        "that box stands upright (one axis along up), as an object at rest does, and is added "
+        "also when the object is one part whose box leans more than 15° (a thin object lying "
+        "flat); otherwise it is the decomposition's root box"))
     edge_parts: bool = Field(True, description=(
         "for the largest boxes wider than the hand opens, also take hypotheses from the band "
         "at each end (2.5 cm, across `up`): a rim, a plate's edge, the end of a handle"))

@@ -152,6 +152,33 @@ def test_an_edge_band_across_a_gap_is_two_parts():
         assert [b for b in at_end if abs(b.center[1] - y) < 0.01 and b.extents[1] < 0.03]
 
 
+def test_a_single_box_that_leans_gets_the_upright_box_beside_it():
+    """One view of a thin object lying flat (a fork: its tines curve) can fit one box rolled
+    26° off level, whose top-down grasps put a finger under the table. The upright box
+    around the object is then a candidate too; a single box that stands is left alone."""
+    from scipy.spatial.transform import Rotation as R
+
+    from boxgrasp.box import Box
+    from boxgrasp.decompose import Decomposition, Part
+    from boxgrasp.mvbb import upright_box
+    from boxgrasp.plan import candidates, parse_request
+
+    rng = np.random.default_rng(0)
+    points = np.c_[rng.uniform(-0.1, 0.1, 2000), rng.uniform(-0.015, 0.015, 2000),
+                   rng.uniform(0, 0.018, 2000)]
+    request = parse_request(up=[0, 0, 1], viewpoint=[0.4, -0.3, 0.4])
+    upright = upright_box(points, [0, 0, 1], 0.0)
+    for angle, added in ((26.0, True), (5.0, False)):
+        rolled = R.from_euler("x", angle, degrees=True).as_matrix()
+        part = Part(0, Box.enclosing(points, rolled), np.arange(len(points)))
+        decomposition = Decomposition((part,), (), np.zeros(0, int), 0.93, 30, root=part)
+        parts, whole, _ = candidates(decomposition, points, request, upright)
+        assert (whole is not None) == added, angle
+        if added:
+            assert parts[whole].box is upright
+            assert abs(parts[whole].box.rotation[:, 2] @ [0, 0, 1]) > 0.999
+
+
 def test_a_plate_rim_the_fitted_opening_cannot_grip_is_grasped_opened_wider():
     """A 26 cm dinner plate (3.3 cm high, a sloped rim): the hand opened to the edge band's
     width puts its inner finger on the slope, stopped before it grips 1 cm of the rim, so
