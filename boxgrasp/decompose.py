@@ -606,77 +606,73 @@ def _halves(occupied: np.ndarray, proposals: list[_Proposal]) -> np.ndarray:
 
 
 def _best_volumes(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:class:`_Cuts` ``(block, faces=False)`` for many voxel blocks of one shape at once,
-    ``blocks (B, n0, n1, n2)``: each one's bounding volume (:attr:`_Cuts.whole`) and the
-    smaller of that and its best single cut's (:meth:`_Cuts.best_volume`), ``(B,)`` each."""
+    """For many voxel blocks of one shape at once, ``blocks (B, n0, n1, n2)``: each one's
+    bounding volume (:attr:`_Cuts.whole`) and the smaller of that and its best single cut's
+    (:meth:`_Cuts.best_volume`), ``(B,)`` each."""
+    _, _, volumes, whole = _cut_volumes(blocks)
+    best = whole.astype(float)
+    for along in volumes:
+        if along.shape[1]:
+            best = np.minimum(best, along.min(axis=1))
+    return whole, best
+
+
+def _cut_volumes(blocks: np.ndarray):
+    """Every axis-aligned cut of each voxel block ``blocks (B, n0, n1, n2)`` at once, from its
+    three 2D projections. For the cut before layer ``k + 1`` along an axis, the two parts'
+    bounding boxes follow from prefix and suffix minima/maxima of each column's occupied range
+    in the two face grids that contain that axis (the paper's projection grids). Per axis:
+    its layers' spans (:func:`_layer_spans`), its two face grids ``(face_axis, grid (B, n_axis,
+    m), spans (_ranges))`` with the axis first, and the parts' summed bounding volume (voxels;
+    inf where a part is empty) for every cut, ``(B, n_axis - 1)``; and each block's bounding
+    volume ``(B,)``."""
     projections = [blocks.any(axis=1 + a) for a in range(3)]  # (B, ., .) along axis a
+    # The 1D occupancy along each axis, its span and its parts' spans for every cut.
     along = (projections[2].any(axis=2), projections[2].any(axis=1),
              projections[0].any(axis=1))
     layers = [_layer_spans(filled) for filled in along]
     whole = layers[0][0][0] * layers[1][0][0] * layers[2][0][0]
-    best = whole.astype(float)
+    grids, volumes = [], []
     for axis in range(3):
         parts_a, parts_b = layers[axis][1]
-        if not parts_a.shape[1]:
-            continue
-        spans = []
+        faces = []
         for face_axis in range(3):
             if face_axis == axis:
                 continue
             grid = projections[face_axis]
-            if 3 - face_axis - axis < axis:  # put `axis` first
+            # `grid` spans the two axes other than face_axis; put `axis` first.
+            if 3 - face_axis - axis < axis:
                 grid = grid.transpose(0, 2, 1)
-            spans.append(_ranges(grid))
-        volumes = np.where((parts_a == 0) | (parts_b == 0), np.inf,
-                           parts_a * spans[0][0] * spans[1][0]
-                           + parts_b * spans[0][1] * spans[1][1])
-        best = np.minimum(best, volumes.min(axis=1))
-    return whole, best
+            faces.append((face_axis, grid, _ranges(grid)))
+        (_, _, first), (_, _, second) = faces
+        volumes.append(np.where((parts_a == 0) | (parts_b == 0), np.inf,
+                                parts_a * first[0] * second[0]
+                                + parts_b * first[1] * second[1]))
+        grids.append(faces)
+    return layers, grids, volumes, whole
 
 
 class _Cuts:
-    """Every axis-aligned cut of a voxel block at once, from its three 2D projections.
-
-    For the cut before layer ``k + 1`` along an axis, the two parts' bounding boxes follow from
-    prefix and suffix minima/maxima of each column's occupied range in the two face grids that
-    contain that axis (the paper's projection grids). ``volumes[axis]`` holds the parts' summed
-    bounding volume (voxels) for every cut, ``faces[axis]`` the 2D area ratio and occupancy jump
-    of every cut on each of the two grids (not computed with ``faces=False``: all that
-    :meth:`best_volume` needs), ``whole`` the block's bounding volume.
+    """Every axis-aligned cut of a voxel block at once (:func:`_cut_volumes`):
+    ``volumes[axis]`` holds the parts' summed bounding volume (voxels) for every cut,
+    ``faces[axis]`` the 2D area ratio and occupancy jump of every cut on each of the two grids,
+    ``whole`` the block's bounding volume.
     """
 
-    def __init__(self, occupied: np.ndarray, faces: bool = True) -> None:
-        projections = [occupied.any(axis=a) for a in range(3)]  # projection along axis a
-        # The 1D occupancy along each axis, its span and its parts' spans for every cut.
-        along = (projections[2].any(axis=1), projections[2].any(axis=0),
-                 projections[0].any(axis=0))
-        layers = [_layer_spans(filled) for filled in along]
-        self.whole = int(np.prod([whole[0] for whole, _ in layers]))
-        self.volumes: list[np.ndarray] = []
+    def __init__(self, occupied: np.ndarray) -> None:
+        layers, grids, volumes, whole = _cut_volumes(occupied[None])
+        self.whole = int(whole[0])
+        self.volumes: list[np.ndarray] = [along[0] for along in volumes]
         self.faces: list[list[tuple[int, np.ndarray, np.ndarray]]] = []
         for axis in range(3):
-            span_a, parts_a = layers[axis]
-            empty = (parts_a[0] == 0) | (parts_a[1] == 0)
-            grids, spans = [], []
-            for face_axis in range(3):
-                if face_axis == axis:
-                    continue
-                grid = projections[face_axis]
-                # `grid` spans the two axes other than face_axis; put `axis` first.
-                if 3 - face_axis - axis < axis:
-                    grid = grid.T
-                grids.append((face_axis, grid))
-                spans.append(_ranges(grid))
-            volume_a = parts_a[0] * spans[0][0] * spans[1][0]
-            volume_b = parts_a[1] * spans[0][1] * spans[1][1]
-            self.volumes.append(np.where(empty, np.inf, volume_a + volume_b).astype(float))
-            if not faces:
-                continue
+            span, (parts_a, parts_b) = layers[axis]
+            parts_a, parts_b = parts_a[0], parts_b[0]
+            empty = (parts_a == 0) | (parts_b == 0)
             ratios_jumps = []
-            for (low, high, across), (face_axis, grid) in zip(spans, grids, strict=True):
-                area = parts_a[0] * low + parts_a[1] * high
-                ratios = np.where(empty, np.inf, area / max(span_a[0] * across, 1))
-                jumps = np.abs(np.diff(grid.sum(axis=1))) / grid.shape[1]
+            for face_axis, grid, (low, high, across) in grids[axis]:
+                area = parts_a * low[0] + parts_b * high[0]
+                ratios = np.where(empty, np.inf, area / max(span[0][0] * across[0], 1))
+                jumps = np.abs(np.diff(grid[0].sum(axis=1))) / grid.shape[2]
                 ratios_jumps.append((face_axis, ratios, jumps))
             self.faces.append(ratios_jumps)
 
@@ -692,7 +688,7 @@ class _Cuts:
 def _layer_spans(filled: np.ndarray):
     """For a 1D occupancy ``(n,)``: ``(whole_span,), (span_a (n-1,), span_b (n-1,))`` — the
     occupied span of the whole and of parts ``[0, k]`` and ``[k + 1, n)`` for every cut.
-    Leading axes ``(..., n)`` are blocks of their own (:func:`_best_volumes`)."""
+    Leading axes ``(..., n)`` are blocks of their own (:func:`_cut_volumes`)."""
     n = filled.shape[-1]
     index = np.arange(n)
     first = np.where(filled, index, n)
@@ -709,7 +705,7 @@ def _layer_spans(filled: np.ndarray):
 def _ranges(grid: np.ndarray):
     """Occupied span along the second axis of a 2D grid ``(n, m)``, for parts ``[0, k]`` and
     ``[k + 1, n)`` of every cut along the first axis, and for the whole grid. Leading axes
-    ``(..., n, m)`` are grids of their own (:func:`_best_volumes`)."""
+    ``(..., n, m)`` are grids of their own (:func:`_cut_volumes`)."""
     n, m = grid.shape[-2:]
     filled = grid.any(axis=-1)
     low = np.where(filled, np.argmax(grid, axis=-1), m)

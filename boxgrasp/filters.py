@@ -108,10 +108,8 @@ class Context:
         if self._widen_args is None:
             return False
         stuck, planned, need, points, floor = self._widen_args
-        rows = np.arange(len(stuck))
-        widened = _widened(stuck, rows, planned, need, points, floor, self)[0]
-        return bool(widened.any() or _slid(stuck, rows[~widened], planned, need, points,
-                                          floor, self)[0].any())
+        return bool(_nudged(stuck, np.arange(len(stuck)), planned, need, points, floor,
+                            self)[0].any())
 
     def hand_parts(self, h: Hypotheses) -> tuple[np.ndarray, ...]:
         """The hand's palm and fingers at every hypothesis (see :func:`_finger_boxes`), once."""
@@ -426,9 +424,8 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
     good = grip >= need[rows] - 1e-9
     offset = np.zeros((len(rows), 3))
     if ctx.up is not None and (~good).any():
-        lifted, lift_offset, lift_advance, lift_grip = _lifted(h, rows[~good], local, half,
-                                                               planned, need, points, floor,
-                                                               ctx)
+        lifted, lift_offset, lift_advance, lift_grip = _lifted(h, rows[~good], planned, need,
+                                                               points, floor, ctx)
         bad = np.flatnonzero(~good)
         offset[bad[lifted]] = lift_offset[lifted]
         advance[bad[lifted]] = lift_advance[lifted]
@@ -442,26 +439,14 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         stuck = rows[bad]
         ctx._widen_args = (h.take(stuck), planned[stuck], need[stuck], points, floor)
     elif len(bad) and s.collision.widen == "always":
-        # Opened wider, the inner finger of a rim or an edge goes down beside the wall
-        # instead of onto the slope next to it.
-        widened, wider, wide_advance, wide_grip = _widened(h, rows[bad], planned, need,
-                                                           points, floor, ctx)
-        fixed = bad[widened]
-        h.opening[rows[fixed]] = wider[widened]  # not lifted: those that were grip already
-        advance[fixed] = wide_advance[widened]
-        grip[fixed] = wide_grip[widened]
+        nudged, moved_by, opened, nudged_advance, nudged_grip = _nudged(
+            h, rows[bad], planned, need, points, floor, ctx)
+        fixed = bad[nudged]
+        h.opening[rows[fixed]] = opened[nudged]  # not lifted: those that were grip already
+        offset[fixed] = moved_by[nudged]
+        advance[fixed] = nudged_advance[nudged]
+        grip[fixed] = nudged_grip[nudged]
         good[fixed] = True
-        # Still short: moved along the face, a finger goes down beside what stopped it.
-        bad = bad[~widened]
-        if len(bad):
-            slid, slide, opened, slid_advance, slid_grip = _slid(h, rows[bad], planned, need,
-                                                                 points, floor, ctx)
-            fixed = bad[slid]
-            h.opening[rows[fixed]] = opened[slid]
-            offset[fixed] = slide[slid]
-            advance[fixed] = slid_advance[slid]
-            grip[fixed] = slid_grip[slid]
-            good[fixed] = True
     # Short of a grip: the plane stopped it (left as planned, for the support filter) or the
     # object did (stopped there, for the collision filter).
     keep = ~good & by_floor
@@ -652,8 +637,7 @@ def _reach_points(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, hal
     return advance, np.where(np.isfinite(third), advance - third, 0.0)
 
 
-def _lifted(h: Hypotheses, rows: np.ndarray, local, half, planned, need, points, floor,
-            ctx: Context):
+def _lifted(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx: Context):
     """Side grasps among ``rows`` tried lifted along ``up`` by :data:`SHIFT_STEPS` fractions of
     the most that leaves the fingers on the face: which grip (the least lift), their offset,
     advance and grip ``(R,)`` each."""
@@ -661,28 +645,41 @@ def _lifted(h: Hypotheses, rows: np.ndarray, local, half, planned, need, points,
     norm = np.linalg.norm(lift_dir, axis=1)
     side = norm > 0.7  # approach within 45° of horizontal
     lift_dir = lift_dir / np.maximum(norm, 1e-12)[:, None]
-    boxes = ctx.boxes
-    extents = np.array([boxes[b].half_extents for b in h.box[rows]])
-    frames = np.array([boxes[b].rotation for b in h.box[rows]])
-    face_half = np.einsum("ik,ik->i", np.abs(np.einsum("ij,ijk->ik", lift_dir, frames)),
-                          extents)
+    face_half = _box_half_along(h, rows, lift_dir, ctx)
     most = np.where(side, np.clip(face_half + ctx.hand.finger_width / 2
                                   - np.minimum(MIN_GRIP, face_half), 0, None), 0.0)
     steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
-    count = len(steps)
-    shift = (lift_dir[:, None] * (most[:, None] * steps)[:, :, None]).reshape(-1, 3)
-    advance, grip = np.zeros(len(shift)), np.zeros(len(shift))
-    ok = np.zeros((len(rows), count), dtype=bool)
-    tried = np.flatnonzero(side & (most > 0))  # the others cannot be lifted
-    if len(tried):
-        flat = (tried[:, None] * count + np.arange(count)).ravel()
-        repeated = np.repeat(rows[tried], count)
-        advance[flat], grip[flat], _ = _reach(h, repeated, shift[flat], local, half, planned,
-                                              points, floor, ctx)
-        ok[tried] = (grip[flat] >= need[repeated] - 1e-9).reshape(-1, count)
-    best = np.argmax(ok, axis=1)  # the least lift that grips
-    pick = np.arange(len(rows)) * count + best
-    return ok.any(axis=1), shift[pick], advance[pick], grip[pick]
+    shift = lift_dir[:, None] * (most[:, None] * steps)[:, :, None]  # (R, S, 3)
+    opening = np.repeat(h.opening[rows][:, None], len(steps), axis=1)  # as they are
+    ok, pick, advance, grip = _first_grip(h, rows, side & (most > 0), opening, shift, planned,
+                                          need, points, floor, ctx)
+    return ok, shift[pick], advance, grip
+
+
+def _box_half_along(h: Hypotheses, rows: np.ndarray, directions: np.ndarray,
+                    ctx: Context) -> np.ndarray:
+    """Half the extent ``(R,)`` of the box of each hypothesis ``rows`` along ``directions
+    (R, 3)`` (unit)."""
+    boxes = ctx.boxes
+    extents = np.array([boxes[b].half_extents for b in h.box[rows]]).reshape(-1, 3)
+    frames = np.array([boxes[b].rotation for b in h.box[rows]]).reshape(-1, 3, 3)
+    return np.einsum("ik,ik->i", np.abs(np.einsum("ij,ijk->ik", directions, frames)), extents)
+
+
+def _nudged(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx: Context):
+    """Hypotheses ``rows`` that stopped on the object short of a grip, tried opened wider (the
+    inner finger of a rim or an edge goes down beside the wall instead of onto the slope next
+    to it, :func:`_widened`) and, those that still do not grip, moved along their face (a
+    finger goes down beside what stopped it, :func:`_slid`); ``h`` is not changed. Which
+    grip, their stand-off offset, opening, advance and grip ``(R,)`` each."""
+    ok, opening, advance, grip = _widened(h, rows, planned, need, points, floor, ctx)
+    offset = np.zeros((len(rows), 3))
+    rest = np.flatnonzero(~ok)
+    if len(rest):
+        slid, offset[rest], opening[rest], advance[rest], grip[rest] = _slid(
+            h, rows[rest], planned, need, points, floor, ctx)
+        ok[rest] = slid
+    return ok, offset, opening, advance, grip
 
 
 def _widened(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx: Context):
@@ -704,12 +701,8 @@ def _slid(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx: Co
     part that joins the face's middle (a frame's bar where its stem meets it, a handle's root)
     goes down beside it. Which grip (the least move, then the fitted opening before the wide
     one), their stand-off offset, opening, advance and grip ``(R,)`` each."""
-    boxes = ctx.boxes
     across = h.rotation[rows][:, :, 0]  # the hand's x: along the face, square to the closing
-    extents = np.array([boxes[b].half_extents for b in h.box[rows]]).reshape(-1, 3)
-    frames = np.array([boxes[b].rotation for b in h.box[rows]]).reshape(-1, 3, 3)
-    length = np.einsum("ik,ik->i", np.abs(np.einsum("ij,ijk->ik", across, frames)), extents)
-    most = np.clip(length - ctx.hand.finger_width / 2, 0, None)
+    most = np.clip(_box_half_along(h, rows, across, ctx) - ctx.hand.finger_width / 2, 0, None)
     steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
     # The tries of a row in order of preference: each step out, both ways, fitted then wide.
     fraction = np.repeat(steps, 4) * np.tile([1, -1, 1, -1], len(steps))

@@ -277,9 +277,11 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
       edge of a solid (no room for the inner finger)."""
     parts = list(decomposition.boxes)
     whole = None
+    up = None if request.up is None else np.asarray(request.up, float) / np.linalg.norm(
+        request.up)
     if request.whole_object and decomposition.root is not None and (
-            len(parts) > 1 or (whole_box is not None and request.up is not None
-                               and _leans(parts[0].box, request.up))):
+            len(parts) > 1 or (whole_box is not None and up is not None
+                               and _leans(parts[0].box, up))):
         root = decomposition.root
         if whole_box is not None:
             root = Part(root.node, whole_box, root.indices)
@@ -288,8 +290,6 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
     parents = [-1] * len(parts)
     if request.edge_parts:
         usable = request.hand.max_opening - 2 * request.filters.size.min_clearance
-        up = None if request.up is None else np.asarray(request.up, float) / np.linalg.norm(
-            request.up)
         sources = sorted(range(len(parts)), key=lambda b: (b != whole, -parts[b].box.volume))
         for b in sources[:EDGE_SOURCES]:
             box, indices = parts[b].box, parts[b].indices
@@ -322,8 +322,8 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
 LEAN_DEG = 15.0
 
 
-def _leans(box: Box, up) -> bool:
-    up = np.asarray(up, float) / np.linalg.norm(up)
+def _leans(box: Box, up: np.ndarray) -> bool:
+    """Whether none of ``box``'s axes is within :data:`LEAN_DEG` of ``up (3,)`` (unit)."""
     return float(np.abs(box.rotation.T @ up).max()) < np.cos(np.radians(LEAN_DEG))
 
 

@@ -14,23 +14,26 @@ from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE, drop
 from boxgrasp.teacher.render import Scene as World
 
 
+def view_of(world) -> dict:
+    """One depth image of ``world`` from the robot's camera, as :func:`plan_images`' keyword
+    arguments with `up`: planned several ways, the same noisy image each time."""
+    return {"depth": world.depth_image(TABLE_CAMERA),
+            "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
+            "stereo": TABLE_RANGE}
+
+
 def depth_plan(world, **options):
     """What the simulated robot's camera sees of ``world``, planned with `up` and the defaults."""
-    depth = world.depth_image(TABLE_CAMERA)
-    return plan_images(depth=depth, calibration=TABLE_CAMERA.world_calibration(), up=[0, 0, 1],
-                       stereo=TABLE_RANGE, **options)
+    return plan_images(**view_of(world), **options)
 
 
 def one_view(name: str) -> dict:
-    """One depth image of object ``name`` dropped at seed 0, as :func:`plan_images`' keyword
-    arguments with `up`: planned several ways, the same noisy image each time."""
+    """:func:`view_of` object ``name`` dropped at seed 0."""
     world, _ = drop(name, seed=0)
     try:
-        depth = world.depth_image(TABLE_CAMERA)
+        return view_of(world)
     finally:
         world.close()
-    return {"depth": depth, "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
-            "stereo": TABLE_RANGE}
 
 
 def hand_corners(grasp, hand: Hand) -> np.ndarray:
@@ -206,9 +209,7 @@ def test_a_bar_whose_middle_a_stem_joins_is_grasped_beside_the_stem():
     down beside the stem; the first of them lifts the slab in pybullet."""
     world, body = drop("random/200", seed=0)
     try:
-        view = {"depth": world.depth_image(TABLE_CAMERA),
-                "calibration": TABLE_CAMERA.world_calibration(), "up": [0, 0, 1],
-                "stereo": TABLE_RANGE}
+        view = view_of(world)
         strict = plan_images(**view, filters={"collision": {"widen": "never"}})
         result = plan_images(**view)
         assert strict.pregrasps == []
