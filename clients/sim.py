@@ -23,6 +23,11 @@ baselines that ask the same service differently or not at all: ``centroid`` (a t
 grasp at the centroid of the segmented object points, closing along their smaller horizontal
 principal axis), ``root_box`` (no decomposition: the whole object's box, ``box=whole``, and
 only its grasps) and ``random`` (a random surviving hypothesis instead of the ranking).
+``options`` is the defaults with the request options of ``--options`` (JSON) over them, to
+judge a setting on the same scenes as the defaults:
+
+    boxgrasp-sim eval --objects sim-validation --methods boxgrasp,options \
+        --options '{"filters": {"collision": {"widen": "always"}}}'
 """
 
 from __future__ import annotations
@@ -57,6 +62,7 @@ METHODS: dict[str, dict] = {
     "backup": {"preshape": "backup"},  # one pre-shape, the power grasp (pick's before auto)
     "random": {"filters": {"quality": {"enabled": False}}},
     "centroid": {},
+    "options": {},  # the defaults with eval's --options over them
 }
 
 
@@ -164,13 +170,15 @@ def observe(scene: Scene, depth: np.ndarray, body: int, source: str) -> dict[str
 
 def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task: str = "pick",
           seed: int = 0, tries: int = 3, pictures: list | None = None,
-          source: str = "depth", clutter: int = 0, hand_kind: str = "panda") -> Trial:
+          source: str = "depth", clutter: int = 0, hand_kind: str = "panda",
+          request_options: dict | None = None) -> Trial:
     """One trial of ``method`` (boxgrasp, centroid, root_box, random) on object ``name`` among
     ``clutter`` distractors, the service sent the ``source`` (one of :data:`INPUTS`); with
     ``pictures``, the scene at grasp time (boxes and approach drawn) is appended to it. In
     clutter, a grasp counts for the object nearest its target (the service chooses which
     object to plan for). ``hand_kind``: ``panda`` or ``three_finger`` (the service is told
-    the hand's size)."""
+    the hand's size). ``request_options``: for the method ``options``, the request options
+    sent over the defaults (other methods ignore them)."""
     scene, body = build(name, seed, clutter)
     hand = HANDS[hand_kind](scene.client)
     try:
@@ -182,7 +190,8 @@ def trial(name: str, planner: Planner | None, *, method: str = "boxgrasp", task:
             grasps = [g for g in [centroid_grasp(depth)] if g is not None]
         else:
             options = {"task": task, "max_results": 50 if method == "random" else tries,
-                       **METHODS[method]}
+                       **METHODS[method],
+                       **((request_options or {}) if method == "options" else {})}
             if hasattr(hand, "PLANNER"):
                 options["hand"] = hand.PLANNER
             try:
@@ -337,6 +346,31 @@ def print_comparison(rows: list[dict], against: str = "boxgrasp", out=None) -> N
               f"{r['first_try_high_objects']:+.1%}]", file=out)
 
 
+def request_options(text: str) -> dict:
+    """``--options``: a JSON object of request options, checked as the service checks a
+    request (a bad one is a usage error naming the field), without the task, max_results and
+    the hand, which the client sets."""
+    from boxgrasp.errors import InputError
+    from boxgrasp.plan import parse_request
+
+    try:
+        options = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise argparse.ArgumentTypeError(f"not JSON: {error}") from None
+    if not isinstance(options, dict):
+        raise argparse.ArgumentTypeError("a JSON object of request options, e.g. "
+                                         '\'{"filters": {"collision": {"widen": "always"}}}\'')
+    fixed = sorted({"task", "max_results", "hand"} & set(options))
+    if fixed:
+        raise argparse.ArgumentTypeError(f"{', '.join(fixed)}: set by the client "
+                                         "(--task, --tries, --hand)")
+    try:
+        parse_request(None, **options)
+    except InputError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return options
+
+
 def print_table(rows: list[dict], out=None) -> None:
     out = out or sys.stdout
     print(f"{'object':>14} {'method':>12} {'success':>8} {'1st try':>8} {'tries':>6} "
@@ -370,6 +404,9 @@ def main(argv: list[str] | None = None) -> int:
     evaluate.add_argument("--trials", type=int, default=5)
     evaluate.add_argument("--methods", default="boxgrasp,no_fc_filter,centroid,root_box,random",
                           help=f"comma-separated, of {', '.join(METHODS)}")
+    evaluate.add_argument("--options", type=request_options, default=None,
+                          help="request options (JSON) for the method `options`: the "
+                               "defaults with these over them")
     evaluate.add_argument("--json", type=Path)
     evaluate.add_argument("--jobs", type=int, default=1,
                           help="trials run side by side, each process with its own connection")
@@ -415,10 +452,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{result.object}: {'lifted' if result.success else 'failed'} after "
               f"{result.tries} tries; planning {result.plan_ms:.0f} ms; picture {args.png}")
         return 0 if result.success else 1
+    methods = args.methods.split(",")
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        evaluate.error(f"--methods: {', '.join(unknown)} not one of {', '.join(METHODS)}")
+    if ("options" in methods) != (args.options is not None):
+        evaluate.error("--options goes with the method `options` in --methods, and it with them")
     options = {"task": args.task, "tries": args.tries, "source": args.input,
-               "clutter": args.clutter, "hand_kind": args.hand}
+               "clutter": args.clutter, "hand_kind": args.hand,
+               "request_options": args.options}
     jobs = [(name, method, seed) for name in resolve(args.objects)
-            for method in args.methods.split(",") for seed in range(args.trials)]
+            for method in methods for seed in range(args.trials)]
     trials, shots = run_trials(jobs, args.via, options, workers=args.jobs,
                                pictures=bool(args.sheet))
     rows, versus = table(trials), compare(trials)

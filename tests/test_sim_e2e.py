@@ -172,3 +172,39 @@ def test_an_unreachable_service_ends_a_parallel_evaluation_with_its_error():
         cwd=Path(__file__).parent.parent)
     assert run.returncode != 0
     assert "503 unreachable" in run.stderr
+
+
+def test_the_options_method_sends_its_request_options(service):
+    """``--methods options --options JSON``: the defaults with those options over them, on the
+    same scene. A 1° approach cone about a sideways axis leaves a block nothing, and the
+    service's explanation names that filter; the defaults lift the same block."""
+    planner = Planner(service["base"])
+    try:
+        cone = {"filters": {"approach_cone": {"enabled": True, "max_angle_deg": 1,
+                                              "direction": [1, 0, 0]}}}
+        narrowed = trial("block", planner, method="options", seed=0, tries=1,
+                         request_options=cone)
+        default = trial("block", planner, method="boxgrasp", seed=0, tries=1,
+                        request_options=cone)  # only the method `options` reads them
+    finally:
+        planner.close()
+    assert not narrowed.outcomes and "approach_cone" in narrowed.explanation
+    assert default.success
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--methods", "options"], "--options goes with the method `options`"),
+    (["--methods", "boxgrasp", "--options", "{}"], "--options goes with the method `options`"),
+    (["--methods", "boxgrasp,nope"], "--methods: nope not one of"),
+    (["--methods", "options", "--options", "[1]"], "a JSON object of request options"),
+    (["--methods", "options", "--options", '{"hand": {}}'], "hand: set by the client"),
+    (["--methods", "options", "--options", '{"filters": {"collision": {"widen": "often"}}}'],
+     "filters.collision.widen: Input should be"),
+])
+def test_bad_eval_options_are_usage_errors_naming_the_flag(argv, message, capsys):
+    from clients.sim import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["eval", "--objects", "block", "--via", "http://127.0.0.1:1", *argv])
+    assert exit_.value.code == 2
+    assert message in capsys.readouterr().err
