@@ -270,9 +270,8 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
         points = objects[index]
         scene = [SceneBox(center=b.center.tolist(), rotation=b.rotation.tolist(),
                           extents=b.extents.tolist()) for i, b in others.items() if i != index]
-        one = request.model_copy(update={"scene_boxes": [*request.scene_boxes, *scene],
-                                         "viewpoint": viewpoint.tolist()}, deep=True)
-        floor = one.filters.support.height
+        filters = request.filters
+        floor = filters.support.height
         if up is not None and floor is None:
             plane = segmentation.plane
             if plane is not None:  # the table found under it, not the object's own bottom
@@ -281,7 +280,11 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
                 floor = float(foot @ up)
             else:
                 floor = float((points @ up).min())
-            one.filters.support.height = floor
+            # Copies of what changes only: the request's other parts are shared, not changed.
+            filters = filters.model_copy(update={
+                "support": filters.support.model_copy(update={"height": floor})})
+        one = request.model_copy(update={"scene_boxes": [*request.scene_boxes, *scene],
+                                         "viewpoint": viewpoint.tolist(), "filters": filters})
         hidden = None
         fill = request.fill_behind
         if fill is None:
