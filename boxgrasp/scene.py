@@ -360,7 +360,15 @@ def hidden_share(points: np.ndarray, viewpoint, tolerance: float = 0.015,
     return float(hidden) / len(points)
 
 
-def fill_behind(points: np.ndarray, viewpoint, layers: int = 2, max_seeds: int = 8192, *,
+#: At most about this many of a view's points (an even stride, up to twice as many) are pushed
+#: behind it: the volume needs no more, and the decomposition's hulls and the grids cost less
+#: with fewer (2048 instead of 8192: the plan's median over the 18 views of ``bench/views.py``
+#: 10.3x -> 9.0x a hull, first tries the same within a trial or two on the old validation
+#: and household objects).
+FILL_SEEDS = 2048
+
+
+def fill_behind(points: np.ndarray, viewpoint, layers: int = 2, max_seeds: int = FILL_SEEDS, *,
                 up=None, floor: float | None = None, box: Box | None = None) -> np.ndarray:
     """A single view's points ``(N, 3)`` and ``layers`` copies of (an even stride of at most
     ``max_seeds`` of) them, pushed along their view rays (from ``viewpoint``) evenly up to the
