@@ -520,8 +520,7 @@ class _VoxelGrid:
     def two_cut_estimates(self, proposals: list[_Proposal]) -> np.ndarray:
         """For each proposal ``(P,)``: its cut and then the best cut of each half, as voxel
         bounding volumes over the box's."""
-        _, best = _best_volumes(_halves(self.occupied, proposals))
-        return best.reshape(-1, 2).sum(axis=1) / self.cuts.whole
+        return _split_volumes(self.occupied, proposals) / self.cuts.whole
 
     def compactness(self, proposals: list[_Proposal]) -> np.ndarray:
         """For each proposal ``(P,)``: the larger of its two halves' fill ratios (occupied
@@ -584,9 +583,15 @@ def _two_cut_volume(counts: np.ndarray) -> float:
     best = cuts.best_volume()
     proposals = _propose(counts, cuts)
     if proposals:
-        _, halves = _best_volumes(_halves(occupied, proposals))
-        best = min(best, float(halves.reshape(-1, 2).sum(axis=1).min()))
+        best = min(best, float(_split_volumes(occupied, proposals).min()))
     return best
+
+
+def _split_volumes(occupied: np.ndarray, proposals: list[_Proposal]) -> np.ndarray:
+    """For each proposal ``(P,)``: the bounding volume (voxels) of its cut followed by the
+    best cut of each half."""
+    _, best = _best_volumes(_halves(occupied, proposals))
+    return best.reshape(-1, 2).sum(axis=1)
 
 
 def _halves(occupied: np.ndarray, proposals: list[_Proposal]) -> np.ndarray:

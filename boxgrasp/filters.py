@@ -73,8 +73,7 @@ class Context:
         whole object's box): its viewpoint, ``up`` (unit), support height, hand, filter
         settings and other objects' boxes; the object's ``points`` are kept at most
         :data:`OBJECT_POINTS` of them (a grid of :data:`POINT_SPACING`)."""
-        up = None if request.up is None else np.asarray(request.up, float) / np.linalg.norm(
-            request.up)
+        up = request.unit_up()
         obstacles = [Box(b.center, np.asarray(b.rotation, float), b.extents)
                      for b in request.scene_boxes]
         return cls(boxes, request.hand, request.filters, np.asarray(request.viewpoint, float),

@@ -277,8 +277,7 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
       edge of a solid (no room for the inner finger)."""
     parts = list(decomposition.boxes)
     whole = None
-    up = None if request.up is None else np.asarray(request.up, float) / np.linalg.norm(
-        request.up)
+    up = request.unit_up()
     if request.whole_object and decomposition.root is not None and (
             len(parts) > 1 or (whole_box is not None and up is not None
                                and _leans(parts[0].box, up))):

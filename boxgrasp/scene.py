@@ -244,8 +244,7 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
     each with its request completed: the viewpoint (the request's, else the camera's), the
     support plane's height under it, and the other objects' boxes."""
     options = request.segmentation
-    up = None if request.up is None else np.asarray(request.up, float) / np.linalg.norm(
-        request.up)
+    up = request.unit_up()
     viewpoint = (np.asarray(request.viewpoint, float)
                  if "viewpoint" in request.model_fields_set or view.camera is None
                  else view.camera)

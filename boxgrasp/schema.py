@@ -458,6 +458,10 @@ class PlanRequest(Model):
                              field="points", code="missing")
         return points
 
+    def unit_up(self) -> np.ndarray | None:
+        """``up`` as a unit vector (None without it; validated non-zero)."""
+        return None if self.up is None else np.asarray(self.up, float) / np.linalg.norm(self.up)
+
     def criterion(self) -> str | int:
         return self.box if self.box is not None else TASKS[self.task][0]
 
