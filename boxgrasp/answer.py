@@ -10,7 +10,15 @@ from pydantic import TypeAdapter
 
 from boxgrasp.box import FACE_NAMES
 from boxgrasp.decompose import Decomposition, Part
-from boxgrasp.filters import ORDER, Context, Selection, Verdict, cone_angles, lowest_point
+from boxgrasp.filters import (
+    ORDER,
+    Context,
+    Selection,
+    Verdict,
+    cone_angles,
+    lowest_point,
+    view_cos,
+)
 from boxgrasp.hypotheses import Hypotheses
 from boxgrasp.quality import taught_with
 from boxgrasp.ranking import Ranked, Scored, version
@@ -137,9 +145,7 @@ def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str
                 f"{s.occlusion.max_covered:.0%}; raise filters.occlusion.max_covered or disable "
                 f"filters.{last}")
     elif last == "visibility":
-        normal = -h.approach[seen]
-        ray = ctx.viewpoint - h.target[seen]
-        cos = np.einsum("ij,ij->i", normal, ray) / np.linalg.norm(ray, axis=1)
+        cos = view_cos(h, ctx)["camera"][seen]
         hint = (f"the face most turned to the camera is at "
                 f"{np.degrees(np.arccos(np.clip(cos.max(), -1, 1))):.0f}°; it must be below "
                 f"{np.degrees(np.arccos(s.visibility.min_cos)):.0f}°")

@@ -275,21 +275,28 @@ def blocking(h: Hypotheses, ctx: Context, cover: np.ndarray) -> Verdict:
     return verdict
 
 
+def view_cos(h: Hypotheses, ctx: Context) -> dict[str, np.ndarray]:
+    """For each view the visibility filter checks (the camera, and the end effector's
+    viewpoint if given), the cosine ``(H,)`` between each hypothesis's face normal and the
+    ray from its target to that view."""
+    views = {"camera": ctx.viewpoint}
+    point = ctx.settings.visibility.effector_viewpoint
+    if point is not None:
+        views["end effector"] = np.asarray(point, float)
+    rays = {name: point - h.target for name, point in views.items()}
+    return {name: np.einsum("ij,ij->i", -h.approach, ray)
+            / np.maximum(np.linalg.norm(ray, axis=1), 1e-12) for name, ray in rays.items()}
+
+
 def visibility(h: Hypotheses, ctx: Context) -> Verdict:
     """The face must be turned towards the camera (and the end effector's viewpoint, if given):
     a face the camera did not see is a guess (paper III-B). When that leaves no grasp, the plan
     is made again allowing faces seen edge-on (``edge_on_cos``; see
     :func:`boxgrasp.plan.select`)."""
     settings = ctx.settings.visibility
-    normal = -h.approach
-    views = [("camera", ctx.viewpoint)]
-    if settings.effector_viewpoint is not None:
-        views.append(("end effector", np.asarray(settings.effector_viewpoint, float)))
     removed = np.zeros(len(h), dtype=bool)
     verdict = Verdict(removed)
-    for name, point in views:
-        ray = point - h.target
-        cos = np.einsum("ij,ij->i", normal, ray) / np.maximum(np.linalg.norm(ray, axis=1), 1e-12)
+    for name, cos in view_cos(h, ctx).items():
         away = (cos <= settings.min_cos) & ~removed
         angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
         limit = np.degrees(np.arccos(settings.min_cos))

@@ -292,9 +292,10 @@ class _Hull:
         f = facet[once]
         start = simplices[f, (j + 1) % 3]
         end = simplices[f, (j + 2) % 3]
+        self.sample = sample
         self.vertices = sample[hull.vertices]
-        self.ends = np.stack([sample[start], sample[end]], axis=1)  # (E, 2, 3)
-        self.edges = self.ends[:, 1] - self.ends[:, 0]  # (E, 3)
+        self.ends = np.stack([start, end], axis=1)  # (E, 2): indices into the sample
+        self.edges = sample[end] - sample[start]  # (E, 3)
         self.facets = np.stack([f, other[once]], axis=1)  # (E, 2)
         self.normals = hull.equations[:, :3]
         self.corners = sample[simplices]  # (F, 3, 3)
@@ -346,9 +347,17 @@ class _Hull:
             order = np.argsort(~silhouette, axis=1, kind="stable")[:, :width]
             valid = np.arange(width) < counts[:, None]  # the silhouette edges come first
             edges = self.edges[order]  # (K, S, 3)
-            # The outline's vertices are the silhouette edges' ends (padding adds hull points,
-            # which project inside the outline and change no extent).
-            outline = self.ends[order].reshape(count, -1, 3)  # (K, 2S, 3)
+            # The outline's vertices are the silhouette edges' ends, each once (an outline
+            # vertex ends two of them): the sample points they index, gathered to the front
+            # the same way, the padding repeating the first.
+            on = np.zeros((count, len(self.sample)), dtype=bool)
+            rows, which = np.nonzero(silhouette)
+            on[rows[:, None], self.ends[which]] = True
+            corners = on.sum(axis=1)
+            picked = np.argsort(~on, axis=1, kind="stable")[:, :max(1, int(corners.max()))]
+            picked = np.where(np.arange(picked.shape[1]) < corners[:, None], picked,
+                              picked[:, :1])
+            outline = self.sample[picked]  # (K, P, 3)
         else:
             edges = np.broadcast_to(self.edges, (count, *self.edges.shape))
             valid = np.ones(edges.shape[:2], dtype=bool)

@@ -27,7 +27,7 @@ from boxgrasp import answer, ranking, scene
 from boxgrasp.box import Box
 from boxgrasp.decompose import Decomposition, Part, fit_and_split
 from boxgrasp.errors import InputError
-from boxgrasp.filters import Context, order_boxes, run_all, task
+from boxgrasp.filters import Context, order_boxes, run_all, task, view_cos
 from boxgrasp.hypotheses import generate, join
 from boxgrasp.points import MIN_POINTS, column_mean, pick
 from boxgrasp.ranking import model_version
@@ -213,11 +213,14 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         return second
 
     visible = request.filters.visibility
-    if visible.enabled and visible.edge_on_cos < visible.min_cos:
+    if visible.enabled and visible.edge_on_cos < visible.min_cos and any(
+            ((cos > visible.edge_on_cos) & (cos <= visible.min_cos)).any()
+            for cos in view_cos(hypotheses, context).values()):
         # No face the camera saw leaves a grasp: the faces it saw edge-on (a wall band's end,
         # fitted to one noisy view) are allowed, and the plan says so. When that leaves
         # nothing either, nor opened wider among them (the edge-on selection's own fallback
-        # below), the seen faces alone, opened wider, leave no more.
+        # below), the seen faces alone, opened wider, leave no more. With no face seen
+        # edge-on, that selection would be this one: it is not made.
         limit = np.degrees(np.arccos(visible.edge_on_cos))
         return again("edge_on_selection", ("visibility", "min_cos", visible.edge_on_cos),
                      "no face turned towards the camera leaves a grasp",

@@ -28,25 +28,38 @@ MAX_GRID_POINTS = 8192  # ~36 per cell of a 15 x 15 grid
 
 def face_grids(box: Box, points: np.ndarray, cells: int = CELLS) -> np.ndarray:
     """The six faces' grids ``(6, cells, cells)`` of ``box`` from its ``points (n, 3)``, faces in
-    :data:`~boxgrasp.box.FACE_NAMES` order. One ``minimum.at`` pass for all six faces."""
+    :data:`~boxgrasp.box.FACE_NAMES` order.
+
+    The two faces across an axis share their cells (one grid the other's transpose), and a
+    cell's least distance to either is the distance of its point farthest along the axis or
+    of its nearest: one ``maximum.at`` and one ``minimum.at`` pass over the points' box-frame
+    coordinates give all six, the distances taken on the cells only (the same numbers: the
+    distance is monotonic in the coordinate, in floating point too)."""
     stride = max(1, len(points) // MAX_GRID_POINTS)
-    local = box.to_local(points[::stride])
-    half = box.half_extents
-    grids = np.full(6 * cells * cells, np.inf)
-    if len(local):
-        unit = np.clip((local + half) / box.extents, 0.0, 1.0 - 1e-12)  # (n, 3) in [0, 1)
-        index = (unit * cells).astype(np.intp)
-        keys, values = [], []
-        for f in range(6):
-            axis, sign = f // 2, 1 if f % 2 == 0 else -1
-            first, second = (axis + 1) % 3, (axis + 2) % 3
-            if sign < 0:
-                first, second = second, first
-            keys.append(f * cells * cells + index[:, first] * cells + index[:, second])
-            values.append((half[axis] - sign * local[:, axis]) / box.extents[axis])
-        np.minimum.at(grids, np.concatenate(keys), np.concatenate(values))
-    grids = np.where(np.isfinite(grids), np.clip(grids, 0.0, 1.0), EMPTY)
-    return grids.reshape(6, cells, cells)
+    local = np.ascontiguousarray(box.to_local(points[::stride]).T)  # (3, n): a row each
+    half, extents = box.half_extents, box.extents
+    size = cells * cells
+    highest = np.full(3 * size, -np.inf)
+    lowest = np.full(3 * size, np.inf)
+    if local.shape[1]:
+        index = np.empty(local.shape, dtype=np.intp)
+        for axis in range(3):
+            unit = np.clip((local[axis] + half[axis]) / extents[axis], 0.0, 1.0 - 1e-12)
+            index[axis] = unit * cells  # in [0, cells): truncation floors
+        keys = np.concatenate([axis * size + index[(axis + 1) % 3] * cells
+                               + index[(axis + 2) % 3] for axis in range(3)])
+        values = local.ravel()
+        np.maximum.at(highest, keys, values)
+        np.minimum.at(lowest, keys, values)
+    grids = np.empty((6, cells, cells))
+    for axis in range(3):
+        cut = slice(axis * size, (axis + 1) * size)
+        far = highest[cut].reshape(cells, cells)
+        near = lowest[cut].reshape(cells, cells).T  # the - face's rows run along `second`
+        with np.errstate(invalid="ignore"):
+            grids[2 * axis] = (half[axis] - far) / extents[axis]
+            grids[2 * axis + 1] = (half[axis] + near) / extents[axis]
+    return np.where(np.isfinite(grids), np.clip(grids, 0.0, 1.0), EMPTY)
 
 
 def oriented(grid: np.ndarray, orientation: int) -> np.ndarray:

@@ -1,6 +1,7 @@
 """plan(): the paper's duck example, fallback and explanations, the request contract."""
 
 import base64
+import importlib
 import json
 
 import numpy as np
@@ -284,3 +285,27 @@ def test_faces_seen_edge_on_answer_when_no_seen_face_does():
     assert result.timings["total"] >= result.timings["edge_on_selection"]
     strict = plan(points, **options, filters={"visibility": {"edge_on_cos": 0.0}})
     assert strict.pregrasps == [] and "the visibility filter removed the last" in strict.explanation
+
+
+def test_no_face_seen_edge_on_makes_no_second_selection(monkeypatch):
+    """The same slat seen from a corner, every face at least 30° from edge-on, for a hand
+    that opens 1.5 cm: nothing fits, and allowing faces seen edge-on would allow none more,
+    so the selection is not made again (it would be this one): one selection, the same
+    answer as with the fallback turned off."""
+    planning = importlib.import_module("boxgrasp.plan")  # the package's `plan` is the function
+    parts = [shapes.cuboid([0, 0, 0], [0.12, 0.02, 0.06])]
+    points, _ = shapes.union_surface(parts, 8000, np.random.default_rng(0))
+    options = {"viewpoint": [0.4, 0.4, 0.4], "hand": {"max_opening": 0.015},
+               "edge_parts": False, "fill_behind": False}
+    made = []
+    selection = planning.select
+    monkeypatch.setattr(planning, "select",
+                        lambda *args, **kwargs: made.append(1) or selection(*args, **kwargs))
+    result = plan(points, **options)
+    assert len(made) == 1
+    assert result.pregrasps == [] and "the size filter removed the last" in result.explanation
+    assert "edge_on_selection" not in result.timings
+    assert "edge-on" not in result.explanation
+    strict = plan(points, **options, filters={"visibility": {"edge_on_cos": 0.0}})
+    assert result.explanation == strict.explanation
+    assert [r.model_dump() for r in result.rejected] == [r.model_dump() for r in strict.rejected]
