@@ -65,6 +65,10 @@ class Context:
     grip: np.ndarray | None = None
     stopped: np.ndarray | None = None
     _widen_args: tuple | None = None
+    #: :func:`_nudged`'s answer for the hypotheses :meth:`would_widen` asked about (their
+    #: rows, the answer): the selection made again with ``widen: always`` moves the same
+    #: hands the same way, and takes it instead of trying them again.
+    nudged: tuple | None = None
 
     @classmethod
     def of(cls, boxes: list[Box], request: PlanRequest, whole: int | None = None, *,
@@ -106,9 +110,10 @@ class Context:
         at 3/5)."""
         if self._widen_args is None:
             return False
-        stuck, planned, need, points, floor = self._widen_args
-        return bool(_nudged(stuck, np.arange(len(stuck)), planned, need, points, floor,
-                            self)[0].any())
+        rows, stuck, planned, need, points, floor = self._widen_args
+        self.nudged = (rows, _nudged(stuck, np.arange(len(stuck)), planned, need, points,
+                                     floor, self))
+        return bool(self.nudged[1][0].any())
 
     def hand_parts(self, h: Hypotheses) -> tuple[np.ndarray, ...]:
         """The hand's palm and fingers at every hypothesis (see :func:`_finger_boxes`), once."""
@@ -443,10 +448,11 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         # Kept (as they are before this moves them) for the question plan.select's fallback
         # asks of an empty plan: would one of them grip opened wider?
         stuck = rows[bad]
-        ctx._widen_args = (h.take(stuck), planned[stuck], need[stuck], points, floor)
+        ctx._widen_args = (stuck, h.take(stuck), planned[stuck], need[stuck], points, floor)
     elif len(bad) and s.collision.widen == "always":
-        nudged, moved_by, opened, nudged_advance, nudged_grip = _nudged(
-            h, rows[bad], planned, need, points, floor, ctx)
+        known = ctx.nudged is not None and np.array_equal(ctx.nudged[0], rows[bad])
+        nudged, moved_by, opened, nudged_advance, nudged_grip = (
+            ctx.nudged[1] if known else _nudged(h, rows[bad], planned, need, points, floor, ctx))
         fixed = bad[nudged]
         h.opening[rows[fixed]] = opened[nudged]  # not lifted: those that were grip already
         offset[fixed] = moved_by[nudged]

@@ -147,11 +147,13 @@ def prepare(points=None, request: PlanRequest | Mapping | None = None, *,
 
 def select(points: np.ndarray, decomposition: Decomposition, request: PlanRequest, *,
            counts: dict[str, int] | None = None, timings: dict[str, float] | None = None,
-           whole_box: Box | None = None, scene: dict | None = None) -> Plan:
+           whole_box: Box | None = None, scene: dict | None = None,
+           nudged: tuple | None = None) -> Plan:
     """Steps 3–7 on a finished decomposition of the object's ``points (N, 3)``: hypotheses,
     filters, projection grids, ranking, the answer. ``timings`` (ms per stage so far) is
     extended and returned in the plan. ``whole_box``: the whole object's box (default: the
-    decomposition's root box)."""
+    decomposition's root box). ``nudged``: a first selection's :attr:`Context.nudged`, for
+    the selection made again with ``widen: always``."""
     lap = _Stopwatch(timings)
     parts, whole, parents = candidates(decomposition, points, request, whole_box)
     boxes = [part.box for part in parts]
@@ -163,6 +165,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
                        for preshape in preshapes(request)])
     lap("hypotheses")
     context = Context.of(boxes, request, whole, points=points, parents=parents)
+    context.nudged = nudged  # a first selection's widened hands (see Context.nudged)
     if context.up is not None and context.support_height is None:
         context.support_height = float((points @ context.up).min())  # not from a scene
     criterion = request.criterion()
@@ -203,7 +206,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         setattr(getattr(changed.filters, section), name, value)
         start = time.perf_counter()
         second = select(points, decomposition, changed, counts=counts, timings=dict(timings),
-                        whole_box=whole_box, scene=scene)
+                        whole_box=whole_box, scene=scene, nudged=context.nudged)
         if not second.pregrasps:
             return None
         second.timings[stage] = (time.perf_counter() - start) * 1e3

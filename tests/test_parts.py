@@ -194,6 +194,11 @@ def test_a_plate_rim_the_fitted_opening_cannot_grip_is_grasped_opened_wider():
     assert result.pregrasps, result.explanation
     assert "opened wider, up to max_opening 0.080 m" in result.explanation
     assert strict.explanation in result.explanation  # the first selection's reason, kept
+    # The selection made again is the one `widen: always` makes (it takes the widened hands
+    # the first selection found when it asked whether any would grip).
+    always = plan_images(**view, filters={"collision": {"widen": "always"}})
+    assert [g.model_dump() for g in result.pregrasps] == [g.model_dump()
+                                                          for g in always.pregrasps]
     clearance = 0.002  # filters.size.min_clearance: the least the fitted opening leaves
     for grasp in result.pregrasps:
         assert grasp.width + 2 * clearance < grasp.opening <= 0.08 + 1e-9
