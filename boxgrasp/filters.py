@@ -15,7 +15,7 @@ then ours; last the learned model's force-closure threshold (``quality``, in
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, MutableMapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +32,35 @@ ORDER = ("task", "size", "occlusion", "blocking", "visibility", "support", "appr
 FACE_SAMPLES = 7
 
 
+class Reasons(MutableMapping):
+    """Each removed hypothesis's reason by its index, a sentence written when it is read: a
+    filter gives one writer for many hypotheses (:meth:`Verdict.explain`). Most removed
+    hypotheses are removed by an earlier filter too, and the plan says only the first one's
+    reason; the others are never written."""
+
+    def __init__(self) -> None:
+        self._entries: dict[int, str | Callable[[int], str]] = {}
+
+    def __getitem__(self, i: int) -> str:
+        entry = self._entries[i]
+        return entry if isinstance(entry, str) else entry(i)
+
+    def __setitem__(self, i: int, reason: str) -> None:
+        self._entries[i] = reason
+
+    def __delitem__(self, i: int) -> None:
+        del self._entries[i]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def write(self, indices: list[int], writer: Callable[[int], str]) -> None:
+        self._entries.update(dict.fromkeys(indices, writer))
+
+
 @dataclass
 class Verdict:
     """What one filter says: ``removed (H,)`` bool, and for each removed hypothesis its code and
@@ -39,7 +68,14 @@ class Verdict:
 
     removed: np.ndarray
     codes: dict[int, str] = field(default_factory=dict)
-    reasons: dict[int, str] = field(default_factory=dict)
+    reasons: Reasons = field(default_factory=Reasons)
+
+    def explain(self, which: np.ndarray, code: str, writer: Callable[[int], str]) -> None:
+        """Hypotheses ``which`` (indices or a bool mask) are removed for ``code``;
+        ``writer(i)`` writes hypothesis ``i``'s reason when it is read."""
+        indices = (np.flatnonzero(which) if which.dtype == bool else which).tolist()
+        self.codes.update(dict.fromkeys(indices, code))
+        self.reasons.write(indices, writer)
 
 
 @dataclass
@@ -201,15 +237,13 @@ def size(h: Hypotheses, ctx: Context) -> Verdict:
     wide = need > ctx.hand.max_opening + 1e-12
     narrow = h.width < ctx.hand.min_opening
     verdict = Verdict(wide | narrow)
-    for i in np.flatnonzero(wide):
-        verdict.codes[i] = "too_wide"
-        verdict.reasons[i] = (f"face extent {h.width[i]:.3f} m along closing (+{2 * least:.3f}"
-                              f" m clearance at least) exceeds max opening "
-                              f"{ctx.hand.max_opening:.3f} m")
-    for i in np.flatnonzero(narrow & ~wide):
-        verdict.codes[i] = "too_narrow"
-        verdict.reasons[i] = (f"face extent {h.width[i]:.3f} m along closing is below min "
-                              f"opening {ctx.hand.min_opening:.3f} m")
+    hand = ctx.hand
+    verdict.explain(wide, "too_wide", lambda i: (
+        f"face extent {h.width[i]:.3f} m along closing (+{2 * least:.3f} m clearance at least) "
+        f"exceeds max opening {hand.max_opening:.3f} m"))
+    verdict.explain(narrow & ~wide, "too_narrow", lambda i: (
+        f"face extent {h.width[i]:.3f} m along closing is below min opening "
+        f"{hand.min_opening:.3f} m"))
     return verdict
 
 
@@ -259,10 +293,9 @@ def occlusion(h: Hypotheses, ctx: Context, cover: np.ndarray) -> Verdict:
     limit = ctx.settings.occlusion.max_covered
     covered = cover[h.box, h.face]
     verdict = Verdict(covered > limit)
-    for i in np.flatnonzero(verdict.removed):
-        verdict.codes[i] = "face_occluded"
-        verdict.reasons[i] = (f"face {FACE_NAMES[h.face[i]]} of box {h.box[i]} is "
-                              f"{covered[i]:.0%} covered by another box (limit {limit:.0%})")
+    verdict.explain(verdict.removed, "face_occluded", lambda i: (
+        f"face {FACE_NAMES[h.face[i]]} of box {h.box[i]} is {covered[i]:.0%} covered by another "
+        f"box (limit {limit:.0%})"))
     return verdict
 
 
@@ -272,11 +305,10 @@ def blocking(h: Hypotheses, ctx: Context, cover: np.ndarray) -> Verdict:
     contact_cover = cover[h.box[:, None], h.contact]  # (H, 2)
     blocked = (contact_cover > limit).any(axis=1)
     verdict = Verdict(blocked)
-    for i in np.flatnonzero(blocked):
-        j = int(np.argmax(contact_cover[i]))
-        verdict.codes[i] = "fingers_blocked"
-        verdict.reasons[i] = (f"a finger would touch face {FACE_NAMES[h.contact[i, j]]} of box "
-                              f"{h.box[i]}, {contact_cover[i, j]:.0%} covered by another box")
+    finger = np.argmax(contact_cover, axis=1)
+    verdict.explain(blocked, "fingers_blocked", lambda i: (
+        f"a finger would touch face {FACE_NAMES[h.contact[i, finger[i]]]} of box {h.box[i]}, "
+        f"{contact_cover[i, finger[i]]:.0%} covered by another box"))
     return verdict
 
 
@@ -301,16 +333,14 @@ def visibility(h: Hypotheses, ctx: Context) -> Verdict:
     settings = ctx.settings.visibility
     removed = np.zeros(len(h), dtype=bool)
     verdict = Verdict(removed)
+    limit = np.degrees(np.arccos(settings.min_cos))
     for name, cos in view_cos(h, ctx).items():
         away = (cos <= settings.min_cos) & ~removed
         angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
-        limit = np.degrees(np.arccos(settings.min_cos))
-        for i in np.flatnonzero(away):
-            verdict.codes[i] = "face_not_visible"
-            verdict.reasons[i] = (
-                f"face {FACE_NAMES[h.face[i]]} of box {h.box[i]} is turned away from the {name}"
-                f" ({angle[i]:.0f}° between its normal and the view ray; visible below "
-                f"{limit:.0f}°)")
+        verdict.explain(away, "face_not_visible", lambda i, name=name, angle=angle: (
+            f"face {FACE_NAMES[h.face[i]]} of box {h.box[i]} is turned away from the {name} "
+            f"({angle[i]:.0f}° between its normal and the view ray; visible below "
+            f"{limit:.0f}°)"))
         removed |= away
     verdict.removed = removed
     return verdict
@@ -799,15 +829,11 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
     floor = ctx.support_height + settings.clearance
     deep = lowest < floor - 1e-6  # a hand stopped at the floor is on it, not under it
     degrees = np.degrees(np.arcsin(np.clip(upward, -1, 1)))
-    for i in np.flatnonzero(below):
-        verdict.codes[i] = "approach_from_below"
-        verdict.reasons[i] = (f"approach points {degrees[i]:.0f}° upward, from below the support "
-                              "plane")
-    for i in np.flatnonzero(deep & ~below):
-        verdict.codes[i] = "fingers_below_support"
-        verdict.reasons[i] = (f"the hand would reach {floor - lowest[i]:.3f} m below the support"
-                              f" plane (+{settings.clearance:.3f} m clearance), even withdrawn to "
-                              f"{MIN_GRIP:.3f} m of grip")
+    verdict.explain(below, "approach_from_below", lambda i: (
+        f"approach points {degrees[i]:.0f}° upward, from below the support plane"))
+    verdict.explain(deep & ~below, "fingers_below_support", lambda i: (
+        f"the hand would reach {floor - lowest[i]:.3f} m below the support plane "
+        f"(+{settings.clearance:.3f} m clearance), even withdrawn to {MIN_GRIP:.3f} m of grip"))
     verdict.removed = below | deep
     return verdict
 
@@ -835,10 +861,9 @@ def approach_cone(h: Hypotheses, ctx: Context) -> Verdict:
         return verdict
     angle = cone_angles(h.approach, ctx)
     verdict.removed = angle > settings.max_angle_deg
-    for i in np.flatnonzero(verdict.removed):
-        verdict.codes[i] = "outside_approach_cone"
-        verdict.reasons[i] = (f"approach is {angle[i]:.0f}° from the allowed direction "
-                              f"(cone {settings.max_angle_deg:.0f}°)")
+    verdict.explain(verdict.removed, "outside_approach_cone", lambda i: (
+        f"approach is {angle[i]:.0f}° from the allowed direction "
+        f"(cone {settings.max_angle_deg:.0f}°)"))
     return verdict
 
 
@@ -875,13 +900,12 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
         return verdict
     rows = np.arange(len(h)) if which is None else np.flatnonzero(which)
     if ctx.stopped is not None:
-        need = grip_needed(h)
-        for i in rows[ctx.stopped[rows]]:
-            removed[i] = True
-            verdict.codes[i] = "object_in_the_way"
-            verdict.reasons[i] = (f"the hand meets the object itself with "
-                                  f"{max(ctx.grip[i], 0.0):.3f} m of it between the fingers; "
-                                  f"a grip needs {need[i]:.3f} m")
+        need, grip = grip_needed(h), ctx.grip
+        stopped = rows[ctx.stopped[rows]]
+        removed[stopped] = True
+        verdict.explain(stopped, "object_in_the_way", lambda i: (
+            f"the hand meets the object itself with {max(grip[i], 0.0):.3f} m of it between "
+            f"the fingers; a grip needs {need[i]:.3f} m"))
     if ctx.obstacles:
         centers, half, rotations = ctx.hand_parts(h)
         none = np.zeros((len(rows), len(ctx.obstacles)), dtype=bool)

@@ -187,10 +187,10 @@ def _learned(model: QualityModel | None, rows: np.ndarray, around: np.ndarray,
         closure = learned["force_closure"]
         low = (closure < settings.min_force_closure) & known
         verdict.removed[which[low]] = True
-        for i, value in zip(which[low], closure[low], strict=True):
-            verdict.codes[int(i)] = "low_force_closure"
-            verdict.reasons[int(i)] = (f"predicted force-closure probability {value:.2f} is "
-                                       f"below {settings.min_force_closure:.2f}")
+        value = dict(zip(which[low].tolist(), closure[low], strict=True))
+        verdict.explain(which[low], "low_force_closure", lambda i: (
+            f"predicted force-closure probability {value[i]:.2f} is below "
+            f"{settings.min_force_closure:.2f}"))
     return learned
 
 
