@@ -103,23 +103,30 @@ def rejections(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection
         order_text = (f" (boxes {', '.join(map(str, fallen))} come first but keep no "
                       "hypothesis)")
     later = ORDER[1:]
-    # Python lists, not numpy scalars, in the per-rejection loop.
-    flags = np.array([verdicts[n].removed for n in later]).T.tolist()  # (H, filters)
+    blamed = np.flatnonzero(selection.blame != "")
+    # Python lists, not numpy scalars, in the per-rejection loop; each filter's removals as a
+    # bit of one int per hypothesis, the later filters listed once per pattern.
+    bits = (np.array([verdicts[n].removed[blamed] for n in later]).T
+            << np.arange(len(later))).sum(axis=1).tolist() if len(blamed) else []
     boxes, degrees = h.box.tolist(), h.orientation_deg.astype(int).tolist()
-    preshapes = h.preshape.tolist()
+    preshapes, faces = h.preshape.tolist(), [FACE_NAMES[f] for f in h.face.tolist()]
+    listed: dict[tuple[int, str], list[str]] = {}
     rejected = []
-    for i in np.flatnonzero(selection.blame != "").tolist():
+    for i, pattern in zip(blamed.tolist(), bits, strict=True):
         name = selection.blame[i]
-        also = [n for n, f in zip(later, flags[i], strict=True) if f and n != name]
+        also = listed.get((pattern, name))
+        if also is None:
+            also = listed[pattern, name] = [n for k, n in enumerate(later)
+                                            if pattern >> k & 1 and n != name]
         if name == "task":
             code = "not_task_box"
             reason = (f"box {boxes[i]} is not the task's box: {request.task} uses {what}, "
                       f"box {chosen}{order_text}")
         else:
             code, reason = verdicts[name].codes[i], verdicts[name].reasons[i]
-        rejected.append({"hypothesis": i, "box": boxes[i], "face": h.face_name(i),
+        rejected.append({"hypothesis": i, "box": boxes[i], "face": faces[i],
                          "orientation_deg": degrees[i], "preshape": preshapes[i],
-                         "filter": name, "code": code, "reason": reason, "also": also})
+                         "filter": name, "code": code, "reason": reason, "also": list(also)})
     # One validation call for the whole list: pydantic-core loops in Rust.
     return _REJECTIONS.validate_python(rejected)
 
