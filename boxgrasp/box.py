@@ -43,6 +43,20 @@ def _cross(a: list[float], b: list[float]) -> list[float]:
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
+def _face_axes() -> tuple[np.ndarray, ...]:
+    """For each face in :data:`FACE_NAMES` order: its axis, its sign, and the axes its two
+    sides run along (``edges[0] x edges[1]`` = the outward normal)."""
+    axis = np.repeat(np.arange(3), 2)
+    sign = np.tile([1, -1], 3)
+    first, second = (axis + 1) % 3, (axis + 2) % 3
+    flip = sign < 0
+    first[flip], second[flip] = second[flip], first[flip].copy()
+    return axis, sign, first, second
+
+
+_FACE_AXES = _face_axes()
+
+
 def _frozen(array) -> np.ndarray:
     out = np.array(array, dtype=np.float64)
     out.flags.writeable = False
@@ -141,27 +155,18 @@ class Box:
     @cached_property
     def faces(self) -> tuple[Face, ...]:
         """The six faces, in the order of :data:`FACE_NAMES`."""
-        faces = []
-        for name in FACE_NAMES:
-            sign = 1 if name[0] == "+" else -1
-            axis = "xyz".index(name[1])
-            first, second = (axis + 1) % 3, (axis + 2) % 3
-            if sign < 0:
-                first, second = second, first
-            normal = sign * self.rotation[:, axis]
-            faces.append(
-                Face(
-                    name=name,
-                    axis=axis,
-                    sign=sign,
-                    center=_frozen(self.center + normal * self.half_extents[axis]),
-                    normal=_frozen(normal),
-                    edges=_frozen(self.rotation[:, [first, second]].T),
-                    lengths=_frozen(self.extents[[first, second]]),
-                    depth=float(self.extents[axis]),
-                )
-            )
-        return tuple(faces)
+        axis, sign, first, second = _FACE_AXES
+        normals = sign[:, None] * self.rotation.T[axis]  # (6, 3)
+        centers = self.center + normals * self.half_extents[axis][:, None]
+        edges = self.rotation.T[np.stack([first, second], axis=1)]  # (6, 2, 3)
+        lengths = self.extents[np.stack([first, second], axis=1)]  # (6, 2)
+        for array in (normals, centers, edges, lengths):
+            array.flags.writeable = False  # each face's arrays are read-only views of these
+        depth = self.extents[axis].tolist()
+        return tuple(Face(name=name, axis=int(axis[f]), sign=int(sign[f]), center=centers[f],
+                          normal=normals[f], edges=edges[f], lengths=lengths[f],
+                          depth=depth[f])
+                     for f, name in enumerate(FACE_NAMES))
 
     def face(self, name: str) -> Face:
         try:
