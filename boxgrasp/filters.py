@@ -272,18 +272,22 @@ def _face_cover(ctx: Context) -> np.ndarray:
     centers = np.array([b.center for b in others])
     radius = np.array([np.linalg.norm(b.half_extents) for b in others]) + tolerance
     near = np.linalg.norm(centers[:, None] - centers[None], axis=2) <= radius[:, None] + radius
-    near[: len(boxes)] &= ~ctx.ignored()
+    near = near[: len(boxes)] & ~ctx.ignored()
     cover = np.zeros((len(boxes), 6))
-    for b in np.flatnonzero(near[: len(boxes)].any(axis=1)):
-        faces = boxes[b].faces
-        origin = np.array([f.center for f in faces])  # (6, 3)
-        first = np.array([f.edges[0] * f.lengths[0] for f in faces])
-        second = np.array([f.edges[1] * f.lengths[1] for f in faces])
-        samples = (origin[:, None] + u[None, :, None] * first[:, None]
-                   + v[None, :, None] * second[:, None]).reshape(-1, 3)  # (6 n², 3)
-        neighbours = [others[k] for k in np.flatnonzero(near[b])]
-        inside = _inside_boxes(samples, neighbours, tolerance).any(axis=1)
-        cover[b] = inside.reshape(6, n * n).mean(axis=1)
+    which = np.flatnonzero(near.any(axis=1))
+    if not len(which):
+        return cover
+    # The sample points of every face of every box that has a neighbour, tested against every
+    # box at once; only its neighbours count.
+    faces = [f for b in which for f in boxes[b].faces]
+    origin = np.array([f.center for f in faces])  # (6 W, 3)
+    first = np.array([f.edges[0] * f.lengths[0] for f in faces])
+    second = np.array([f.edges[1] * f.lengths[1] for f in faces])
+    samples = (origin[:, None] + u[None, :, None] * first[:, None]
+               + v[None, :, None] * second[:, None]).reshape(-1, 3)  # (6 W n², 3)
+    inside = _inside_boxes(samples, others, tolerance).reshape(len(which), 6 * n * n, -1)
+    inside = (inside & near[which][:, None]).any(axis=2)  # (W, 6 n²)
+    cover[which] = inside.reshape(len(which), 6, n * n).mean(axis=2)
     return cover
 
 
