@@ -75,13 +75,16 @@ def features(
     if not len(which):
         cells = next(iter(grids.values())).shape[-1] if grids else CELLS
         return np.zeros((0, cells * cells + 3))
-    rows, made = [], {}  # a hypothesis in both pre-shapes has one row
-    for h in which:
-        b, f, k = int(hypotheses.box[h]), int(hypotheses.face[h]), int(hypotheses.orientation[h])
-        if (b, f, k) not in made:
-            face = boxes[b].faces[f]
-            length = face.lengths[1] if k % 2 == 0 else face.lengths[0]
-            dims = [hypotheses.width[h], length, face.depth]
-            made[b, f, k] = np.concatenate([oriented(grids[b][f], k).ravel(), dims])
-        rows.append(made[b, f, k])
-    return np.array(rows)
+    which = np.asarray(which)
+    # One row per (box, face, orientation): a hypothesis in both pre-shapes shares it, and
+    # its width is the face's extent along the closing, the same for both.
+    keys = (hypotheses.box[which] * 6 + hypotheses.face[which]) * 4 + hypotheses.orientation[which]
+    unique, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    made = []
+    for key, h in zip(unique.tolist(), which[first].tolist(), strict=True):
+        b, f, k = key // 24, key // 4 % 6, key % 4
+        face = boxes[b].faces[f]
+        length = face.lengths[1] if k % 2 == 0 else face.lengths[0]
+        dims = [hypotheses.width[h], length, face.depth]
+        made.append(np.concatenate([oriented(grids[b][f], k).ravel(), dims]))
+    return np.array(made)[inverse.ravel()]
