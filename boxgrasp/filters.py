@@ -277,18 +277,29 @@ def _face_cover(ctx: Context) -> np.ndarray:
     which = np.flatnonzero(near.any(axis=1))
     if not len(which):
         return cover
-    # The sample points of every face of every box that has a neighbour, tested against every
-    # box at once; only its neighbours count.
+    # The sample points of every face of the boxes that have a neighbour, tested at once
+    # against every box that is one's neighbour (only its own count), in chunks of boxes that
+    # keep the test within COVER_PAIRS (sample point, box) pairs however many obstacles come.
     faces = [f for b in which for f in boxes[b].faces]
     origin = np.array([f.center for f in faces])  # (6 W, 3)
     first = np.array([f.edges[0] * f.lengths[0] for f in faces])
     second = np.array([f.edges[1] * f.lengths[1] for f in faces])
     samples = (origin[:, None] + u[None, :, None] * first[:, None]
-               + v[None, :, None] * second[:, None]).reshape(-1, 3)  # (6 W n², 3)
-    inside = _inside_boxes(samples, others, tolerance).reshape(len(which), 6 * n * n, -1)
-    inside = (inside & near[which][:, None]).any(axis=2)  # (W, 6 n²)
-    cover[which] = inside.reshape(len(which), 6, n * n).mean(axis=2)
+               + v[None, :, None] * second[:, None]).reshape(len(which), -1, 3)  # (W, 6 n², 3)
+    per_box = samples.shape[1]
+    chunk = max(1, COVER_PAIRS // (per_box * int(near[which].any(axis=0).sum())))
+    for start in range(0, len(which), chunk):
+        rows = which[start:start + chunk]
+        columns = np.flatnonzero(near[rows].any(axis=0))
+        inside = _inside_boxes(samples[start:start + chunk].reshape(-1, 3),
+                               [others[k] for k in columns], tolerance)
+        inside = (inside.reshape(len(rows), per_box, -1) & near[rows][:, None, columns])
+        cover[rows] = inside.any(axis=2).reshape(len(rows), 6, n * n).mean(axis=2)
     return cover
+
+
+#: At most about this many (sample point, box) pairs :func:`_face_cover` tests at once.
+COVER_PAIRS = 1 << 20
 
 
 def occlusion(h: Hypotheses, ctx: Context, cover: np.ndarray) -> Verdict:
