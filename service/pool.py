@@ -116,6 +116,8 @@ class _Blocks:
 SHARED_MEMORY_BYTES = 256 * 1024
 #: A worker's block grows in steps of this many bytes (a 1M-point float32 cloud: 12 steps).
 SHARED_MEMORY_STEP = 1 << 20
+#: How much lower than the server's a worker's scheduling priority is (``nice``).
+WORKER_NICE = 5
 
 
 def _shm_free() -> int:
@@ -144,6 +146,12 @@ def _worker_main(conn, warm: bool, limits) -> None:
     stop. Ctrl-C reaches the whole process group: the parent drains the requests in flight,
     so a worker ignores it and finishes its own."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Plans fill the cores; the server process that admits, sheds and answers health checks
+    # must not wait behind them for a time slice (a 503 within 100 ms of its headers, with
+    # every core planning): workers run at a lower priority, which costs them nothing when
+    # the server is idle.
+    with contextlib.suppress(OSError):
+        os.nice(WORKER_NICE)
     # One BLAS thread per worker: the pool is the parallelism.
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(name, "1")

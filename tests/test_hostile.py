@@ -322,6 +322,20 @@ def test_idle_and_half_sent_connections_are_closed(server):
             assert time.perf_counter() - start < 3
 
 
+def test_workers_plan_at_a_lower_priority_than_the_server(server):
+    """The server admits, sheds and answers health checks while every core plans: its
+    workers run WORKER_NICE steps nicer than it, so it gets a time slice at once."""
+    import os
+
+    from service.pool import WORKER_NICE
+
+    front = os.getpriority(os.PRIO_PROCESS, server["process"].pid)
+    pids = httpx.get(f"{server['base']}/readyz", timeout=5).json()["pids"]
+    assert front < 19 and WORKER_NICE > 0
+    assert pids and all(os.getpriority(os.PRIO_PROCESS, pid) == min(front + WORKER_NICE, 19)
+                        for pid in pids)
+
+
 def test_a_worker_killed_while_idle_does_not_fail_the_next_request(server):
     import os
     import signal
