@@ -24,7 +24,7 @@ from pydantic import (
 
 from boxgrasp.decompose import GAIN
 from boxgrasp.errors import InputError
-from boxgrasp.limits import MAX_COORDINATE
+from boxgrasp.limits import MAX_COORDINATE, MAX_SCENE_BOXES
 from boxgrasp.projection import CELLS
 
 #: The least time budget a request may set (ms).
@@ -372,7 +372,9 @@ class PlanRequest(Model):
     standoff: float = Field(0.1, ge=0, le=1, description="pre-grasp distance before the target")
     projection_cells: int = Field(CELLS, ge=2, le=64,
                                   description="projection grid size per side")
-    scene_boxes: list[SceneBox] = Field([], description="other objects, for the collision filter")
+    scene_boxes: list[SceneBox] = Field([], max_length=MAX_SCENE_BOXES, description=(
+        "other objects, for the collision filter (at most "
+        f"{MAX_SCENE_BOXES}: every hand pose is tested against each)"))
     whole_object: bool = Field(True, description=(
         "also take hypotheses from the box around the whole object: a hand that fits around it "
         "grasps it whole, the parts serve where it does not (the task's criterion orders it "

@@ -9,6 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from boxgrasp import InputError, Plan, PlanRequest, plan
+from boxgrasp.limits import MAX_SCENE_BOXES
 from boxgrasp.teacher.clouds import view_cloud
 
 import shapes
@@ -219,6 +220,12 @@ def test_request_contract_and_errors(duck):
     assert error.value.field == "points_b64"
     with pytest.raises(InputError, match="needs `up`"):
         plan(duck, task="place")
+    other = {"center": [0.5, 0.5, 0.1], "rotation": np.eye(3).tolist(),
+             "extents": [0.02, 0.02, 0.02]}
+    with pytest.raises(InputError) as error:  # each hand pose is tested against every one
+        plan(duck, scene_boxes=[other] * (MAX_SCENE_BOXES + 1))
+    assert error.value.field == "scene_boxes" and str(MAX_SCENE_BOXES) in str(error.value)
+    assert plan(duck, scene_boxes=[other] * MAX_SCENE_BOXES).pregrasps
 
 
 def test_non_finite_points_are_dropped_and_counted():
