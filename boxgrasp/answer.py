@@ -126,8 +126,9 @@ def rejections(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection
             code, reason = verdicts[name].codes[i], verdicts[name].reasons[i]
         rejected.append({"hypothesis": i, "box": boxes[i], "face": faces[i],
                          "orientation_deg": degrees[i], "preshape": preshapes[i],
-                         "filter": name, "code": code, "reason": reason, "also": list(also)})
-    # One validation call for the whole list: pydantic-core loops in Rust.
+                         "filter": name, "code": code, "reason": reason, "also": also})
+    # One validation call for the whole list: pydantic-core loops in Rust (and gives each
+    # rejection its own copy of a shared `also` list).
     return _REJECTIONS.validate_python(rejected)
 
 

@@ -332,12 +332,14 @@ def view_cos(h: Hypotheses, ctx: Context) -> dict[str, np.ndarray]:
     viewpoint if given), the cosine ``(H,)`` between each hypothesis's face normal and the
     ray from its target to that view."""
     views = {"camera": ctx.viewpoint}
-    point = ctx.settings.visibility.effector_viewpoint
-    if point is not None:
-        views["end effector"] = np.asarray(point, float)
-    rays = {name: point - h.target for name, point in views.items()}
-    return {name: np.einsum("ij,ij->i", -h.approach, ray)
-            / np.maximum(np.linalg.norm(ray, axis=1), 1e-12) for name, ray in rays.items()}
+    if ctx.settings.visibility.effector_viewpoint is not None:
+        views["end effector"] = np.asarray(ctx.settings.visibility.effector_viewpoint, float)
+    cos = {}
+    for name, point in views.items():
+        ray = point - h.target
+        cos[name] = (np.einsum("ij,ij->i", -h.approach, ray)
+                     / np.maximum(np.linalg.norm(ray, axis=1), 1e-12))
+    return cos
 
 
 def visibility(h: Hypotheses, ctx: Context) -> Verdict:
@@ -927,14 +929,16 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
         hit = _collides(centers[rows], half[rows], rotations[rows], ctx.obstacles,
                         ctx.settings.collision.clearance, none)
         names = ("palm", "a finger", "a finger")
-        for j in np.flatnonzero(hit.any(axis=(1, 2)) & ~removed[rows]):
-            i = rows[j]
-            p, k = np.argwhere(hit[j])[0]
-            removed[i] = True
-            verdict.codes[i] = "hand_collision"
-            verdict.reasons[i] = (f"{names[p]} would intersect scene box {k} (another object) "
-                                  f"at the grasp pose, even withdrawn to "
-                                  f"{MIN_GRIP:.3f} m of grip")
+        met = np.flatnonzero(hit.any(axis=(1, 2)) & ~removed[rows])
+        removed[rows[met]] = True
+        row = dict(zip(rows[met].tolist(), met.tolist(), strict=True))
+
+        def reason(i: int) -> str:
+            part, box = np.argwhere(hit[row[i]])[0]  # the first part, and the first box it meets
+            return (f"{names[part]} would intersect scene box {box} (another object) at the "
+                    f"grasp pose, even withdrawn to {MIN_GRIP:.3f} m of grip")
+
+        verdict.explain(rows[met], "hand_collision", reason)
     verdict.removed = removed
     return verdict
 
