@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from boxgrasp.box import FACE_NAMES, Box
+from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.mvbb import fit_columns, fit_hull, search_hull
 from boxgrasp.points import MIN_POINTS, as_points, pick
@@ -502,14 +503,9 @@ class _VoxelGrid:
 
     def __init__(self, local: np.ndarray, half: np.ndarray, size: float) -> None:
         self.size = size
-        dims = np.maximum(np.ceil(2 * half / size - 1e-9).astype(int), 1)
-        flat = np.zeros(local.shape[1], dtype=np.int64)
-        for k in range(3):
-            index = ((local[k] + float(half[k])) * (1.0 / size)).astype(np.int32)
-            np.clip(index, 0, dims[k] - 1, out=index)
-            flat *= int(dims[k])
-            flat += index
-        self.counts = np.bincount(flat, minlength=int(np.prod(dims))).reshape(tuple(dims))
+        dims = np.maximum(np.ceil(2 * half / size - 1e-9).astype(np.int64), 1)
+        self.counts = _voxel_counts(local, np.ascontiguousarray(half, dtype=float), 1.0 / size,
+                                    dims)
         self.occupied = self.counts > 0
         self.cuts = _Cuts(self.occupied)
         self.fill = int(self.occupied.sum()) / self.cuts.whole
@@ -542,12 +538,13 @@ def _propose(counts: np.ndarray, cuts: _Cuts) -> list[_Proposal]:
     occupancy change, and the cut whose two parts have the smallest bounding volume."""
     total = int(counts.sum())
     out: dict[tuple[int, int], _Proposal] = {}
+    below_layer = [np.cumsum(counts.sum(axis=tuple(a for a in range(3) if a != axis)))
+                   for axis in range(3)]  # points in layers [0, k] along each axis
 
     def add(axis, k, face, ratio):
         if (axis, k) in out or not np.isfinite(cuts.volumes[axis][k - 1]):
             return
-        layers = counts.sum(axis=tuple(a for a in range(3) if a != axis))
-        below = int(layers[:k].sum())
+        below = int(below_layer[axis][k - 1])
         out[(axis, k)] = _Proposal(
             axis, k, face, float(ratio), float(cuts.volumes[axis][k - 1] / cuts.whole),
             min(below, total - below) / total,
@@ -614,71 +611,39 @@ def _best_volumes(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For many voxel blocks of one shape at once, ``blocks (B, n0, n1, n2)``: each one's
     bounding volume (:attr:`_Cuts.whole`) and the smaller of that and its best single cut's
     (:meth:`_Cuts.best_volume`), ``(B,)`` each."""
-    _, _, volumes, whole = _cut_volumes(blocks)
+    whole, _, _, _, _, _, volumes = _cut_tables(np.ascontiguousarray(blocks))
     best = whole.astype(float)
-    for along in volumes:
-        if along.shape[1]:
-            best = np.minimum(best, along.min(axis=1))
+    if volumes.shape[1]:
+        best = np.minimum(best, volumes.min(axis=1))
     return whole, best
 
 
-def _cut_volumes(blocks: np.ndarray):
-    """Every axis-aligned cut of each voxel block ``blocks (B, n0, n1, n2)`` at once, from its
-    three 2D projections. For the cut before layer ``k + 1`` along an axis, the two parts'
-    bounding boxes follow from prefix and suffix minima/maxima of each column's occupied range
-    in the two face grids that contain that axis (the paper's projection grids). Per axis:
-    its layers' spans (:func:`_layer_spans`), its two face grids ``(face_axis, grid (B, n_axis,
-    m), spans (_ranges))`` with the axis first, and the parts' summed bounding volume (voxels;
-    inf where a part is empty) for every cut, ``(B, n_axis - 1)``; and each block's bounding
-    volume ``(B,)``."""
-    projections = [blocks.any(axis=1 + a) for a in range(3)]  # (B, ., .) along axis a
-    # The 1D occupancy along each axis, its span and its parts' spans for every cut.
-    along = (projections[2].any(axis=2), projections[2].any(axis=1),
-             projections[0].any(axis=1))
-    layers = [_layer_spans(filled) for filled in along]
-    whole = layers[0][0][0] * layers[1][0][0] * layers[2][0][0]
-    grids, volumes = [], []
-    for axis in range(3):
-        parts_a, parts_b = layers[axis][1]
-        faces = []
-        for face_axis in range(3):
-            if face_axis == axis:
-                continue
-            grid = projections[face_axis]
-            # `grid` spans the two axes other than face_axis; put `axis` first.
-            if 3 - face_axis - axis < axis:
-                grid = grid.transpose(0, 2, 1)
-            faces.append((face_axis, grid, _ranges(grid)))
-        (_, _, first), (_, _, second) = faces
-        volumes.append(np.where((parts_a == 0) | (parts_b == 0), np.inf,
-                                parts_a * first[0] * second[0]
-                                + parts_b * first[1] * second[1]))
-        grids.append(faces)
-    return layers, grids, volumes, whole
-
-
 class _Cuts:
-    """Every axis-aligned cut of a voxel block at once (:func:`_cut_volumes`):
+    """Every axis-aligned cut of a voxel block at once (:func:`_cut_tables`):
     ``volumes[axis]`` holds the parts' summed bounding volume (voxels) for every cut,
     ``faces[axis]`` the 2D area ratio and occupancy jump of every cut on each of the two grids,
     ``whole`` the block's bounding volume.
     """
 
     def __init__(self, occupied: np.ndarray) -> None:
-        layers, grids, volumes, whole = _cut_volumes(occupied[None])
+        whole, extent, parts, spans, across, jumps, volumes = _cut_tables(
+            np.ascontiguousarray(occupied[None]))
         self.whole = int(whole[0])
-        self.volumes: list[np.ndarray] = [along[0] for along in volumes]
+        self.volumes: list[np.ndarray] = []
         self.faces: list[list[tuple[int, np.ndarray, np.ndarray]]] = []
-        for axis in range(3):
-            span, (parts_a, parts_b) = layers[axis]
-            parts_a, parts_b = parts_a[0], parts_b[0]
+        start = 0
+        for axis, n in enumerate(occupied.shape):
+            cuts = slice(start, start + max(n - 1, 0))
+            start = cuts.stop
+            self.volumes.append(volumes[0, cuts])
+            parts_a, parts_b = parts[0, 0, cuts], parts[1, 0, cuts]
             empty = (parts_a == 0) | (parts_b == 0)
             ratios_jumps = []
-            for face_axis, grid, (low, high, across) in grids[axis]:
-                area = parts_a * low[0] + parts_b * high[0]
-                ratios = np.where(empty, np.inf, area / max(span[0][0] * across[0], 1))
-                jumps = np.abs(np.diff(grid[0].sum(axis=1))) / grid.shape[2]
-                ratios_jumps.append((face_axis, ratios, jumps))
+            for j, face_axis in enumerate(f for f in range(3) if f != axis):
+                area = parts_a * spans[j, 0, 0, cuts] + parts_b * spans[j, 1, 0, cuts]
+                ratios = np.where(empty, np.inf,
+                                  area / max(int(extent[0, axis]) * int(across[j, 0, axis]), 1))
+                ratios_jumps.append((face_axis, ratios, jumps[j, 0, cuts]))
             self.faces.append(ratios_jumps)
 
     def best_volume(self) -> int:
@@ -690,33 +655,128 @@ class _Cuts:
         return best
 
 
-def _layer_spans(filled: np.ndarray):
-    """For a 1D occupancy ``(n,)``: ``(whole_span,), (span_a (n-1,), span_b (n-1,))`` — the
-    occupied span of the whole and of parts ``[0, k]`` and ``[k + 1, n)`` for every cut.
-    Leading axes ``(..., n)`` are blocks of their own (:func:`_cut_volumes`)."""
-    n = filled.shape[-1]
-    index = np.arange(n)
-    first = np.where(filled, index, n)
-    last = np.where(filled, index, -1)
-    whole = (np.maximum(0, last.max(axis=-1) - first.min(axis=-1) + 1) if n
-             else np.zeros(filled.shape[:-1], dtype=int))
-    a = (np.maximum.accumulate(last, axis=-1)[..., :-1]
-         - np.minimum.accumulate(first, axis=-1)[..., :-1] + 1)
-    b = (np.maximum.accumulate(last[..., ::-1], axis=-1)[..., ::-1][..., 1:]
-         - np.minimum.accumulate(first[..., ::-1], axis=-1)[..., ::-1][..., 1:] + 1)
-    return (whole,), (np.maximum(a, 0), np.maximum(b, 0))
+# --- Compiled loops (boxgrasp.compiled) -----------------------------------------------------
 
 
-def _ranges(grid: np.ndarray):
-    """Occupied span along the second axis of a 2D grid ``(n, m)``, for parts ``[0, k]`` and
-    ``[k + 1, n)`` of every cut along the first axis, and for the whole grid. Leading axes
-    ``(..., n, m)`` are grids of their own (:func:`_cut_volumes`)."""
-    n, m = grid.shape[-2:]
-    filled = grid.any(axis=-1)
-    low = np.where(filled, np.argmax(grid, axis=-1), m)
-    high = np.where(filled, m - 1 - np.argmax(grid[..., ::-1], axis=-1), -1)
-    a = np.maximum.accumulate(high, axis=-1) - np.minimum.accumulate(low, axis=-1) + 1
-    b = (np.maximum.accumulate(high[..., ::-1], axis=-1)[..., ::-1][..., 1:]
-         - np.minimum.accumulate(low[..., ::-1], axis=-1)[..., ::-1][..., 1:] + 1)
-    return (np.maximum(a[..., :-1], 0), np.maximum(b, 0),
-            np.maximum(a[..., -1], 0) if n else 0)
+@compiled("i8[:, :, ::1](f8[:, ::1], f8[::1], f8, i8[::1])")
+def _voxel_counts(local, half, inverse, dims):  # pragma: no cover - compiled; see _VoxelGrid
+    """Points per voxel ``dims`` of ``local (3, N)`` (box frame, centred, half extents
+    ``half``), voxel edge ``1 / inverse``; a point on or past a face counts in the voxel
+    inside it."""
+    counts = np.zeros((dims[0], dims[1], dims[2]), dtype=np.int64)
+    cell = np.empty(3, dtype=np.int64)
+    for i in range(local.shape[1]):
+        for k in range(3):
+            c = int((local[k, i] + half[k]) * inverse)  # truncated, as a cast to int32
+            cell[k] = min(max(c, 0), dims[k] - 1)
+        counts[cell[0], cell[1], cell[2]] += 1
+    return counts
+
+
+@compiled("Tuple((i8[::1], i8[:, ::1], i8[:, :, ::1], i8[:, :, :, ::1], i8[:, :, ::1], "
+          "f8[:, :, ::1], f8[:, ::1]))(b1[:, :, :, ::1])")
+def _cut_tables(blocks):  # pragma: no cover - compiled; see _Cuts
+    """Every axis-aligned cut of each voxel block ``blocks (B, n0, n1, n2)`` at once, from
+    its three 2D projections (the paper's projection grids). The cuts of all three axes are
+    laid end to end, ``C = (n0 - 1) + (n1 - 1) + (n2 - 1)``: cut ``k`` of an axis leaves the
+    layers ``[0, k]`` and ``[k + 1, n)``. The two face grids that contain an axis are the
+    projections along the other two axes, the lower-numbered first (``j`` = 0, 1); each has
+    the axis and one more, the span axis. Returns, per block:
+
+    - ``whole (B,)``: its bounding volume (voxels), ``extent (B, 3)``: its occupied span
+      along each axis;
+    - ``parts (2, B, C)``: the occupied span along the cut axis of the part below and above;
+    - ``spans (2, 2, B, C)``: on face grid ``j``, the occupied span along its span axis of
+      the part below and above; ``across (2, B, 3)``: of the whole;
+    - ``jumps (2, B, C)``: on face grid ``j``, the change of its occupied cells from layer
+      ``k`` to ``k + 1``, over the grid's size along its span axis;
+    - ``volumes (B, C)``: the two parts' summed bounding volume (inf where one is empty).
+    """
+    count, n0, n1, n2 = blocks.shape
+    n = np.array([n0, n1, n2])
+    start = np.array([0, max(n0 - 1, 0), max(n0 - 1, 0) + max(n1 - 1, 0)])
+    cuts = max(n0 - 1, 0) + max(n1 - 1, 0) + max(n2 - 1, 0)
+    whole = np.zeros(count, dtype=np.int64)
+    extent = np.zeros((count, 3), dtype=np.int64)
+    parts = np.zeros((2, count, cuts), dtype=np.int64)
+    spans = np.zeros((2, 2, count, cuts), dtype=np.int64)
+    across = np.zeros((2, count, 3), dtype=np.int64)
+    jumps = np.zeros((2, count, cuts))
+    volumes = np.full((count, cuts), np.inf)
+    size = max(n0, n1, n2)
+    low = np.empty((3, 3, size), dtype=np.int64)  # [axis, span axis, layer]: least index
+    high = np.empty((3, 3, size), dtype=np.int64)  # ... greatest index (-1: layer empty)
+    cells = np.empty((3, 3, size), dtype=np.int64)  # ... occupied cells of the projection
+    seen = np.empty((3, n0, n1, n2), dtype=np.bool_)
+    for b in range(count):
+        for a in range(3):
+            for t in range(3):
+                low[a, t, :] = n[t]
+                high[a, t, :] = -1
+                cells[a, t, :] = 0
+        # A cell of the projection along axis f is counted once: at its first voxel.
+        seen[:] = False
+        for i0 in range(n0):
+            for i1 in range(n1):
+                for i2 in range(n2):
+                    if not blocks[b, i0, i1, i2]:
+                        continue
+                    index = (i0, i1, i2)
+                    for a in range(3):
+                        for t in range(3):
+                            if t != a:
+                                low[a, t, index[a]] = min(low[a, t, index[a]], index[t])
+                                high[a, t, index[a]] = max(high[a, t, index[a]], index[t])
+                    for f in range(3):
+                        # the first voxel of this projection cell along f: (index with f = 0)
+                        first = (0 if f == 0 else i0, 0 if f == 1 else i1, 0 if f == 2 else i2)
+                        if not seen[f, first[0], first[1], first[2]]:
+                            seen[f, first[0], first[1], first[2]] = True
+                            for a in range(3):
+                                if a != f:
+                                    cells[a, 3 - a - f, index[a]] += 1
+        for a in range(3):
+            # The occupied layers along a: the span of the whole and of both parts of each cut.
+            first, last = n[a], -1
+            for i in range(n[a]):
+                if high[a, (a + 1) % 3, i] >= 0:
+                    first, last = min(first, i), max(last, i)
+            extent[b, a] = max(0, last - first + 1)
+            lo, hi = n[a], -1
+            for k in range(n[a] - 1):
+                if high[a, (a + 1) % 3, k] >= 0:
+                    lo, hi = min(lo, k), max(hi, k)
+                parts[0, b, start[a] + k] = max(0, hi - lo + 1)
+            lo, hi = n[a], -1
+            for k in range(n[a] - 1, 0, -1):
+                if high[a, (a + 1) % 3, k] >= 0:
+                    lo, hi = min(lo, k), max(hi, k)
+                parts[1, b, start[a] + k - 1] = max(0, hi - lo + 1)
+            j = 0
+            for f in range(3):
+                if f == a:
+                    continue
+                t = 3 - a - f  # the span axis of the projection along f
+                lo, hi = n[t], -1
+                for k in range(n[a]):
+                    lo, hi = min(lo, low[a, t, k]), max(hi, high[a, t, k])
+                    if k < n[a] - 1:
+                        spans[j, 0, b, start[a] + k] = max(0, hi - lo + 1)
+                across[j, b, a] = max(0, hi - lo + 1)
+                lo, hi = n[t], -1
+                for k in range(n[a] - 1, 0, -1):
+                    lo, hi = min(lo, low[a, t, k]), max(hi, high[a, t, k])
+                    spans[j, 1, b, start[a] + k - 1] = max(0, hi - lo + 1)
+                for k in range(n[a] - 1):
+                    jumps[j, b, start[a] + k] = abs(cells[a, t, k + 1] - cells[a, t, k]) / n[t]
+                j += 1
+        whole[b] = extent[b, 0] * extent[b, 1] * extent[b, 2]
+        for a in range(3):
+            # the two face grids of axis a, in order: f0 < f1 (both != a)
+            for k in range(n[a] - 1):
+                c = start[a] + k
+                below, above = parts[0, b, c], parts[1, b, c]
+                if below > 0 and above > 0:
+                    volumes[b, c] = (below * spans[0, 0, b, c] * spans[1, 0, b, c]
+                                     + above * spans[0, 1, b, c] * spans[1, 1, b, c])
+    return whole, extent, parts, spans, across, jumps, volumes

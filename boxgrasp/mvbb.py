@@ -27,6 +27,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from boxgrasp.box import MIN_EXTENT, Box
+from boxgrasp.compiled import compiled
 from boxgrasp.points import as_points
 
 #: Cells per side of each extreme-point sample grid (three grids, two points per cell at most).
@@ -51,6 +52,7 @@ REFINE_STARTS = 2
 
 _INDEX_BITS = 36  # point index in the low bits of a packed (coordinate, index) key
 _QUANT_LEVELS = (1 << 26) - 1  # coordinate quantisation of the packed key (26 bits)
+_INT64_MAX = np.iinfo(np.int64).max
 
 
 def mvbb(
@@ -192,43 +194,17 @@ def principal_axes(columns: np.ndarray, max_points: int = 8192) -> np.ndarray:
 
 
 def _extreme_sample(local: np.ndarray, cells: int) -> np.ndarray:
-    """Indices of the grid-extreme points of ``local (3, N)`` (PCA coordinates).
+    """Indices of the grid-extreme points of ``local (3, N)`` (PCA coordinates), ascending.
 
     For each axis ``c``, the points are binned on a ``cells x cells`` grid over the other two
-    axes, and each bin keeps its lowest and highest point along ``c``. A point's quantised ``c``
-    coordinate and its index are packed into one int64 so that one unbuffered ``maximum.at`` /
-    ``minimum.at`` pass per grid finds the extreme points themselves, not just their values.
-    Works in preallocated buffers, row by row with scalar operands: this is the O(N) part.
+    axes, and each bin keeps its lowest and highest point along ``c`` (of points at the same
+    quantised coordinate: the first for the lowest, the last for the highest).
+    One compiled pass over the points (:func:`_extreme_kernel`): this is the O(N) part.
     """
     n = local.shape[1]
     if n <= 8:
         return np.arange(n)
-    lower, upper = local.min(axis=1), local.max(axis=1)
-    cell = np.empty((3, n), dtype=np.int32)
-    key = np.empty((3, n), dtype=np.int64)
-    row = np.empty(n)
-    for k in range(3):
-        span = float(upper[k] - lower[k])
-        np.subtract(local[k], float(lower[k]), out=row)
-        row *= 1.0 / span if span > 1e-12 else 0.0  # in [0, 1]; sub-picometre spans are flat
-        # Casting truncates, i.e. floors the non-negative values; the factor keeps 1.0 inside.
-        np.multiply(row, cells * (1 - 1e-9), out=cell[k], casting="unsafe")
-        np.multiply(row, float(_QUANT_LEVELS), out=key[k], casting="unsafe")
-    key <<= _INDEX_BITS
-    key |= np.arange(n, dtype=np.int64)
-    bins = np.empty(n, dtype=np.int32)
-    picked = []
-    for c in range(3):
-        np.multiply(cell[(c + 1) % 3], cells, out=bins)
-        bins += cell[(c + 2) % 3]
-        high = np.full(cells * cells, -1, dtype=np.int64)
-        np.maximum.at(high, bins, key[c])
-        low = np.full(cells * cells, np.iinfo(np.int64).max, dtype=np.int64)
-        np.minimum.at(low, bins, key[c])
-        occupied = high >= 0
-        picked.append(high[occupied])
-        picked.append(low[occupied])
-    return np.unique(np.concatenate(picked) & ((1 << _INDEX_BITS) - 1))
+    return _extreme_kernel(np.ascontiguousarray(local, dtype=float), cells)
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -265,9 +241,9 @@ class _Hull:
     """
 
     def __init__(self, sample: np.ndarray) -> None:
-        self.normals = None
         #: The hull's volume (m³; 0 for a flat or tiny sample).
         self.volume = 0.0
+        sample = np.ascontiguousarray(sample, dtype=float)
         if len(sample) >= 5:
             try:
                 # QJ joggles the input so flat or collinear samples still give a simplicial hull;
@@ -278,35 +254,35 @@ class _Hull:
             if hull is not None:
                 self._from_hull(sample, hull)
                 return
-        self.vertices = sample
+        # Too few points or a degenerate sample: every pair of points is an edge, and every
+        # edge is on the outline of every projection (no facets: the kernel takes them all).
+        self.vertices = self.sample = sample
         count = len(sample)
-        i, j = np.triu_indices(count, 1)
-        self.edges = sample[j] - sample[i] if count > 1 else np.zeros((1, 3))  # every pair
+        i, j = np.triu_indices(count, 1) if count > 1 else (np.zeros(1, int), np.zeros(1, int))
+        self.ends = np.ascontiguousarray(np.stack([i, j], axis=1), dtype=np.int64)
+        self.edges = np.ascontiguousarray(sample[j] - sample[i], dtype=float)
+        self.facets = np.zeros((len(i), 2), dtype=np.int64)
+        self.normals = np.zeros((0, 3))
 
     def _from_hull(self, sample: np.ndarray, hull: ConvexHull) -> None:
-        simplices, neighbours = hull.simplices, hull.neighbors
-        facet = np.repeat(np.arange(len(simplices)), 3)
-        other = neighbours.ravel()
-        once = facet < other  # each edge is shared by two facets; keep it once
-        j = np.tile(np.arange(3), len(simplices))[once]
-        f = facet[once]
-        start = simplices[f, (j + 1) % 3]
-        end = simplices[f, (j + 2) % 3]
         self.sample = sample
-        self.vertices = sample[hull.vertices]
-        self.ends = np.stack([start, end], axis=1)  # (E, 2): indices into the sample
-        self.edges = sample[end] - sample[start]  # (E, 3)
-        self.facets = np.stack([f, other[once]], axis=1)  # (E, 2)
-        self.normals = hull.equations[:, :3]
-        self.corners = sample[simplices]  # (F, 3, 3)
+        self.simplices = hull.simplices
+        # Each edge once (of the two facets it joins, from the lower-numbered one), as sample
+        # rows (E, 2) and the facets (E, 2); the vertices, ascending (as hull.vertices).
+        self.ends, self.facets, vertices = _hull_edges(
+            np.ascontiguousarray(hull.simplices, dtype=np.int64),
+            np.ascontiguousarray(hull.neighbors, dtype=np.int64), len(sample))
+        self.vertices = sample[vertices]
+        self.edges = sample[self.ends[:, 1]] - sample[self.ends[:, 0]]  # (E, 3)
+        self.normals = np.ascontiguousarray(hull.equations[:, :3])
         # Of the joggled hull (QJ moves points by ~1e-11 of their span): a bound, not a fit.
         self.volume = float(hull.volume) * (1 - 1e-9)
 
     def large_facet_normals(self, count: int) -> np.ndarray:
         """Unit normals ``(<=count, 3)`` of the largest hull facets."""
-        if self.normals is None or count <= 0:
+        if len(self.normals) == 0 or count <= 0:
             return np.zeros((0, 3))
-        a, b, c = (self.corners[:, i] for i in range(3))
+        a, b, c = (self.sample[self.simplices[:, i]] for i in range(3))
         area = np.linalg.norm(cross(b - a, c - a), axis=1)
         return self.normals[np.argsort(area)[::-1][:count]]
 
@@ -330,58 +306,164 @@ class _Hull:
         Returns volumes ``(K,)`` and rotations ``(K, 3, 3)`` (columns: the rectangle's two sides
         and the axis, right-handed).
         """
-        d = axes / np.linalg.norm(axes, axis=1, keepdims=True)  # (K, 3)
-        count = len(d)
-        helper = np.eye(3)[np.argmin(np.abs(d), axis=1)]
-        e1 = cross(d, helper)
-        e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-        e2 = cross(d, e1)
-        plane = np.stack([e1, e2], axis=1)  # (K, 2, 3): a basis of the plane normal to d
+        return _rectangles(np.ascontiguousarray(axes, dtype=float), self.normals,
+                           self.facets, self.edges, self.ends, self.sample, self.vertices,
+                           MIN_EXTENT)
 
-        if self.normals is not None:
-            facing = (self.normals @ d.T) > 0  # (F, K)
-            silhouette = (facing[self.facets[:, 0]] != facing[self.facets[:, 1]]).T  # (K, E)
-            # Gather each direction's silhouette edges to the front (padding repeats edges).
-            counts = silhouette.sum(axis=1)
-            width = max(1, int(counts.max()))
-            order = np.argsort(~silhouette, axis=1, kind="stable")[:, :width]
-            valid = np.arange(width) < counts[:, None]  # the silhouette edges come first
-            edges = self.edges[order]  # (K, S, 3)
-            # The outline's vertices are the silhouette edges' ends, each once (an outline
-            # vertex ends two of them): the sample points they index, gathered to the front
-            # the same way, the padding repeating the first.
-            on = np.zeros((count, len(self.sample)), dtype=bool)
-            rows, which = np.nonzero(silhouette)
-            on[rows[:, None], self.ends[which]] = True
-            corners = on.sum(axis=1)
-            picked = np.argsort(~on, axis=1, kind="stable")[:, :max(1, int(corners.max()))]
-            picked = np.where(np.arange(picked.shape[1]) < corners[:, None], picked,
-                              picked[:, :1])
-            outline = self.sample[picked]  # (K, P, 3)
+
+# --- Compiled loops (boxgrasp.compiled) -----------------------------------------------------
+# Each runs on a few hundred points or edges per call, many times per decomposition: as
+# numpy expressions their cost was the fixed cost of tens of calls on short arrays.
+
+
+@compiled("i8[::1](f8[:, ::1], i8)")
+def _extreme_kernel(local, cells):  # pragma: no cover - compiled; see _extreme_sample
+    n = local.shape[1]
+    lower = np.empty(3)
+    scale = np.empty(3)
+    for k in range(3):
+        lo = local[k, 0]
+        hi = local[k, 0]
+        for i in range(1, n):
+            lo = min(lo, local[k, i])
+            hi = max(hi, local[k, i])
+        span = hi - lo
+        lower[k] = lo
+        scale[k] = 1.0 / span if span > 1e-12 else 0.0  # sub-picometre spans are flat
+    cell = np.empty((3, n), dtype=np.int64)
+    key = np.empty((3, n), dtype=np.int64)
+    width = cells * (1 - 1e-9)  # truncation floors the values in [0, 1]; keeps 1.0 inside
+    for k in range(3):
+        for i in range(n):
+            row = (local[k, i] - lower[k]) * scale[k]
+            cell[k, i] = int(row * width)
+            # The quantised coordinate above the index: a maximum of keys is the point itself.
+            key[k, i] = (int(row * _QUANT_LEVELS) << _INDEX_BITS) | i
+    bins = cells * cells
+    high = np.empty(bins, dtype=np.int64)
+    low = np.empty(bins, dtype=np.int64)
+    picked = np.zeros(n, dtype=np.bool_)
+    mask = (1 << _INDEX_BITS) - 1
+    for c in range(3):
+        high[:] = -1
+        low[:] = _INT64_MAX
+        a, b = (c + 1) % 3, (c + 2) % 3
+        for i in range(n):
+            j = cell[a, i] * cells + cell[b, i]
+            high[j] = max(high[j], key[c, i])
+            low[j] = min(low[j], key[c, i])
+        for j in range(bins):
+            if high[j] >= 0:
+                picked[high[j] & mask] = True
+                picked[low[j] & mask] = True
+    return np.nonzero(picked)[0].astype(np.int64)
+
+
+@compiled("Tuple((f8[::1], f8[:, :, ::1]))(f8[:, ::1], f8[:, ::1], i8[:, ::1], f8[:, ::1], "
+           "i8[:, ::1], f8[:, ::1], f8[:, ::1], f8)")
+def _rectangles(axes, normals, facets, edges, ends, sample, vertices,
+                min_extent):  # pragma: no cover - compiled; see _Hull.fit_around
+    """For each axis ``d``: the plane basis ``e1 = d x (the unit vector least along d)``,
+    ``e2 = d x e1``; the silhouette edges of the hull seen along ``d`` (between a facet facing
+    it and one facing away; every edge when there are no facets); for each of them in turn,
+    the rectangle with a side along its projection around the projected ends of all of them;
+    the first smallest. No usable edge (all points on the axis): any frame around the axis."""
+    count = axes.shape[0]
+    volumes = np.empty(count)
+    rotations = np.empty((count, 3, 3))
+    faces, total = normals.shape[0], edges.shape[0]
+    every = faces == 0
+    facing = np.empty(faces, dtype=np.bool_)
+    outline = np.empty(total, dtype=np.int64)
+    px = np.empty(2 * total)
+    py = np.empty(2 * total)
+    for k in range(count):
+        d0, d1, d2 = axes[k, 0], axes[k, 1], axes[k, 2]
+        norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        d0, d1, d2 = d0 / norm, d1 / norm, d2 / norm
+        a0, a1, a2 = abs(d0), abs(d1), abs(d2)
+        helper = 0  # argmin |d|, the first on a tie
+        if a1 < a0:
+            helper = 2 if a2 < a1 else 1
+        elif a2 < a0:
+            helper = 2
+        if helper == 0:
+            x0, x1, x2 = 0.0, d2, -d1
+        elif helper == 1:
+            x0, x1, x2 = -d2, 0.0, d0
         else:
-            edges = np.broadcast_to(self.edges, (count, *self.edges.shape))
-            valid = np.ones(edges.shape[:2], dtype=bool)
-            outline = np.broadcast_to(self.vertices, (count, *self.vertices.shape))
-        flat_edges = np.einsum("kse,kte->kst", edges, plane)  # (K, S, 2)
-        length = np.sqrt(flat_edges[..., 0] ** 2 + flat_edges[..., 1] ** 2)  # as norm(axis=2)
-        valid &= length > 1e-12
-        u = flat_edges / np.where(valid, length, 1.0)[:, :, None]
-        flat = np.einsum("kme,kte->ktm", outline, plane)  # (K, 2, P)
-        along = u @ flat  # (K, S, P)
-        across = np.stack([-u[:, :, 1], u[:, :, 0]], axis=2) @ flat
-        area = np.maximum(np.ptp(along, axis=2), MIN_EXTENT) * np.maximum(
-            np.ptp(across, axis=2), MIN_EXTENT
-        )
-        area = np.where(valid, area, np.inf)
-        height = np.maximum(np.ptp(d @ self.vertices.T, axis=1), MIN_EXTENT)  # (K,)
-        pick = np.argmin(area, axis=1)
-        rows = np.arange(count)
-        volumes = area[rows, pick] * height
-        best = u[rows, pick]  # (K, 2)
-        # No usable edge (all points on the axis): any frame around the axis will do.
-        lost = ~np.isfinite(volumes)
-        best[lost] = (1.0, 0.0)
-        volumes[lost] = MIN_EXTENT**2 * height[lost]
-        side = np.einsum("kt,kte->ke", best, plane)
-        rotations = np.stack([side, cross(d, side), d], axis=2)
-        return volumes, rotations
+            x0, x1, x2 = d1, -d0, 0.0
+        norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        x0, x1, x2 = x0 / norm, x1 / norm, x2 / norm
+        y0, y1, y2 = d1 * x2 - d2 * x1, d2 * x0 - d0 * x2, d0 * x1 - d1 * x0
+        for f in range(faces):
+            facing[f] = normals[f, 0] * d0 + normals[f, 1] * d1 + normals[f, 2] * d2 > 0
+        m = 0
+        for e in range(total):
+            if every or facing[facets[e, 0]] != facing[facets[e, 1]]:
+                outline[m] = e
+                for s in range(2):
+                    i = ends[e, s]
+                    px[2 * m + s] = sample[i, 0] * x0 + sample[i, 1] * x1 + sample[i, 2] * x2
+                    py[2 * m + s] = sample[i, 0] * y0 + sample[i, 1] * y1 + sample[i, 2] * y2
+                m += 1
+        best, u0, u1 = np.inf, 1.0, 0.0
+        for j in range(m):
+            e = outline[j]
+            f0 = edges[e, 0] * x0 + edges[e, 1] * x1 + edges[e, 2] * x2
+            f1 = edges[e, 0] * y0 + edges[e, 1] * y1 + edges[e, 2] * y2
+            length = np.sqrt(f0 * f0 + f1 * f1)
+            if not length > 1e-12:
+                continue
+            c, s = f0 / length, f1 / length
+            lo_a, hi_a, lo_c, hi_c = np.inf, -np.inf, np.inf, -np.inf
+            for q in range(2 * m):
+                along = c * px[q] + s * py[q]
+                across = -s * px[q] + c * py[q]
+                lo_a, hi_a = min(lo_a, along), max(hi_a, along)
+                lo_c, hi_c = min(lo_c, across), max(hi_c, across)
+            area = max(hi_a - lo_a, min_extent) * max(hi_c - lo_c, min_extent)
+            if area < best:
+                best, u0, u1 = area, c, s
+        lo, hi = np.inf, -np.inf
+        for v in range(vertices.shape[0]):
+            t = d0 * vertices[v, 0] + d1 * vertices[v, 1] + d2 * vertices[v, 2]
+            lo, hi = min(lo, t), max(hi, t)
+        height = max(hi - lo, min_extent)
+        if best < np.inf:
+            volumes[k] = best * height
+        else:
+            u0, u1 = 1.0, 0.0
+            volumes[k] = min_extent * min_extent * height
+        s0, s1, s2 = u0 * x0 + u1 * y0, u0 * x1 + u1 * y1, u0 * x2 + u1 * y2
+        rotations[k, 0, 0], rotations[k, 1, 0], rotations[k, 2, 0] = s0, s1, s2
+        rotations[k, 0, 1] = d1 * s2 - d2 * s1
+        rotations[k, 1, 1] = d2 * s0 - d0 * s2
+        rotations[k, 2, 1] = d0 * s1 - d1 * s0
+        rotations[k, 0, 2], rotations[k, 1, 2], rotations[k, 2, 2] = d0, d1, d2
+    return volumes, rotations
+
+
+@compiled("Tuple((i8[:, ::1], i8[:, ::1], i8[::1]))(i8[:, ::1], i8[:, ::1], i8)")
+def _hull_edges(simplices, neighbours, count):  # pragma: no cover - compiled; see _Hull
+    """The edges of a simplicial hull, each once: edge ``j`` of facet ``f`` (the one opposite
+    its corner ``j``) when ``f`` is the lower-numbered of the two facets it joins, in that
+    order; their ends and facets ``(E, 2)`` each; and the vertices of the hull, ascending."""
+    faces = simplices.shape[0]
+    total = 0
+    for f in range(faces):
+        for j in range(3):
+            if f < neighbours[f, j]:
+                total += 1
+    ends = np.empty((total, 2), dtype=np.int64)
+    facets = np.empty((total, 2), dtype=np.int64)
+    used = np.zeros(count, dtype=np.bool_)
+    e = 0
+    for f in range(faces):
+        for j in range(3):
+            used[simplices[f, j]] = True
+            if f < neighbours[f, j]:
+                ends[e, 0], ends[e, 1] = simplices[f, (j + 1) % 3], simplices[f, (j + 2) % 3]
+                facets[e, 0], facets[e, 1] = f, neighbours[f, j]
+                e += 1
+    return ends, facets, np.nonzero(used)[0].astype(np.int64)

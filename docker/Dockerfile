@@ -37,14 +37,21 @@ RUN /opt/venv/bin/pip install --no-deps --no-build-isolation . \
  && /opt/venv/bin/pip uninstall --yes setuptools wheel \
  && /opt/venv/bin/pip check \
  && /opt/venv/bin/python -c "import service.app, boxgrasp.plan"
+# The planner's compiled loops (boxgrasp.compiled), compiled once here: the service loads
+# them from this cache in milliseconds instead of compiling them for seconds at each start.
+ENV NUMBA_CACHE_DIR=/opt/numba-cache
+RUN /opt/venv/bin/python -c "from boxgrasp.compiled import warm; warm()"
 
 # Run: the same base, the virtual environment, an unprivileged user.
 FROM ${BASE}
 ENV PATH=/opt/venv/bin:$PATH PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
+    NUMBA_CACHE_DIR=/opt/numba-cache \
     BOXGRASP_HOST=0.0.0.0 BOXGRASP_PORT=8000
 RUN groupadd --gid 10001 boxgrasp \
  && useradd --uid 10001 --gid 10001 --create-home --shell /usr/sbin/nologin boxgrasp
 COPY --from=build /opt/venv /opt/venv
+# Writable by the service's user: numba writes a loop again where the cache is stale.
+COPY --from=build --chown=10001:10001 /opt/numba-cache /opt/numba-cache
 USER 10001:10001
 WORKDIR /home/boxgrasp
 EXPOSE 8000 7447

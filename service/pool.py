@@ -155,6 +155,7 @@ def _worker_main(conn, warm: bool, limits) -> None:
     # One BLAS thread per worker: the pool is the parallelism.
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(name, "1")
+    from boxgrasp import compiled
     from boxgrasp.plan import plan
     from boxgrasp.quality import shipped
     from boxgrasp.schema import HandType
@@ -162,6 +163,7 @@ def _worker_main(conn, warm: bool, limits) -> None:
     for hand in HandType:  # the weights, once per process
         shipped(hand)
     if warm:  # the first plan pays for imports and caches; pay it before the first request
+        compiled.warm()  # the compiled loops: from numba's cache, or compiled (seconds) once
         rng = np.random.default_rng(0)
         plan(rng.uniform(-0.03, 0.03, (500, 3)))
     conn.send(("ready", os.getpid()))

@@ -253,3 +253,51 @@ def test_splits_turned_down_by_a_bound_are_the_ones_the_fits_turn_down(name):
     else:  # a part kept whole: the larger half's box and the other's hull already say so
         assert any("one half's box, the other's convex hull" in s.reason
                    for s in bounded.steps)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_every_cut_of_a_voxel_block_against_its_halves_cut_out(seed):
+    # The compiled cut tables against the halves themselves: for every cut along every axis,
+    # the two parts' bounding volumes (voxels) from np.nonzero, the paper's area ratio from
+    # the two face grids, and the occupancy jump between neighbouring layers of each grid.
+    from boxgrasp.decompose import _best_volumes, _Cuts
+
+    rng = np.random.default_rng(seed)
+    shape = tuple(rng.integers(1, 9, 3))
+    block = rng.random(shape) < rng.uniform(0.05, 0.4)
+    block[tuple(rng.integers(0, n) for n in shape)] = True
+    cuts = _Cuts(block)
+
+    def bounds(part):
+        if not part.any():
+            return None
+        index = np.nonzero(part)
+        return np.array([i.max() - i.min() + 1 for i in index])
+
+    assert cuts.whole == np.prod(bounds(block))
+    for axis in range(3):
+        assert len(cuts.volumes[axis]) == shape[axis] - 1
+        for k in range(1, shape[axis]):
+            below, above = np.split(block, [k], axis=axis)
+            a, b = bounds(below), bounds(above)
+            expected = np.inf if a is None or b is None else np.prod(a) + np.prod(b)
+            assert cuts.volumes[axis][k - 1] == expected
+            for face_axis, ratios, jumps in cuts.faces[axis]:
+                span = 3 - axis - face_axis  # the face grid's other axis
+                grid = block.any(axis=face_axis)  # axes (axis, span) in increasing order
+                if axis > span:
+                    grid = grid.T
+                if a is None or b is None:
+                    assert ratios[k - 1] == np.inf
+                else:
+                    whole = bounds(block)
+                    area = a[axis] * a[span] + b[axis] * b[span]
+                    assert ratios[k - 1] == area / max(whole[axis] * whole[span], 1)
+                layers = grid.sum(axis=1)
+                assert jumps[k - 1] == abs(layers[k] - layers[k - 1]) / shape[span]
+    # Many blocks at once: each one's bounding volume and its best single cut, as alone.
+    blocks = np.stack([block, np.roll(block, 1, axis=0), np.zeros(shape, bool) | block[0:1]])
+    whole, best = _best_volumes(blocks)
+    for one, w, b in zip(blocks, whole, best, strict=True):
+        alone = _Cuts(one)
+        assert w == alone.whole and b == alone.best_volume()

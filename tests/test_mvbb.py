@@ -161,3 +161,80 @@ def test_property_rotation_invariance(points, seed):
     a, b = mvbb(points), mvbb(turned)
     assert_encloses(b, turned)
     assert b.volume == pytest.approx(a.volume, rel=0.03, abs=1e-9)
+
+
+# --- The compiled loops against plain references ------------------------------------------
+
+
+def brute_force_rectangle(points: np.ndarray, axis: np.ndarray) -> float:
+    """The minimum-area rectangle around ``points`` seen along ``axis``, times their height:
+    a 2D hull (scipy) and a rectangle on each of its edges."""
+    axis = axis / np.linalg.norm(axis)
+    e1 = np.cross(axis, np.eye(3)[np.argmin(np.abs(axis))])
+    e1 /= np.linalg.norm(e1)
+    flat = points @ np.stack([e1, np.cross(axis, e1)], axis=1)
+    outline = flat[ConvexHull(flat).vertices]
+    u = np.roll(outline, -1, axis=0) - outline
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    area = np.ptp(outline @ u.T, axis=0) * np.ptp(outline @ v.T, axis=0)
+    return float(area.min() * np.ptp(points @ axis))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_rectangles_around_the_hull_are_the_smallest_for_every_axis(seed):
+    # The compiled search (silhouette edges of the 3D hull) against scipy's 2D hull of the
+    # projection, on random clouds and axes: the same volume, and a frame that holds it.
+    from boxgrasp.mvbb import _Hull
+
+    rng = np.random.default_rng(seed)
+    points = rng.normal(size=(200, 3)) * rng.uniform(0.01, 0.2, 3)
+    hull = _Hull(points)
+    axes = rng.normal(size=(25, 3))
+    volumes, rotations = hull.fit_around(axes)
+    expected = [brute_force_rectangle(points, a) for a in axes]
+    assert np.allclose(volumes, expected, rtol=1e-9)
+    for volume, rotation, axis in zip(volumes, rotations, axes, strict=True):
+        assert np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-12)
+        assert np.isclose(np.linalg.det(rotation), 1)
+        assert np.allclose(rotation[:, 2], axis / np.linalg.norm(axis))
+        assert np.isclose(np.prod(np.ptp(points @ rotation, axis=0)), volume, rtol=1e-9)
+
+
+def test_rectangles_of_a_sample_too_small_for_a_hull():
+    # Four points (no 3D hull): every pair is an edge; one point: a frame of any side.
+    from boxgrasp.mvbb import _Hull
+
+    square = np.array([[0, 0, 0], [0.1, 0, 0], [0.1, 0.05, 0], [0, 0.05, 0.0]])
+    volumes, rotations = _Hull(square).fit_around(np.array([[0.0, 0.0, 1.0], [1.0, 0, 0]]))
+    assert np.allclose(volumes, [0.1 * 0.05 * MIN_EXTENT, 0.05 * MIN_EXTENT * 0.1])
+    assert np.allclose(rotations[1][:, 2], [1, 0, 0])
+    volumes, rotations = _Hull(square[:1]).fit_around(np.array([[0.0, 0.0, 1.0]]))
+    assert np.allclose(volumes, [MIN_EXTENT**3]) and np.allclose(rotations[0][:, 2], [0, 0, 1])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_extreme_sample_keeps_each_cells_lowest_and_highest_point(seed):
+    # A plain loop over the points and cells: per grid, the points with the least and the
+    # greatest quantised coordinate in each cell (ties: the lowest index for the least, the
+    # highest for the greatest: the packed key's order).
+    from boxgrasp.mvbb import _extreme_sample
+
+    rng = np.random.default_rng(seed)
+    local = np.ascontiguousarray((rng.normal(size=(500, 3)) * [0.1, 0.05, 0.02]).T)
+    local[:, 7] = local[:, 3]  # a duplicate point
+    cells = 6
+    lower, span = local.min(axis=1), np.ptp(local, axis=1)
+    unit = (local - lower[:, None]) / span[:, None]
+    cell = (unit * (cells * (1 - 1e-9))).astype(int)
+    level = (unit * ((1 << 26) - 1)).astype(np.int64)
+    expected = set()
+    for c in range(3):
+        a, b = (c + 1) % 3, (c + 2) % 3
+        for key in {(i, j) for i, j in zip(cell[a], cell[b], strict=True)}:
+            members = np.flatnonzero((cell[a] == key[0]) & (cell[b] == key[1]))
+            top = level[c, members]
+            expected.add(members[len(top) - 1 - np.argmax(top[::-1])])  # the last of ties
+            expected.add(members[np.argmin(top)])  # the first of ties
+    got = _extreme_sample(local, cells)
+    assert list(got) == sorted(expected)
