@@ -51,6 +51,7 @@ def warm() -> int:
     many. A service calls it before it says it is ready; an image build calls it so that its
     cache ships with the image."""
     import boxgrasp.decompose  # noqa: F401  (every module with compiled loops)
+    import boxgrasp.filters  # noqa: F401
     import boxgrasp.mvbb  # noqa: F401
 
     for kernel in KERNELS:

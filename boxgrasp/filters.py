@@ -21,9 +21,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from boxgrasp.box import FACE_NAMES, Box
+from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.hypotheses import Hypotheses
-from boxgrasp.points import column_max, column_min, minus, pick
+from boxgrasp.points import column_max, column_min, minus
 from boxgrasp.schema import Filters, Hand, PlanRequest
 
 ORDER = ("task", "size", "occlusion", "blocking", "visibility", "support", "approach_cone",
@@ -573,22 +574,13 @@ def _reach(h: Hypotheses, rows: np.ndarray, offset: np.ndarray, local: np.ndarra
         # the box around what its hands sweep (about a tenth of the object's, on one view).
         low, high = _swept_bounds(frames, origin, local[rows], half[rows], h.opening[rows],
                                   advance, ctx.hand)
-        columns = np.ascontiguousarray(points.T)  # a coordinate at a time, for the cut
-        low, high = low.astype(points.dtype), high.astype(points.dtype)  # padded: safe
         key = h.box[rows] * 6 + h.face[rows]
         order = np.argsort(key, kind="stable")
-        cuts = np.flatnonzero(np.diff(key[order])) + 1
-        for group in np.split(order, cuts):
-            near = _within(points, columns, column_min(low[group]), column_max(high[group]))
-            if not len(near):
-                continue  # nothing in the way nor between the fingers: as they are
-            block = max(1, REACH_BLOCK // len(near))
-            for start in range(0, len(group), block):
-                part = group[start:start + block]
-                these = rows[part]
-                advance[part], grip[part] = _reach_points(
-                    frames[part], origin[part], local[these], half[these], h.opening[these],
-                    advance[part], near, ctx.hand)
+        starts = np.concatenate([[0], np.flatnonzero(np.diff(key[order])) + 1, [len(rows)]])
+        groups = (order, starts, np.minimum.reduceat(low[order], starts[:-1]),
+                  np.maximum.reduceat(high[order], starts[:-1]))
+        advance, grip = _reach_points(frames, origin, local[rows], half[rows], h.opening[rows],
+                                      advance, points, ctx.hand, groups)
     by_floor = (to_floor <= advance + STOP_SHORT + 1e-9) & (to_floor < np.inf)
     grip = np.where(np.isfinite(advance), np.clip(grip, 0, None), 0.0)
     return advance, grip, by_floor
@@ -624,75 +616,29 @@ def _swept_bounds(frames, origin, local, half, opening, advance, hand):
 SWEPT_PAD = 1e-3
 
 
-def _within(points: np.ndarray, columns: np.ndarray, low: np.ndarray,
-            high: np.ndarray) -> np.ndarray:
-    """The ``points (M, 3)`` (``columns``: the same, ``(3, M)``) inside the axis-aligned
-    bounds ``low``, ``high (3,)``, in order."""
-    inside = np.greater_equal(columns[0], low[0])
-    inside &= np.less_equal(columns[0], high[0])
-    for k in (1, 2):
-        inside &= np.greater_equal(columns[k], low[k])
-        inside &= np.less_equal(columns[k], high[k])
-    return pick(points, inside)
-
-
-#: About how many (hypothesis, point) pairs :func:`_reach` tests at once.
-REACH_BLOCK = 1 << 16
-
-
 def _reach_points(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, half: np.ndarray,
-                  opening: np.ndarray, advance: np.ndarray, points: np.ndarray,
-                  hand) -> tuple[np.ndarray, np.ndarray]:
+                  opening: np.ndarray, advance: np.ndarray, points: np.ndarray, hand,
+                  groups=None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_reach` against the object's ``points (M, 3)`` for hands at ``frames (R, 3, 3)``
     and ``origin (R, 3)`` (parts ``local``, ``half (R, 3, 3)``) opened to ``opening (R,)``
-    and come in at most ``advance (R,)``: the advance the points leave and the grip there."""
-    # The points in each hypothesis's frame at its stand-off, an axis at a time: one matrix
-    # product (R, 3) x (3, M) each.
+    and come in at most ``advance (R,)``: the advance the points leave and the grip there.
+    ``groups`` ``(order (R,), starts (G + 1,), low, high (G, 3))``: the hands ``order[starts[g]:
+    starts[g + 1]]`` look only at the points within ``low[g]``..``high[g]`` (the bounds of
+    everything they sweep, :func:`_swept_bounds`); default: every hand at every point."""
+    count = len(frames)
+    if groups is None:
+        groups = (np.arange(count), np.array([0, count]), np.full((1, 3), -np.inf),
+                  np.full((1, 3), np.inf))
+    order, starts, low, high = groups
+    # In float32, as the points are: the frames, and each frame's offset of the stand-off.
     axes = frames.astype(np.float32)
-    x, y, z = ((axes[:, :, k] @ points.T) - np.einsum("ri,ri->r", axes[:, :, k],
-                                                      origin)[:, None].astype(np.float32)
-               for k in range(3))
-    # The parts as :func:`_hand_frame_parts` lays them out: the palm and both fingers centred
-    # on x, the fingers mirrored in y at the same depth. So |x| and |y| are taken once, and
-    # the fingers are tested as one: ||y| - offset| is either finger's |y - centre|.
-    ax, ay = np.abs(x, out=x), np.abs(y, out=y)
-    # In buffers of the block's size: these passes over (R, M) are the filter's cost.
-    buffer, ahead, also = np.empty_like(x), np.empty(x.shape, bool), np.empty(x.shape, bool)
-    first = np.full(len(frames), np.inf)
-    for part in (0, 1):  # the palm, the fingers
-        c = local[:, part].astype(np.float32)[:, None]
-        e = half[:, part].astype(np.float32)[:, None]
-        np.less_equal(ax, e[..., 0], out=ahead)
-        if part == 0:
-            ahead &= np.less_equal(ay, e[..., 1], out=also)
-        else:
-            np.abs(np.subtract(ay, c[..., 1], out=buffer), out=buffer)
-            ahead &= np.less_equal(buffer, e[..., 1], out=also)
-        ahead &= np.greater_equal(z, c[..., 2] - e[..., 2], out=also)
-        buffer.fill(np.inf)
-        np.copyto(buffer, z, where=ahead)
-        # The nearest point ahead, then its gap to the part's front (the same as the least
-        # gap: rounding is monotonic).
-        gap = buffer.min(axis=1) - (c[:, 0, 2] + e[:, 0, 2])
-        first = np.minimum(first, gap)
-    advance = np.minimum(advance, first - STOP_SHORT)
-    # Between the fingers at that depth: the pad's width across, the opening along the
-    # closing, from the palm face to the fingertips.
-    pad = np.float32(hand.finger_width / 2)
-    opening = (opening / 2).astype(np.float32)[:, None]
-    tips = advance.astype(np.float32)[:, None]
-    between = np.less_equal(ax, pad, out=ahead)
-    between &= np.less_equal(ay, opening, out=also)
-    between &= np.less_equal(z, tips, out=also)
-    between &= np.greater_equal(z, tips - np.float32(hand.finger_length), out=also)
-    depth = buffer
-    depth.fill(np.inf)
-    np.copyto(depth, z, where=between)
-    if depth.shape[1] > 2:  # the material's top, past two stray points
-        depth.partition(2, axis=1)
-        third = depth[:, 2]
-    else:
-        third = np.full(len(frames), np.inf)
+    shift = np.einsum("rik,ri->rk", axes, origin).astype(np.float32)
+    advance, third = _reach_kernel(
+        axes, shift, local[:, :2].astype(np.float32), half[:, :2].astype(np.float32),
+        (opening / 2).astype(np.float32), np.asarray(advance, dtype=float),
+        np.ascontiguousarray(points, dtype=np.float32), order.astype(np.int64),
+        starts.astype(np.int64), low.astype(np.float32), high.astype(np.float32),
+        np.float32(hand.finger_width / 2), np.float32(hand.finger_length), STOP_SHORT)
     return advance, np.where(np.isfinite(third), advance - third, 0.0)
 
 
@@ -1026,3 +972,79 @@ def task(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int],
         blame[other] = name
         rest &= ~other
     return Selection(current, chosen, order, stages, blame, seen)
+
+
+# --- Compiled loops (boxgrasp.compiled) -----------------------------------------------------
+
+
+@compiled("Tuple((f8[::1], f4[::1]))(f4[:, :, ::1], f4[:, ::1], f4[:, :, ::1], f4[:, :, ::1], "
+          "f4[::1], f8[::1], f4[:, ::1], i8[::1], i8[::1], f4[:, ::1], f4[:, ::1], f4, f4, f8)")
+def _reach_kernel(axes, shift, parts, sizes, opening, advance, points, order, starts, low,
+                  high, pad, finger, stop_short):  # pragma: no cover - compiled; _reach_points
+    """For each hand ``r`` (in ``order``, a group of them at a time, each group looking at
+    the points within its bounds ``low``..``high``): each point in its frame (``axes[r]``'s
+    columns x, y = closing, z = approach; the stand-off at ``shift[r]`` in it), in float32.
+    The palm (part 0, centred on x and y) and the fingers (part 1, centred on x, mirrored in
+    y) stop at the nearest point ahead of them within their cross-section: the advance is at
+    most ``stop_short`` before it. At that advance, the material between the fingers (within
+    the pad's half width ``pad`` across, the half opening along the closing, from the tips a
+    finger length back) begins at its third-nearest point (past two stray points; inf:
+    fewer than three)."""
+    total = points.shape[0]
+    out = advance.copy()
+    third = np.full(axes.shape[0], np.inf, dtype=np.float32)
+    near = np.empty((total, 3), dtype=np.float32)
+    z = np.empty(total, dtype=np.float32)
+    ax = np.empty(total, dtype=np.float32)
+    ay = np.empty(total, dtype=np.float32)
+    inf = np.float32(np.inf)
+    for g in range(len(starts) - 1):
+        found = 0
+        for m in range(total):  # the points within the group's bounds, in order
+            inside = True
+            for k in range(3):
+                inside &= low[g, k] <= points[m, k] <= high[g, k]
+            if inside:
+                for k in range(3):
+                    near[found, k] = points[m, k]
+                found += 1
+        for i in range(starts[g], starts[g + 1]):
+            r = order[i]
+            # This hand's numbers as scalars (the stores below might alias its arrays).
+            a00, a10, a20, s0 = axes[r, 0, 0], axes[r, 1, 0], axes[r, 2, 0], shift[r, 0]
+            a01, a11, a21, s1 = axes[r, 0, 1], axes[r, 1, 1], axes[r, 2, 1], shift[r, 1]
+            a02, a12, a22, s2 = axes[r, 0, 2], axes[r, 1, 2], axes[r, 2, 2], shift[r, 2]
+            palm_x, palm_y = sizes[r, 0, 0], sizes[r, 0, 1]
+            palm_z = parts[r, 0, 2] - sizes[r, 0, 2]
+            finger_x, finger_y, finger_c = sizes[r, 1, 0], sizes[r, 1, 1], parts[r, 1, 1]
+            finger_z = parts[r, 1, 2] - sizes[r, 1, 2]
+            nearest_palm, nearest_finger = inf, inf
+            for m in range(found):
+                p0, p1, p2 = near[m, 0], near[m, 1], near[m, 2]
+                x = abs(a00 * p0 + a10 * p1 + a20 * p2 - s0)
+                y = abs(a01 * p0 + a11 * p1 + a21 * p2 - s1)
+                zm = a02 * p0 + a12 * p1 + a22 * p2 - s2
+                ax[m], ay[m], z[m] = x, y, zm
+                if x <= palm_x and y <= palm_y and zm >= palm_z:
+                    nearest_palm = min(nearest_palm, zm)
+                if x <= finger_x and abs(y - finger_c) <= finger_y and zm >= finger_z:
+                    nearest_finger = min(nearest_finger, zm)
+            # The gap of the nearest point ahead to each part's front (float32, as the points).
+            gap = min(np.float64(nearest_palm - (parts[r, 0, 2] + sizes[r, 0, 2])),
+                      np.float64(nearest_finger - (parts[r, 1, 2] + sizes[r, 1, 2])))
+            out[r] = min(out[r], gap - stop_short)
+            tips = np.float32(out[r])
+            back = tips - finger
+            half_open = opening[r]
+            first, second, last = inf, inf, inf  # the three nearest between the fingers
+            for m in range(found):
+                zm = z[m]
+                if ax[m] <= pad and ay[m] <= half_open and zm <= tips and zm >= back:
+                    if zm < first:
+                        first, second, last = zm, first, second
+                    elif zm < second:
+                        second, last = zm, second
+                    elif zm < last:
+                        last = zm
+            third[r] = last
+    return out, third

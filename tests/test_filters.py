@@ -255,6 +255,53 @@ def test_the_reach_test_against_the_points_near_each_face_equals_it_against_all(
     np.testing.assert_array_equal(grip, held)
 
 
+def reach_reference(h, local, half, planned, points, hand):
+    """The reach test written out in float64 numpy, one hand at a time: the palm and the
+    fingers stop 2 mm before the nearest point ahead within their cross-section; the grip is
+    the depth of the material between the fingers there, from the tips to its third-nearest
+    point (past two strays)."""
+    from boxgrasp.filters import STOP_SHORT
+
+    advance, grip = planned.copy(), np.zeros(len(h))
+    for r in range(len(h)):
+        x, y, z = ((points - h.standoff[r]) @ h.rotation[r]).T
+        gaps = []
+        for part, lateral in ((0, np.abs(y)), (1, np.abs(np.abs(y) - local[r, 1, 1]))):
+            c, e = local[r, part], half[r, part]
+            ahead = (np.abs(x) <= e[0]) & (lateral <= e[1]) & (z >= c[2] - e[2])
+            gaps.append(z[ahead].min() - (c[2] + e[2]) if ahead.any() else np.inf)
+        advance[r] = min(advance[r], min(gaps) - STOP_SHORT)
+        between = ((np.abs(x) <= hand.finger_width / 2) & (np.abs(y) <= h.opening[r] / 2)
+                   & (z <= advance[r]) & (z >= advance[r] - hand.finger_length))
+        if between.sum() >= 3:
+            grip[r] = advance[r] - np.sort(z[between])[2]
+    return advance, grip
+
+
+def test_the_compiled_reach_test_against_the_same_test_in_numpy():
+    """The compiled reach test (float32, as the points are) against a float64 one written
+    out with numpy, hand by hand: the same advance and grip to float32's rounding."""
+    from boxgrasp.filters import _hand_frame_parts, _reach_points
+
+    rng = np.random.default_rng(7)
+    boxes = [Box(np.array([0.0, 0.0, 0.04]), EYE, np.array([0.06, 0.04, 0.08])),
+             Box(np.array([0.15, 0.05, 0.02]), EYE, np.array([0.03, 0.1, 0.04]))]
+    points = np.concatenate([b.center + (rng.random((500, 3)) - 0.5) * b.extents
+                             for b in boxes]).astype(np.float32)
+    ctx = context(boxes, up=(0.0, 0.0, 1.0))
+    h = generate(boxes, finger_length=0.05, preshape="backup", max_opening=0.08,
+                 clearance=0.005, standoff=0.1)
+    local, half = _hand_frame_parts(h, ctx.hand)
+    planned = np.einsum("ij,ij->i", h.position - h.standoff, h.approach)
+    advance, grip = _reach_points(h.rotation, h.standoff, local, half, h.opening, planned,
+                                  points, ctx.hand)
+    expected_advance, expected_grip = reach_reference(h, local, half, planned,
+                                                      points.astype(float), ctx.hand)
+    assert (advance < planned - 0.01).sum() > 10 and (grip > 0.005).sum() > 10  # not empty
+    np.testing.assert_allclose(advance, expected_advance, atol=1e-6)
+    np.testing.assert_allclose(grip, expected_grip, atol=1e-6)
+
+
 def test_a_pincher_on_a_thin_box_keeps_its_grip_through_the_noise_of_the_top():
     """A pincher goes half a thin box's depth down. On a rim band 1.5 cm high seen with 1 mm
     of depth noise, the box reaches up to the highest point, so the fingers find a little
