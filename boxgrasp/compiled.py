@@ -53,6 +53,8 @@ def warm() -> int:
     import boxgrasp.decompose  # noqa: F401  (every module with compiled loops)
     import boxgrasp.filters  # noqa: F401
     import boxgrasp.mvbb  # noqa: F401
+    import boxgrasp.projection  # noqa: F401
+    import boxgrasp.segment  # noqa: F401
 
     for kernel in KERNELS:
         kernel()

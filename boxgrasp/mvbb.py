@@ -330,32 +330,31 @@ def _extreme_kernel(local, cells):  # pragma: no cover - compiled; see _extreme_
         span = hi - lo
         lower[k] = lo
         scale[k] = 1.0 / span if span > 1e-12 else 0.0  # sub-picometre spans are flat
-    cell = np.empty((3, n), dtype=np.int64)
-    key = np.empty((3, n), dtype=np.int64)
     width = cells * (1 - 1e-9)  # truncation floors the values in [0, 1]; keeps 1.0 inside
-    for k in range(3):
-        for i in range(n):
-            row = (local[k, i] - lower[k]) * scale[k]
-            cell[k, i] = int(row * width)
-            # The quantised coordinate above the index: a maximum of keys is the point itself.
-            key[k, i] = (int(row * _QUANT_LEVELS) << _INDEX_BITS) | i
     bins = cells * cells
-    high = np.empty(bins, dtype=np.int64)
-    low = np.empty(bins, dtype=np.int64)
+    high = np.full((3, bins), -1, dtype=np.int64)
+    low = np.full((3, bins), _INT64_MAX, dtype=np.int64)
+    for i in range(n):
+        r0 = (local[0, i] - lower[0]) * scale[0]
+        r1 = (local[1, i] - lower[1]) * scale[1]
+        r2 = (local[2, i] - lower[2]) * scale[2]
+        c0, c1, c2 = int(r0 * width), int(r1 * width), int(r2 * width)
+        # The quantised coordinate above the index: the greatest key is the point itself.
+        k0 = (int(r0 * _QUANT_LEVELS) << _INDEX_BITS) | i
+        k1 = (int(r1 * _QUANT_LEVELS) << _INDEX_BITS) | i
+        k2 = (int(r2 * _QUANT_LEVELS) << _INDEX_BITS) | i
+        # Grid c is over the axes c + 1 (rows) and c + 2 (columns), modulo 3.
+        j0, j1, j2 = c1 * cells + c2, c2 * cells + c0, c0 * cells + c1
+        high[0, j0], low[0, j0] = max(high[0, j0], k0), min(low[0, j0], k0)
+        high[1, j1], low[1, j1] = max(high[1, j1], k1), min(low[1, j1], k1)
+        high[2, j2], low[2, j2] = max(high[2, j2], k2), min(low[2, j2], k2)
     picked = np.zeros(n, dtype=np.bool_)
     mask = (1 << _INDEX_BITS) - 1
     for c in range(3):
-        high[:] = -1
-        low[:] = _INT64_MAX
-        a, b = (c + 1) % 3, (c + 2) % 3
-        for i in range(n):
-            j = cell[a, i] * cells + cell[b, i]
-            high[j] = max(high[j], key[c, i])
-            low[j] = min(low[j], key[c, i])
         for j in range(bins):
-            if high[j] >= 0:
-                picked[high[j] & mask] = True
-                picked[low[j] & mask] = True
+            if high[c, j] >= 0:
+                picked[high[c, j] & mask] = True
+                picked[low[c, j] & mask] = True
     return np.nonzero(picked)[0].astype(np.int64)
 
 

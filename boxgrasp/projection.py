@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from boxgrasp.box import Box
+from boxgrasp.compiled import compiled
 from boxgrasp.hypotheses import Hypotheses
 
 CELLS = 15
@@ -32,25 +33,15 @@ def face_grids(box: Box, points: np.ndarray, cells: int = CELLS) -> np.ndarray:
 
     The two faces across an axis share their cells (one grid the other's transpose), and a
     cell's least distance to either is the distance of its point farthest along the axis or
-    of its nearest: one ``maximum.at`` and one ``minimum.at`` pass over the points' box-frame
-    coordinates give all six, the distances taken on the cells only (the same numbers: the
-    distance is monotonic in the coordinate, in floating point too)."""
+    of its nearest: one pass over the points' box-frame coordinates finds both for all three
+    axes (:func:`_cell_extremes`), the distances taken on the cells only (the same numbers:
+    the distance is monotonic in the coordinate, in floating point too)."""
     stride = max(1, len(points) // MAX_GRID_POINTS)
     local = np.ascontiguousarray(box.to_local(points[::stride]).T)  # (3, n): a row each
     half, extents = box.half_extents, box.extents
     size = cells * cells
-    highest = np.full(3 * size, -np.inf)
-    lowest = np.full(3 * size, np.inf)
-    if local.shape[1]:
-        index = np.empty(local.shape, dtype=np.intp)
-        for axis in range(3):
-            unit = np.clip((local[axis] + half[axis]) / extents[axis], 0.0, 1.0 - 1e-12)
-            index[axis] = unit * cells  # in [0, cells): truncation floors
-        keys = np.concatenate([axis * size + index[(axis + 1) % 3] * cells
-                               + index[(axis + 2) % 3] for axis in range(3)])
-        values = local.ravel()
-        np.maximum.at(highest, keys, values)
-        np.minimum.at(lowest, keys, values)
+    highest, lowest = _cell_extremes(local, np.array(half, dtype=float),
+                                     np.array(extents, dtype=float), cells)
     grids = np.empty((6, cells, cells))
     for axis in range(3):
         cut = slice(axis * size, (axis + 1) * size)
@@ -88,3 +79,26 @@ def features(
         dims = [hypotheses.width[h], length, face.depth]
         made.append(np.concatenate([oriented(grids[b][f], k).ravel(), dims]))
     return np.array(made)[inverse.ravel()]
+
+
+@compiled("Tuple((f8[::1], f8[::1]))(f8[:, ::1], f8[::1], f8[::1], i8)")
+def _cell_extremes(local, half, extents, cells):  # pragma: no cover - compiled; face_grids
+    """For each axis and each cell of the grid over the other two (the next axis along the
+    rows, cell ``(axis, i, j)`` at ``axis * cells² + i * cells + j``): the greatest and the
+    least coordinate along the axis of the points ``local (3, n)`` (box frame, centred; half
+    extents ``half``) in it; -inf and inf where it is empty. A point on or past a face falls
+    in the cell inside it."""
+    size = cells * cells
+    highest = np.full(3 * size, -np.inf)
+    lowest = np.full(3 * size, np.inf)
+    index = np.empty(3, dtype=np.int64)
+    for m in range(local.shape[1]):
+        for axis in range(3):
+            unit = min(max((local[axis, m] + half[axis]) / extents[axis], 0.0), 1.0 - 1e-12)
+            index[axis] = int(unit * cells)  # in [0, cells): truncation floors
+        for axis in range(3):
+            key = axis * size + index[(axis + 1) % 3] * cells + index[(axis + 2) % 3]
+            value = local[axis, m]
+            highest[key] = max(highest[key], value)
+            lowest[key] = min(lowest[key], value)
+    return highest, lowest

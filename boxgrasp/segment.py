@@ -25,6 +25,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from boxgrasp.box import plane_basis
+from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.points import MIN_POINTS, column_max, column_min, minus, pick
 
@@ -113,21 +114,44 @@ def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float =
     if not len(normals):
         return None
     offsets = np.einsum("ij,ij->i", normals, anchors)
-    distance = scoring @ normals.T - offsets  # (sample, hypotheses), signed
+    # Each hypothesis's inliers (and, for the side with more points, the points above and
+    # below it) counted in one compiled pass, with no (sample, hypotheses) array: a fresh
+    # array of that size costs more in page faults than the arithmetic.
+    inliers, above, below = _plane_counts(np.ascontiguousarray(scoring),
+                                          np.ascontiguousarray(normals), offsets, threshold)
     if up is None and viewpoint is None:  # above: the side with more points
-        flip = np.where((distance > threshold).sum(axis=0) < (distance < -threshold).sum(axis=0),
-                        -1.0, 1.0)
-        normals, offsets, distance = normals * flip[:, None], offsets * flip, distance * flip
-    inliers = (np.abs(distance) < threshold).sum(axis=0)
+        flip = np.where(above < below, -1.0, 1.0)
+        normals, offsets = normals * flip[:, None], offsets * flip
     order = np.argsort(-inliers, kind="stable")[:candidates]
     order = order[inliers[order] >= 3]
+    distance = scoring @ normals[order].T - offsets[order]  # (sample, candidates), signed
     # Most candidates of an object's own cloud are its top faces, with its sides under them:
     # their extents and that first test of :func:`_carries` are made for all at once.
-    extents = _extents(scoring, distance[:, order], normals[order], threshold)
+    extents = _extents(scoring, distance, normals[order], threshold)
     for c, best in enumerate(order):
-        if _carried(extents, c, distance[:, best], threshold):
-            return _refine(scoring, distance[:, best], normals[best], offsets[best], threshold)
+        if _carried(extents, c, distance[:, c], threshold):
+            return _refine(scoring, distance[:, c], normals[best], offsets[best], threshold)
     return None
+
+
+@compiled("UniTuple(i8[::1], 3)(f8[:, ::1], f8[:, ::1], f8[::1], f8)")
+def _plane_counts(points, normals, offsets, threshold):  # pragma: no cover - see fit_plane
+    """For each plane ``(K,)`` (unit ``normals``, ``offsets``): how many of ``points (S, 3)``
+    lie within ``threshold`` of it, beyond it above and beyond it below."""
+    count = normals.shape[0]
+    inliers = np.zeros(count, dtype=np.int64)
+    above = np.zeros(count, dtype=np.int64)
+    below = np.zeros(count, dtype=np.int64)
+    for k in range(count):
+        n0, n1, n2, offset = normals[k, 0], normals[k, 1], normals[k, 2], offsets[k]
+        on, up, down = 0, 0, 0
+        for i in range(points.shape[0]):
+            d = points[i, 0] * n0 + points[i, 1] * n1 + points[i, 2] * n2 - offset
+            on += abs(d) < threshold
+            up += d > threshold
+            down += d < -threshold
+        inliers[k], above[k], below[k] = on, up, down
+    return inliers, above, below
 
 
 #: The share of the points above a support plane that must stand within its extent, and the

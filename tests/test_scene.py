@@ -230,3 +230,24 @@ def test_the_cavity_flood_erodes_as_scipy_does():
         grid[rng.random(grid.shape) < 0.2] = np.inf  # not yet reached by the flood
         grid[[0, -1], :], grid[:, [0, -1]] = -np.inf, -np.inf
         np.testing.assert_array_equal(_erode(grid), grey_erosion(grid, size=3))
+
+
+def test_ransac_counts_each_planes_inliers_and_the_points_on_either_side():
+    """The compiled count of fit_plane's hypotheses against numpy's (sample, planes) array:
+    points within the threshold, beyond it above and below, for planes through the cloud."""
+    from boxgrasp.segment import _plane_counts
+
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-0.1, 0.1, (1500, 3))
+    points[:500, 2] = rng.normal(0, 0.002, 500)  # a level slab: many inliers for z = 0
+    normals = rng.normal(size=(40, 3))
+    normals[0] = [0, 0, 1]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    offsets = rng.uniform(-0.02, 0.02, 40)
+    offsets[0] = 0.0
+    inliers, above, below = _plane_counts(points, normals, offsets, 0.004)
+    distance = points @ normals.T - offsets
+    np.testing.assert_array_equal(inliers, (np.abs(distance) < 0.004).sum(axis=0))
+    np.testing.assert_array_equal(above, (distance > 0.004).sum(axis=0))
+    np.testing.assert_array_equal(below, (distance < -0.004).sum(axis=0))
+    assert inliers[0] > 450 and inliers[0] == inliers.max()
