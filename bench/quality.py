@@ -23,7 +23,7 @@ from boxgrasp.hypotheses import generate  # noqa: E402
 from boxgrasp.plan import parse_request, select  # noqa: E402
 from boxgrasp.projection import face_grids, features  # noqa: E402
 from boxgrasp.quality import shipped  # noqa: E402
-from boxgrasp.ranking import context_features, geometric_scores  # noqa: E402
+from boxgrasp.ranking import CONTEXT, context_features, geometric_scores  # noqa: E402
 
 
 def main() -> None:
@@ -46,7 +46,8 @@ def main() -> None:
     three, few = scattered_boxes(3)
     times = interleaved({
         "learned": lambda: model.predict(rows, "backup", context=context_features(h, which,
-                                                                                  context)),
+                                                                                  context),
+                                         names=CONTEXT),
         "geometric": lambda: geometric_scores(h, which, grids, context),
         "select_3": lambda: select(three, few, request),
     }, repeats=200)

@@ -93,29 +93,42 @@ class QualityModel:
         """The pre-shapes with their own outputs (empty for the paper's network)."""
         return tuple(dict.fromkeys(o.split(".")[0] for o in self.outputs if "." in o))
 
-    def inputs(self, features: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
+    def inputs(self, features: np.ndarray, context: np.ndarray | None = None,
+               names: tuple[str, ...] | None = None) -> np.ndarray:
         """The network's input rows: ``features (N, 228)``, then the ``context`` columns the
-        model reads (:attr:`context`; required when it reads any)."""
+        model reads (:attr:`context`; required when it reads any). ``names``: what the
+        columns of ``context`` are (default: the model's own, in its order); the model takes
+        its own by name, so one trained before a feature was added reads a newer planner's
+        rows."""
         features = np.asarray(features, float)
         if not self.context:
             return features
+        if context is not None and names is not None:
+            missing = [c for c in self.context if c not in names]
+            if missing or np.shape(context)[1:] != (len(names),):
+                raise ValueError(f"the model {self.version} reads the context features "
+                                 f"{', '.join(self.context)}; given {', '.join(names)}")
+            context = np.asarray(context)[:, [names.index(c) for c in self.context]]
         if context is None or np.shape(context)[1:] != (len(self.context),):
             raise ValueError(f"the model {self.version} reads {len(self.context)} context "
                              f"features ({', '.join(self.context)}) besides the grid")
         return np.hstack([features, np.asarray(context, float)])
 
-    def raw(self, features: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
+    def raw(self, features: np.ndarray, context: np.ndarray | None = None,
+            names: tuple[str, ...] | None = None) -> np.ndarray:
         """The network's outputs ``(N, len(outputs))`` for ``features (N, 228)`` (and
-        ``context``, see :meth:`inputs`)."""
-        x = (self.inputs(features, context) - self.mean) / self.std
+        ``context`` with its column ``names``, see :meth:`inputs`)."""
+        x = (self.inputs(features, context, names) - self.mean) / self.std
         return np.tanh(x @ self.w1 + self.b1) @ self.w2 + self.b2
 
     def predict(self, features: np.ndarray, preshape: str | np.ndarray | None = None,
-                context: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """Scores ``(N,)`` each for ``features (N, 228)`` (and ``context``, see
-        :meth:`inputs`): those of ``preshape`` for the per-pre-shape variant (required
-        there; one for every row, or each row's ``(N,)``), the paper's three otherwise."""
-        out = self.raw(features, context)
+                context: np.ndarray | None = None,
+                names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        """Scores ``(N,)`` each for ``features (N, 228)`` (and ``context`` with its column
+        ``names``, see :meth:`inputs`): those of ``preshape`` for the per-pre-shape variant
+        (required there; one for every row, or each row's ``(N,)``), the paper's three
+        otherwise."""
+        out = self.raw(features, context, names)
         if np.ndim(preshape) == 1:  # each row its own: one network pass, each row's outputs
             kinds, row_kind = np.unique(np.asarray(preshape, dtype=str), return_inverse=True)
             kinds = kinds.tolist()

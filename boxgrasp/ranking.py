@@ -58,13 +58,17 @@ def version(model: QualityModel | None) -> str:
 #: approach (signed: + is deeper), across the closing direction and along it (unsigned: a
 #: parallel jaw's 180° twin is the same grasp); the grasp target's height over the support;
 #: the approach's cosine with ``up``; the material the fingers close on at the pose the hand
-#: reaches (:attr:`~boxgrasp.filters.Context.grip`); the whole object's extents, largest first.
+#: reaches (:attr:`~boxgrasp.filters.Context.grip`); the whole object's extents, largest first;
+#: 1 where the hypothesis's box is an edge part cut from another box (a rim or an edge band,
+#: :attr:`~boxgrasp.schema.BoxOut.parent`), else 0. New entries go last: a model reads its own
+#: by name (:meth:`~boxgrasp.quality.QualityModel.inputs`), so one trained with fewer reads a
+#: newer planner's rows.
 CONTEXT = ("centroid_along", "centroid_side", "centroid_closing", "height", "approach_up",
-           "grip", "object_0", "object_1", "object_2")
+           "grip", "object_0", "object_1", "object_2", "edge_part")
 
 
 def context_features(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarray:
-    """:data:`CONTEXT` rows ``(len(which), 9)`` for the hypotheses ``which``."""
+    """:data:`CONTEXT` rows ``(len(which), len(CONTEXT))`` for the hypotheses ``which``."""
     which = np.asarray(which, int)
     points = ctx.points if ctx.points is not None and len(ctx.points) else np.array(
         [b.center for b in ctx.boxes])
@@ -80,6 +84,8 @@ def context_features(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarr
     whole = (ctx.boxes[ctx.whole].extents if ctx.whole is not None
              else column_max(points) - column_min(points))
     extents = np.broadcast_to(np.sort(np.asarray(whole, float))[::-1], (len(which), 3))
+    edge = (np.zeros(len(which)) if ctx.parents is None
+            else (np.asarray(ctx.parents)[h.box[which]] >= 0).astype(float))
     return np.column_stack([
         np.einsum("ij,ij->i", offset, approach),
         np.abs(np.einsum("ij,ij->i", offset, side)),
@@ -88,6 +94,7 @@ def context_features(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarr
         approach @ up,
         grip,
         extents,
+        edge,
     ])
 
 
@@ -178,7 +185,7 @@ def _learned(model: QualityModel | None, rows: np.ndarray, around: np.ndarray,
     dimensions lie within the model's training data (``in_domain``)."""
     if model is None:
         return {}
-    learned = model.predict(rows, preshape, context=around)
+    learned = model.predict(rows, preshape, context=around, names=CONTEXT)
     known = model.in_domain(rows)
     learned["in_domain"] = known.astype(float)
     settings = request.filters.quality

@@ -40,6 +40,7 @@ def test_generation_writes_well_formed_labels(teacher):
     assert (column["object_1"] >= column["object_2"]).all()
     assert (column["centroid_closing"] <= column["object_0"]).all()
     assert (column["grip"] >= 0).all() and (column["grip"] > 0).any()
+    assert set(np.unique(column["edge_part"])) <= {0.0, 1.0}
     for label in ("force_closure", "success"):
         assert set(np.unique(data[label])) <= {0.0, 1.0}
     assert (data["vol"] >= 0).all()
@@ -117,6 +118,29 @@ def test_a_model_trained_with_the_context_reads_it_and_plans_with_it(teacher, tm
         assert result._context.shape == (len(result.pregrasps), len(CONTEXT))
     finally:
         quality.shipped.cache_clear()
+
+
+def test_a_model_trained_with_fewer_context_features_reads_its_own_by_name():
+    """A context feature added to the planner goes last; a model trained before it (here:
+    without the edge-part flag) takes its own columns from the planner's rows by name, and
+    a model that reads a feature the rows lack is refused with its name."""
+    rng = np.random.default_rng(2)
+    older = CONTEXT[:-1]
+    inputs = 228 + len(older)
+    model = QualityModel(rng.normal(size=(inputs, 4)), rng.normal(size=4),
+                         rng.normal(size=(4, 3)), rng.normal(size=3), np.zeros(inputs),
+                         np.ones(inputs), 1.0, "older", context=older)
+    features = rng.normal(size=(5, 228))
+    rows = rng.normal(size=(5, len(CONTEXT)))
+    np.testing.assert_array_equal(model.raw(features, rows, CONTEXT),
+                                  model.raw(features, rows[:, :-1]))
+    shuffled = CONTEXT[::-1]
+    np.testing.assert_array_equal(model.raw(features, rows[:, ::-1], shuffled),
+                                  model.raw(features, rows[:, :-1]))
+    with pytest.raises(ValueError, match="centroid_along"):
+        model.raw(features, rows[:, 1:], CONTEXT[1:])
+    with pytest.raises(ValueError, match="reads 9 context"):
+        model.raw(features, rows)  # unnamed rows must be exactly the model's own
 
 
 def test_the_planners_own_first_choice_is_found_among_the_labelled_rows(teacher):

@@ -198,6 +198,10 @@ def load(out: Path, *, validation: bool | None = None) -> dict[str, np.ndarray]:
         with np.load(path) as data:
             if "context" not in data:  # made before the context features were stored
                 raise SystemExit(f"{path} has no context features: make it again")
+            if data["context"].shape[1] != len(CONTEXT):  # made before one was added
+                raise SystemExit(f"{path} has {data['context'].shape[1]} context features, "
+                                 f"this planner {len(CONTEXT)} ({', '.join(CONTEXT)}): make "
+                                 "it again")
             part = {k: data[k] for k in COLUMNS}
         part["scene"] = np.full(len(part["success"]), index)
         part["object"] = np.full(len(part["success"]), name)

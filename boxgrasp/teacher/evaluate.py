@@ -23,6 +23,7 @@ import numpy as np
 from scipy.stats import rankdata
 
 from boxgrasp.quality import QualityModel
+from boxgrasp.ranking import CONTEXT
 from boxgrasp.teacher.dataset import PRESHAPES, load, stored_scenes
 
 
@@ -42,7 +43,7 @@ def _scores(model: QualityModel, data: dict) -> dict[str, np.ndarray]:
     for index, preshape in enumerate(PRESHAPES):
         rows = data["preshape"] == index
         for key, value in model.predict(data["features"][rows], preshape,
-                                        context=data["context"][rows]).items():
+                                        context=data["context"][rows], names=CONTEXT).items():
             out.setdefault(key, np.zeros(len(rows)))[rows] = value
     return out
 
