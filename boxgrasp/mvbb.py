@@ -257,8 +257,7 @@ class _Hull:
         # Too few points or a degenerate sample: every pair of points is an edge, and every
         # edge is on the outline of every projection (no facets: the kernel takes them all).
         self.vertices = self.sample = sample
-        count = len(sample)
-        i, j = np.triu_indices(count, 1) if count > 1 else (np.zeros(1, int), np.zeros(1, int))
+        i, j = np.triu_indices(len(sample), 1)  # none for one point: any frame will do
         self.ends = np.ascontiguousarray(np.stack([i, j], axis=1), dtype=np.int64)
         self.edges = np.ascontiguousarray(sample[j] - sample[i], dtype=float)
         self.facets = np.zeros((len(i), 2), dtype=np.int64)
