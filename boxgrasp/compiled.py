@@ -21,8 +21,10 @@ import functools
 KERNELS: list = []
 
 
-def compiled(signature: str):
-    """Decorator: ``function`` compiled for ``signature`` (numba's notation) on first call."""
+def compiled(signature):
+    """Decorator: ``function`` compiled for ``signature`` (numba's notation, or a function of
+    the numba module that returns one: for types the notation cannot write, such as a
+    read-only array) on first call."""
 
     def wrap(function):
         @functools.cache
@@ -30,10 +32,11 @@ def compiled(signature: str):
             import numba
 
             options = {"nogil": True, "error_model": "numpy"}
+            typed = signature(numba) if callable(signature) else signature
             try:
-                return numba.njit(signature, cache=True, **options)(function)
+                return numba.njit(typed, cache=True, **options)(function)
             except RuntimeError:  # no writable cache location: compiled in memory only
-                return numba.njit(signature, **options)(function)
+                return numba.njit(typed, **options)(function)
 
         @functools.wraps(function)
         def call(*args):

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.plan import parse_request
 
@@ -356,24 +357,131 @@ def _json_points(body: bytes) -> tuple[np.ndarray, dict] | None:
     if not after.startswith(b":") or not after[1:].lstrip().startswith(b"["):
         return None
     start = body.index(b"[", start)
-    found = _points_span(body, start)
-    if found is None:
+    # Most bodies: one compiled pass reads the array's shape and its numbers (each a decimal
+    # that a single rounding makes exact, as any correct reader rounds it). A number outside
+    # that (17 digits, a large exponent) leaves it to simdjson; a shape that is not
+    # [[x, y, z], ...] to the general path.
+    status, end, flat = _triples(np.frombuffer(body, np.uint8), start)
+    if status == _NOT_TRIPLES:
         return None
-    span, count = found
-    end = start + len(span)
+    if status == _SLOW_NUMBER:
+        found = _points_span(body, start)
+        if found is None:
+            return None
+        span, count = found
+        end = start + len(span)
+        try:
+            flat = _parse_numbers(span)
+        except (ValueError, TypeError):  # not JSON, not numbers, too large a number
+            return None
+    count = len(flat) // 3
     try:  # the rest, read as the general path reads a body; a refusal is left to that path
         message = _json(body[:start] + b"null" + body[end:], "body")
     except InputError:
-        return None
-    try:
-        flat = _parse_numbers(span)
-    except (ValueError, TypeError):  # not JSON, not numbers, too large a number
         return None
     if (not isinstance(message, dict) or "points" not in message or message["points"] is not None
             or "images" in message or len(flat) != 3 * count):
         return None
     del message["points"]
     return flat.reshape(count, 3), message
+
+
+#: :func:`_triples`' verdicts besides success (0).
+_NOT_TRIPLES, _SLOW_NUMBER = 1, 2
+
+
+@compiled(lambda numba: numba.types.Tuple((numba.int64, numba.int64, numba.float64[::1]))(
+    numba.types.Array(numba.uint8, 1, "C", readonly=True), numba.int64))
+def _triples(body, start):  # pragma: no cover - compiled; see _json_points
+    """Read the JSON array ``[[x, y, z], ...]`` (one point at least, JSON's white space
+    anywhere) that opens at ``body[start]``: (0, the index past its ``]``, the numbers
+    flattened). A number whose decimal significand is below 2^53 with a power of ten up
+    to 22 is that significand times or over the power, one correctly rounded operation
+    (Clinger's fast path: the double any correct reader gives); (2, ...) for a valid
+    number outside that, (1, ...) for anything that is not such an array of numbers."""
+    n = body.shape[0]
+    out = np.empty(max(3, (n - start) * 3 // 7 + 3))
+    powers = np.empty(23)
+    powers[0] = 1.0
+    for k in range(1, 23):
+        powers[k] = powers[k - 1] * 10.0  # exact up to 1e22
+    i, count = start + 1, 0
+    slow = False
+    while True:
+        while i < n and (body[i] == 32 or body[i] == 9 or body[i] == 10 or body[i] == 13):
+            i += 1
+        if i >= n or body[i] != 91:  # '['
+            return 1, i, out[:0]
+        i += 1
+        for k in range(3):
+            while i < n and (body[i] == 32 or body[i] == 9 or body[i] == 10 or body[i] == 13):
+                i += 1
+            negative = i < n and body[i] == 45  # '-'
+            if negative:
+                i += 1
+            if i >= n or not 48 <= body[i] <= 57:
+                return 1, i, out[:0]
+            if body[i] == 48 and i + 1 < n and 48 <= body[i + 1] <= 57:
+                return 1, i, out[:0]  # a leading zero
+            significand, exponent, integer = 0, 0, True
+            while i < n and 48 <= body[i] <= 57:
+                if significand < (1 << 53) // 10:
+                    significand = significand * 10 + (body[i] - 48)
+                else:
+                    slow = True
+                    exponent += 1
+                i += 1
+            if i < n and body[i] == 46:  # '.'
+                integer = False
+                i += 1
+                if i >= n or not 48 <= body[i] <= 57:
+                    return 1, i, out[:0]
+                while i < n and 48 <= body[i] <= 57:
+                    if significand < (1 << 53) // 10:
+                        significand = significand * 10 + (body[i] - 48)
+                        exponent -= 1
+                    elif body[i] != 48:
+                        slow = True  # a digit that does not fit
+                    i += 1
+            if i < n and (body[i] == 101 or body[i] == 69):  # 'e', 'E'
+                integer = False
+                i += 1
+                sign = 1
+                if i < n and (body[i] == 43 or body[i] == 45):
+                    sign = -1 if body[i] == 45 else 1
+                    i += 1
+                if i >= n or not 48 <= body[i] <= 57:
+                    return 1, i, out[:0]
+                power = 0
+                while i < n and 48 <= body[i] <= 57:
+                    if power < 100000:
+                        power = power * 10 + (body[i] - 48)
+                    i += 1
+                exponent += sign * power
+            if significand == 0:
+                value = 0.0
+            elif -22 <= exponent <= 22:
+                value = (significand * powers[exponent] if exponent >= 0
+                         else significand / powers[-exponent])
+            else:
+                slow = True
+                value = 0.0
+            # An integer's minus zero is the integer 0, as JSON readers give it.
+            out[count] = -value if negative and not (integer and value == 0.0) else value
+            count += 1
+            while i < n and (body[i] == 32 or body[i] == 9 or body[i] == 10 or body[i] == 13):
+                i += 1
+            if i >= n or body[i] != (44 if k < 2 else 93):  # ',' between, ']' after the third
+                return 1, i, out[:0]
+            i += 1
+        while i < n and (body[i] == 32 or body[i] == 9 or body[i] == 10 or body[i] == 13):
+            i += 1
+        if i < n and body[i] == 44:  # another point
+            i += 1
+            continue
+        if i < n and body[i] == 93:  # the array's end
+            return (2 if slow else 0), i + 1, out[:count].copy()
+        return 1, i, out[:0]
 
 
 #: One simdjson parser per thread, reused: a new one allocates its buffers for every body

@@ -98,7 +98,7 @@ class _Blocks:
     def __init__(self) -> None:
         self.block: SharedMemory | None = None
 
-    def load(self, shared: _SharedArray) -> np.ndarray:
+    def _open(self, shared: _SharedArray) -> None:
         if self.block is None or self.block.name != shared.name:
             if self.block is not None:
                 self.block.close()
@@ -106,10 +106,18 @@ class _Blocks:
             # The parent owns the block and unlinks it; without this, Python 3.11's resource
             # tracker would count the worker's mapping as a leak of its own.
             resource_tracker.unregister(self.block._name, "shared_memory")  # noqa: SLF001
+
+    def load(self, shared: _SharedArray) -> np.ndarray:
+        self._open(shared)
         dtype = np.dtype(shared.dtype)
         count = int(np.prod(shared.shape))
         # A copy: the parent writes the next job into the same pages.
         return np.frombuffer(self.block.buf, dtype, count).reshape(shared.shape).copy()
+
+    def load_bytes(self, shared: _SharedArray) -> bytes:
+        """A body sent as bytes (uint8): copied once, as bytes (not an array, then bytes)."""
+        self._open(shared)
+        return bytes(self.block.buf[:int(np.prod(shared.shape)) * np.dtype(shared.dtype).itemsize])
 
 
 #: Clouds larger than this (bytes) go to the worker through its shared-memory block.
@@ -159,6 +167,7 @@ def _worker_main(conn, warm: bool, limits) -> None:
     from boxgrasp.plan import plan
     from boxgrasp.quality import shipped
     from boxgrasp.schema import HandType
+    from service import decoders  # noqa: F401  (its compiled loop, for compiled.warm)
 
     for hand in HandType:  # the weights, once per process
         shipped(hand)
@@ -193,8 +202,7 @@ def _run(job: Job, blocks: _Blocks, limits, conn) -> Reply:
         points, options, images, frame_id = job.points, job.options or {}, None, None
         if isinstance(points, _SharedArray):
             points = blocks.load(points)
-        body = blocks.load(job.body).tobytes() if isinstance(job.body, _SharedArray) \
-            else job.body
+        body = blocks.load_bytes(job.body) if isinstance(job.body, _SharedArray) else job.body
         if job.parts is not None:
             encoded, calibration, options = from_parts(job.parts)
             images = {"images": encoded, "calibration": calibration}

@@ -135,6 +135,50 @@ def test_json_points_take_the_fast_path_and_read_as_the_general_one():
         assert options == reference_options
 
 
+def test_json_numbers_read_in_one_pass_are_the_doubles_orjson_reads():
+    """The compiled reader of ``[[x, y, z], ...]`` against orjson, bit for bit, on decimals a
+    controller writes (up to 15 significant digits, powers of ten within 22, in every JSON
+    spelling: integers, fractions, exponents with and without sign, minus zero); a number
+    past its exact range (17 digits, 1e-300, 2^64) is left to simdjson, still bit for bit."""
+    import orjson
+
+    rng = np.random.default_rng(11)
+    digits = rng.integers(0, 10 ** rng.integers(1, 16, 900), dtype=np.int64)
+    spellings = []
+    for k, d in enumerate(digits.tolist()):
+        sign = "-" if k % 3 == 0 else ""
+        point = int(rng.integers(0, 8))
+        text = str(d)
+        form = k % 5
+        if form == 0:
+            spellings.append(f"{sign}{text}")
+        elif form == 1 and point < len(text):
+            spellings.append(f"{sign}{text[:len(text) - point] or '0'}.{text[len(text) - point:] or '0'}")
+        elif form == 2:
+            spellings.append(f"{sign}{text}e{int(rng.integers(-12, 8))}")
+        elif form == 3:
+            spellings.append(f"{sign}{text[:14]}.5E+{int(rng.integers(0, 6))}")
+        else:
+            spellings.append(f"{sign}0.{text.zfill(int(rng.integers(len(text), 18)))}")
+    spellings[:6] = ["-0", "-0.0", "0", "0e5", "1e22", "-4.5e-7"]
+    body = ("{\"points\": [" + ", ".join(f"[{a},{b} , {c}]" for a, b, c in
+                                          zip(*[iter(spellings)] * 3, strict=True))
+            + "], \"task\": \"pick\"}").encode()
+    status, _, flat = decoders._triples(np.frombuffer(body, np.uint8), body.index(b"[["))
+    expected = np.asarray(orjson.loads(body)["points"], dtype=np.float64)
+    assert status == 0  # every one of these on the one-pass path
+    assert np.array_equal(flat.reshape(-1, 3).view(np.int64), expected.view(np.int64))
+    fast = decoders._json_points(body)
+    assert np.array_equal(fast[0].view(np.int64), expected.view(np.int64))
+    for number in ("0.12345678901234567", "1e-300", "18446744073709551615", "123456789e30"):
+        body = f'{{"points": [[1, 2, {number}]]}}'.encode()
+        status, _, _ = decoders._triples(np.frombuffer(body, np.uint8), body.index(b"[["))
+        assert status == 2, number  # left to simdjson
+        points = decoders._json_points(body)[0]
+        reference = np.asarray(orjson.loads(body)["points"], dtype=np.float64)
+        assert np.array_equal(points.view(np.int64), reference.view(np.int64)), number
+
+
 def test_json_points_outlive_the_next_body_and_a_refused_one():
     """The fast path reuses one simdjson parser: the points it returned must stay as they
     were while it reads the next body, one it refuses (a boolean, a number too large) too."""
