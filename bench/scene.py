@@ -45,6 +45,7 @@ def main() -> None:
     own = cloud.points[mask.ravel()[cloud.pixels] == bodies[0]]
     options = {"viewpoint": list(TABLE_CAMERA.eye), "up": [0, 0, 1]}
     nearest = {"segmentation": {"object": "nearest", "object_point": own.mean(axis=0).tolist()}}
+    plan(cloud.points, **options, **nearest)  # warm: the compiled loops load on first use
     scene_plan = plan(cloud.points, **options, **nearest)
     times = interleaved({
         "scene_cloud": lambda: plan(cloud.points, **options, **nearest),
