@@ -153,7 +153,8 @@ def test_json_numbers_read_in_one_pass_are_the_doubles_orjson_reads():
         if form == 0:
             spellings.append(f"{sign}{text}")
         elif form == 1 and point < len(text):
-            spellings.append(f"{sign}{text[:len(text) - point] or '0'}.{text[len(text) - point:] or '0'}")
+            whole, fraction = text[:len(text) - point] or "0", text[len(text) - point:] or "0"
+            spellings.append(f"{sign}{whole}.{fraction}")
         elif form == 2:
             spellings.append(f"{sign}{text}e{int(rng.integers(-12, 8))}")
         elif form == 3:
