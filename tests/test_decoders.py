@@ -180,6 +180,40 @@ def test_json_numbers_read_in_one_pass_are_the_doubles_orjson_reads():
         assert np.array_equal(points.view(np.int64), reference.view(np.int64)), number
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(*[st.floats(allow_nan=False, allow_infinity=False, width=32)] * 3),
+                min_size=1, max_size=6),
+       st.integers(min_value=0, max_value=10**6), st.sampled_from(b"0123456789-+.eE[], x\""),
+       st.sampled_from(["replace", "insert", "delete", "none"]))
+def test_a_json_body_changed_by_one_byte_reads_as_the_general_path_reads_it(points, at, byte,
+                                                                           change):
+    """The compiled reader has no bounds checks of its own: any body one byte away from a
+    valid one either leaves the fast path (the general path then answers) or gives exactly
+    the points and options the general path gives."""
+    body = bytearray(b'{"points": ' + ", ".join(f"[{x!r}, {y:.5g}, {z:e}]" for x, y, z in points)
+                     .join("[]").encode() + b', "task": "pick"}')
+    at %= len(body)
+    if change == "replace":
+        body[at] = byte
+    elif change == "insert":
+        body.insert(at, byte)
+    elif change == "delete":
+        del body[at]
+    body = bytes(body)
+    fast = decoders._json_points(body)
+    if fast is None:
+        return
+    general = _general(body)
+    try:
+        points_fast, options = decoders._json_request(fast[1], fast[0])
+    except InputError as error:  # the other fields refused: the same refusal
+        assert (error.field, error.code, str(error)) == general
+        return
+    assert isinstance(general[0], np.ndarray), general
+    assert np.array_equal(points_fast.view(np.int64), general[0].view(np.int64))
+    assert options == general[1]
+
+
 def test_json_points_outlive_the_next_body_and_a_refused_one():
     """The fast path reuses one simdjson parser: the points it returned must stay as they
     were while it reads the next body, one it refuses (a boolean, a number too large) too."""
