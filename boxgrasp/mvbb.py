@@ -1,6 +1,7 @@
 """Approximate minimum-volume oriented bounding boxes, after Barequet & Har-Peled (2001).
 
-The algorithm the ICRA 2008 paper uses, vectorised with numpy:
+The algorithm the ICRA 2008 paper uses, vectorised with numpy (its inner loops compiled,
+:mod:`boxgrasp.compiled`):
 
 1. A first frame from principal component analysis (PCA).
 2. A representative sample of the cloud: for each pair of PCA axes, a ``sample_grid`` x
