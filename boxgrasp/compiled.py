@@ -21,18 +21,21 @@ import functools
 KERNELS: list = []
 
 
-def compiled(signature):
-    """Decorator: ``function`` compiled for ``signature`` (numba's notation, or a function of
-    the numba module that returns one: for types the notation cannot write, such as a
-    read-only array) on first call."""
+def compiled(signature: str):
+    """Decorator: ``function`` compiled for ``signature`` (numba's notation) on first call.
+    Its array arguments are taken read-only (no loop writes into its inputs), so a read-only
+    array — a box's extents, a body's bytes — needs no writable copy."""
 
     def wrap(function):
         @functools.cache
         def kernel():
             import numba
+            from numba.core.sigutils import normalize_signature
 
             options = {"nogil": True, "error_model": "numpy"}
-            typed = signature(numba) if callable(signature) else signature
+            args, result = normalize_signature(signature)
+            typed = result(*(a.copy(readonly=True) if isinstance(a, numba.types.Array) else a
+                             for a in args))
             try:
                 return numba.njit(typed, cache=True, **options)(function)
             except RuntimeError:  # no writable cache location: compiled in memory only
@@ -50,14 +53,11 @@ def compiled(signature):
 
 
 def warm() -> int:
-    """Compile (or load from the cache) every compiled loop of the planner now; returns how
-    many. A service calls it before it says it is ready; an image build calls it so that its
-    cache ships with the image."""
-    import boxgrasp.decompose  # noqa: F401  (every module with compiled loops)
-    import boxgrasp.filters  # noqa: F401
-    import boxgrasp.mvbb  # noqa: F401
-    import boxgrasp.projection  # noqa: F401
-    import boxgrasp.segment  # noqa: F401
+    """Compile (or load from the cache) every compiled loop now: the planner's (it imports
+    every step) and those of any module imported before; returns how many. A service calls
+    it before it says it is ready; an image build calls it so that its cache ships with the
+    image."""
+    import boxgrasp.plan  # noqa: F401  (every step of the method, each with its loops)
 
     for kernel in KERNELS:
         kernel()

@@ -165,10 +165,7 @@ def upright_box(points, up, floor: float | None = None) -> Box:
     """
     columns = np.ascontiguousarray(np.asarray(points, float).T)
     up = np.asarray(up, float) / np.linalg.norm(up)
-    frame = principal_axes(columns)
-    stride = max(1, columns.shape[1] // SEARCH_POINTS)
-    local = frame.T @ columns[:, ::stride]
-    hull = _Hull(local[:, _extreme_sample(local, SAMPLE_GRID)].T)
+    frame, hull = search_hull(columns)
     rotation = frame @ hull.fit_around((frame.T @ up)[None])[1][0]
     side = rotation[:, 0] - (rotation[:, 0] @ up) * up  # exactly square to up
     side /= np.linalg.norm(side)

@@ -40,8 +40,8 @@ def face_grids(box: Box, points: np.ndarray, cells: int = CELLS) -> np.ndarray:
     local = np.ascontiguousarray(box.to_local(points[::stride]).T)  # (3, n): a row each
     half, extents = box.half_extents, box.extents
     size = cells * cells
-    highest, lowest = _cell_extremes(local, np.array(half, dtype=float),
-                                     np.array(extents, dtype=float), cells)
+    highest, lowest = _cell_extremes(local, np.ascontiguousarray(half, dtype=float),
+                                     np.ascontiguousarray(extents, dtype=float), cells)
     grids = np.empty((6, cells, cells))
     for axis in range(3):
         cut = slice(axis * size, (axis + 1) * size)

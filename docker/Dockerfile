@@ -40,7 +40,7 @@ RUN /opt/venv/bin/pip install --no-deps --no-build-isolation . \
 # The planner's compiled loops (boxgrasp.compiled), compiled once here: the service loads
 # them from this cache in milliseconds instead of compiling them for seconds at each start.
 ENV NUMBA_CACHE_DIR=/opt/numba-cache
-RUN /opt/venv/bin/python -c "from boxgrasp.compiled import warm; warm()"
+RUN /opt/venv/bin/python -c "import service.decoders; from boxgrasp.compiled import warm; warm()"
 
 # Run: the same base, the virtual environment, an unprivileged user.
 FROM ${BASE}

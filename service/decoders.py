@@ -364,6 +364,7 @@ def _json_points(body: bytes) -> tuple[np.ndarray, dict] | None:
     status, end, flat = _triples(np.frombuffer(body, np.uint8), start)
     if status == _NOT_TRIPLES:
         return None
+    count = len(flat) // 3  # the loop read the shape itself
     if status == _SLOW_NUMBER:
         found = _points_span(body, start)
         if found is None:
@@ -374,7 +375,6 @@ def _json_points(body: bytes) -> tuple[np.ndarray, dict] | None:
             flat = _parse_numbers(span)
         except (ValueError, TypeError):  # not JSON, not numbers, too large a number
             return None
-    count = len(flat) // 3
     try:  # the rest, read as the general path reads a body; a refusal is left to that path
         message = _json(body[:start] + b"null" + body[end:], "body")
     except InputError:
@@ -390,8 +390,7 @@ def _json_points(body: bytes) -> tuple[np.ndarray, dict] | None:
 _NOT_TRIPLES, _SLOW_NUMBER = 1, 2
 
 
-@compiled(lambda numba: numba.types.Tuple((numba.int64, numba.int64, numba.float64[::1]))(
-    numba.types.Array(numba.uint8, 1, "C", readonly=True), numba.int64))
+@compiled("Tuple((i8, i8, f8[::1]))(u1[::1], i8)")
 def _triples(body, start):  # pragma: no cover - compiled; see _json_points
     """Read the JSON array ``[[x, y, z], ...]`` (one point at least, JSON's white space
     anywhere) that opens at ``body[start]``: (0, the index past its ``]``, the numbers
