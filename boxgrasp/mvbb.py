@@ -16,6 +16,11 @@ The algorithm the ICRA 2008 paper uses, vectorised with numpy (its inner loops c
    the plane perpendicular to it, keep the result if the volume went down.
 5. Grow the best frame's box to enclose *every* input point (one pass over all points), and never
    return a box larger than the PCA box.
+6. Give the box a frame that depends on the box alone (axes longest first, turned to a fixed
+   side): of its equivalent frames, the one the search keeps turns on the order of the hull's
+   facets, and the decomposition's cuts and the hypotheses' faces follow the frame.
+
+The hull of step 2's sample is a compiled quickhull (Qhull, through scipy, for a flat sample).
 
 Points are ``(N, 3)`` float arrays in metres; the result is a :class:`~boxgrasp.box.Box`.
 """
@@ -151,7 +156,41 @@ def fit_hull(columns: np.ndarray, frame: np.ndarray, hull: _Hull, *,
     lower, upper = local.min(axis=1), local.max(axis=1)
     sizes = np.maximum(upper - lower, MIN_EXTENT)
     i = 3 if np.prod(sizes[3:]) < np.prod(sizes[:3]) else 0  # the smaller; the fit on a tie
-    return Box.from_local_bounds(lower[i : i + 3], upper[i : i + 3], rotations[i // 3])
+    return _canonical(lower[i : i + 3], upper[i : i + 3], rotations[i // 3])
+
+
+#: A fixed direction in no simple relation to the axes, whose side each box axis is turned
+#: to (see :func:`_canonical`); its largest part is along z, so a vertical axis points up.
+_SIDE = np.array([1.0, 1.6180339887498949, 2.6180339887498949]) / 3.2360679774997898
+
+
+def _canonical(lower: np.ndarray, upper: np.ndarray, rotation: np.ndarray,
+               keep_third: bool = False) -> Box:
+    """The box spanning ``[lower, upper]`` in the frame ``rotation``, in a frame that depends
+    on the box alone: the axes ordered by extent, longest first; the first two turned to the
+    side of :data:`_SIDE` and the third made right-handed. With ``keep_third`` (an upright
+    box: its third axis is ``up``), only the first two are ordered, the first turned to the
+    side of :data:`_SIDE` and the second made right-handed.
+
+    The same box has many frames (a rectangle's side lies along either of two hull edges, an
+    axis either way), and which of them the search keeps depends on the order of the hull's
+    facets, which a change in the last bits of a point changes; the decomposition's cuts and
+    the hypotheses' faces follow the frame."""
+    lower, upper = np.array(lower, dtype=float), np.array(upper, dtype=float)
+    count = 2 if keep_third else 3
+    order = np.concatenate([np.argsort(-(upper - lower)[:count], kind="stable"),
+                            np.arange(count, 3)])
+    rotation, lower, upper = rotation[:, order].copy(), lower[order], upper[order]
+    free = [0] if keep_third else [0, 1]  # turned to _SIDE; the last free axis follows
+    last = 1 if keep_third else 2
+    for k in free:
+        if rotation[:, k] @ _SIDE < 0:
+            rotation[:, k] *= -1
+            lower[k], upper[k] = -upper[k], -lower[k]
+    if rotation[:, 0] @ cross(rotation[:, 1], rotation[:, 2]) < 0:
+        rotation[:, last] *= -1
+        lower[last], upper[last] = -upper[last], -lower[last]
+    return Box.from_local_bounds(lower, upper, rotation)
 
 
 def upright_box(points, up, floor: float | None = None) -> Box:
@@ -174,21 +213,16 @@ def upright_box(points, up, floor: float | None = None) -> Box:
     lower, upper = bounds.min(axis=1), bounds.max(axis=1)
     if floor is not None:
         lower[2] = min(lower[2], floor)
-    return Box.from_local_bounds(lower, upper, rotation)
+    return _canonical(lower, upper, rotation, keep_third=True)
 
 
 def principal_axes(columns: np.ndarray, max_points: int = 8192) -> np.ndarray:
     """Right-handed rotation ``(3, 3)`` whose columns are the principal axes of ``columns (3, N)``,
     largest variance first. Large clouds use an even stride of ``max_points`` points: the frame
-    only seeds the search, it need not be exact."""
-    stride = max(1, columns.shape[1] // max_points)
-    sample = columns[:, ::stride]
-    centred = sample - sample.mean(axis=1, keepdims=True)
-    _, vectors = np.linalg.eigh(centred @ centred.T)
-    rotation = vectors[:, ::-1].copy()
-    if np.linalg.det(rotation) < 0:
-        rotation[:, 2] *= -1
-    return rotation
+    only seeds the search, it need not be exact. One compiled call (:func:`_principal_kernel`):
+    it runs on every fit."""
+    return _principal_kernel(np.ascontiguousarray(columns, dtype=float),
+                             max(1, columns.shape[1] // max_points))
 
 
 def _extreme_sample(local: np.ndarray, cells: int) -> np.ndarray:
@@ -243,6 +277,13 @@ class _Hull:
         self.volume = 0.0
         sample = np.ascontiguousarray(sample, dtype=float)
         if len(sample) >= 5:
+            # A compiled quickhull (a tenth of a millisecond on a few hundred points; Qhull
+            # through scipy costs about 0.4 ms); Qhull where it declines (a flat sample, or a
+            # result that fails its checks).
+            simplices, neighbours, normals, volume = _quickhull(sample)
+            if len(simplices):
+                self._from_facets(sample, simplices, neighbours, normals, volume)
+                return
             try:
                 # QJ joggles the input so flat or collinear samples still give a simplicial hull;
                 # the joggled coordinates are never used, only which points and facets.
@@ -250,7 +291,9 @@ class _Hull:
             except QhullError:
                 hull = None
             if hull is not None:
-                self._from_hull(sample, hull)
+                self._from_facets(sample, np.ascontiguousarray(hull.simplices, dtype=np.int64),
+                                  np.ascontiguousarray(hull.neighbors, dtype=np.int64),
+                                  np.ascontiguousarray(hull.equations[:, :3]), hull.volume)
                 return
         # Too few points or a degenerate sample: every pair of points is an edge, and every
         # edge is on the outline of every projection (no facets: the kernel takes them all).
@@ -261,19 +304,21 @@ class _Hull:
         self.facets = np.zeros((len(i), 2), dtype=np.int64)
         self.normals = np.zeros((0, 3))
 
-    def _from_hull(self, sample: np.ndarray, hull: ConvexHull) -> None:
+    def _from_facets(self, sample: np.ndarray, simplices: np.ndarray, neighbours: np.ndarray,
+                     normals: np.ndarray, volume: float) -> None:
+        """From a simplicial hull: corner triples ``(F, 3)``, the facet opposite each corner
+        ``(F, 3)``, outward unit normals ``(F, 3)``, the volume."""
         self.sample = sample
-        self.simplices = hull.simplices
+        self.simplices = simplices
         # Each edge once (of the two facets it joins, from the lower-numbered one), as sample
-        # rows (E, 2) and the facets (E, 2); the vertices, ascending (as hull.vertices).
-        self.ends, self.facets, vertices = _hull_edges(
-            np.ascontiguousarray(hull.simplices, dtype=np.int64),
-            np.ascontiguousarray(hull.neighbors, dtype=np.int64), len(sample))
+        # rows (E, 2) and the facets (E, 2); the vertices, ascending.
+        self.ends, self.facets, vertices = _hull_edges(simplices, neighbours, len(sample))
         self.vertices = sample[vertices]
         self.edges = sample[self.ends[:, 1]] - sample[self.ends[:, 0]]  # (E, 3)
-        self.normals = np.ascontiguousarray(hull.equations[:, :3])
-        # Of the joggled hull (QJ moves points by ~1e-11 of their span): a bound, not a fit.
-        self.volume = float(hull.volume) * (1 - 1e-9)
+        self.normals = normals
+        # A bound, not a fit: Qhull's is of the joggled hull (QJ moves points by ~1e-11 of
+        # their span), the quickhull's leaves out points within its tolerance of a facet.
+        self.volume = float(volume) * (1 - 1e-9)
 
     def large_facet_normals(self, count: int) -> np.ndarray:
         """Unit normals ``(<=count, 3)`` of the largest hull facets."""
@@ -463,3 +508,314 @@ def _hull_edges(simplices, neighbours, count):  # pragma: no cover - compiled; s
                 facets[e, 0], facets[e, 1] = f, neighbours[f, j]
                 e += 1
     return ends, facets, np.nonzero(used)[0].astype(np.int64)
+
+
+@compiled("Tuple((i8[:, ::1], i8[:, ::1], f8[:, ::1], f8))(f8[:, ::1])")
+def _quickhull(sample):  # pragma: no cover - compiled; see _Hull
+    """The convex hull of ``sample (n, 3)`` by quickhull: its facets as outward-oriented
+    corner triples ``(F, 3)``, the facet opposite each corner ``(F, 3)`` (scipy's
+    ``neighbors``), the outward unit normals ``(F, 3)`` and the volume. Points closer than a
+    tolerance (1e-10 of the sample's size) to a facet's plane count as inside it. ``F = 0``
+    when the sample is flat or the result fails its checks (one simple horizon per point
+    added; closed, convex, Euler's count): the caller falls back to Qhull then. (A point
+    the tolerance leaves out is within 1e-10 of the size of a facet: the box fitted around
+    the hull is grown over every point anyway, and the hull's volume stays a lower bound.)"""
+    n = sample.shape[0]
+    none_i = np.zeros((0, 3), dtype=np.int64)
+    none_f = np.zeros((0, 3))
+    if n < 4:
+        return none_i, none_i, none_f, 0.0
+    # Centred coordinates: distances to planes are then exact to the cloud's size, not its
+    # position.
+    p = np.empty((n, 3))
+    mean = np.zeros(3)
+    for i in range(n):
+        for k in range(3):
+            mean[k] += sample[i, k]
+    for k in range(3):
+        mean[k] /= n
+    size = 0.0
+    for i in range(n):
+        for k in range(3):
+            p[i, k] = sample[i, k] - mean[k]
+            size = max(size, abs(p[i, k]))
+    if not size > 0.0:
+        return none_i, none_i, none_f, 0.0
+    eps = 1e-10 * size
+
+    # The first simplex: the two points farthest apart of the six axis extremes, the point
+    # farthest from their line, the point farthest from their plane.
+    ext = np.empty(6, dtype=np.int64)
+    for k in range(3):
+        lo, hi = 0, 0
+        for i in range(1, n):
+            if p[i, k] < p[lo, k]:
+                lo = i
+            if p[i, k] > p[hi, k]:
+                hi = i
+        ext[2 * k], ext[2 * k + 1] = lo, hi
+    i0, i1, best = ext[0], ext[1], -1.0
+    for a in range(6):
+        for b in range(a + 1, 6):
+            d = 0.0
+            for k in range(3):
+                d += (p[ext[a], k] - p[ext[b], k]) ** 2
+            if d > best:
+                best, i0, i1 = d, ext[a], ext[b]
+    u = p[i1] - p[i0]
+    u /= np.sqrt(best)
+    i2, best = -1, -1.0
+    for i in range(n):
+        w = p[i] - p[i0]
+        t = w[0] * u[0] + w[1] * u[1] + w[2] * u[2]
+        d = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - t * t
+        if d > best:
+            best, i2 = d, i
+    if not np.sqrt(max(best, 0.0)) > 1e3 * eps:
+        return none_i, none_i, none_f, 0.0
+    e1 = p[i1] - p[i0]
+    e2 = p[i2] - p[i0]
+    nrm = np.array([e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2],
+                    e1[0] * e2[1] - e1[1] * e2[0]])
+    nrm /= np.sqrt(nrm[0] ** 2 + nrm[1] ** 2 + nrm[2] ** 2)
+    i3, best = -1, -1.0
+    for i in range(n):
+        d = abs((p[i, 0] - p[i0, 0]) * nrm[0] + (p[i, 1] - p[i0, 1]) * nrm[1]
+                + (p[i, 2] - p[i0, 2]) * nrm[2])
+        if d > best:
+            best, i3 = d, i
+    if not best > 1e3 * eps:
+        return none_i, none_i, none_f, 0.0
+
+    cap = 16 * n + 64
+    fv = np.empty((cap, 3), dtype=np.int64)   # corners, counter-clockwise seen from outside
+    fn = np.empty((cap, 3), dtype=np.int64)   # the facet across edge (corner k, corner k+1)
+    normal = np.empty((cap, 3))
+    offset = np.empty(cap)
+    alive = np.zeros(cap, dtype=np.bool_)
+    head = np.full(cap, -1, dtype=np.int64)   # first point of the facet's outside set
+    nxt = np.full(n, -1, dtype=np.int64)      # next point of the same outside set
+    seen = np.zeros(cap, dtype=np.int64)      # the round that visited a facet
+    count = 0
+
+    def above(f, i):  # how far point i lies above facet f's plane
+        return normal[f, 0] * p[i, 0] + normal[f, 1] * p[i, 1] + normal[f, 2] * p[i, 2] + offset[f]
+
+    def assign(i, first, facets):  # point i to the facet of first..first+facets it is
+        best, to = eps, -1         # farthest above (by more than eps), if any
+        for f in range(first, first + facets):
+            d = above(f, i)
+            if d > best:
+                best, to = d, f
+        if to >= 0:
+            nxt[i] = head[to]
+            head[to] = i
+
+    simplex = np.array([i0, i1, i2, i3])
+    faces = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [0, 2, 3]])
+    centre = (p[i0] + p[i1] + p[i2] + p[i3]) / 4.0
+    for f in range(4):
+        a, b, c = simplex[faces[f, 0]], simplex[faces[f, 1]], simplex[faces[f, 2]]
+        e1 = p[b] - p[a]
+        e2 = p[c] - p[a]
+        x = e1[1] * e2[2] - e1[2] * e2[1]
+        y = e1[2] * e2[0] - e1[0] * e2[2]
+        z = e1[0] * e2[1] - e1[1] * e2[0]
+        if x * (centre[0] - p[a, 0]) + y * (centre[1] - p[a, 1]) + z * (centre[2] - p[a, 2]) > 0:
+            b, c = c, b
+            x, y, z = -x, -y, -z
+        length = np.sqrt(x * x + y * y + z * z)
+        fv[f, 0], fv[f, 1], fv[f, 2] = a, b, c
+        normal[f, 0], normal[f, 1], normal[f, 2] = x / length, y / length, z / length
+        offset[f] = -(normal[f, 0] * p[a, 0] + normal[f, 1] * p[a, 1] + normal[f, 2] * p[a, 2])
+        alive[f] = True
+    count = 4
+    for f in range(4):
+        for k in range(3):
+            a, b = fv[f, k], fv[f, (k + 1) % 3]
+            for g in range(4):
+                for j in range(3):
+                    if fv[g, j] == b and fv[g, (j + 1) % 3] == a:
+                        fn[f, k] = g
+    for i in range(n):
+        if i != i0 and i != i1 and i != i2 and i != i3:
+            assign(i, 0, 4)
+
+    stack = np.empty(cap, dtype=np.int64)
+    visible = np.empty(cap, dtype=np.int64)
+    h_a = np.empty(cap, dtype=np.int64)
+    h_b = np.empty(cap, dtype=np.int64)
+    h_out = np.empty(cap, dtype=np.int64)
+    start = np.full(n, -1, dtype=np.int64)   # horizon edge leaving a vertex, this round
+    mark = np.zeros(n, dtype=np.int64)       # the round that set start
+    rnd = 0
+    f = 0
+    while f < count:
+        if not alive[f] or head[f] < 0:
+            f += 1
+            continue
+        rnd += 1
+        # The eye: the outside point farthest from the facet.
+        eye, best = -1, -1.0
+        i = head[f]
+        while i >= 0:
+            d = above(f, i)
+            if d > best:
+                best, eye = d, i
+            i = nxt[i]
+        # The facets it sees (connected, from f) and the horizon around them.
+        top, nvis, nh = 0, 0, 0
+        stack[0] = f
+        top = 1
+        seen[f] = rnd
+        while top > 0:
+            top -= 1
+            g = stack[top]
+            visible[nvis] = g
+            nvis += 1
+            for k in range(3):
+                h = fn[g, k]
+                if seen[h] == rnd:
+                    continue
+                if above(h, eye) > eps:
+                    seen[h] = rnd
+                    stack[top] = h
+                    top += 1
+                else:
+                    h_a[nh], h_b[nh], h_out[nh] = fv[g, k], fv[g, (k + 1) % 3], h
+                    nh += 1
+        if count + nh > cap:
+            return none_i, none_i, none_f, 0.0
+        # The horizon must be one simple loop.
+        for e in range(nh):
+            a = h_a[e]
+            if mark[a] == rnd:
+                return none_i, none_i, none_f, 0.0
+            mark[a] = rnd
+            start[a] = e
+        e, steps = 0, 0
+        while True:
+            b = h_b[e]
+            if mark[b] != rnd:
+                return none_i, none_i, none_f, 0.0
+            e = start[b]
+            steps += 1
+            if e == 0 or steps > nh:
+                break
+        if steps != nh:
+            return none_i, none_i, none_f, 0.0
+        base = count
+        for e in range(nh):
+            a, b, g = h_a[e], h_b[e], base + e
+            e1 = p[b] - p[a]
+            e2 = p[eye] - p[a]
+            x = e1[1] * e2[2] - e1[2] * e2[1]
+            y = e1[2] * e2[0] - e1[0] * e2[2]
+            z = e1[0] * e2[1] - e1[1] * e2[0]
+            length = np.sqrt(x * x + y * y + z * z)
+            if not length > 0.0:
+                return none_i, none_i, none_f, 0.0
+            fv[g, 0], fv[g, 1], fv[g, 2] = a, b, eye
+            normal[g, 0], normal[g, 1], normal[g, 2] = x / length, y / length, z / length
+            offset[g] = -(normal[g, 0] * p[a, 0] + normal[g, 1] * p[a, 1] + normal[g, 2] * p[a, 2])
+            alive[g] = True
+            head[g] = -1
+            out = h_out[e]
+            fn[g, 0] = out
+            for j in range(3):
+                if fv[out, j] == b and fv[out, (j + 1) % 3] == a:
+                    fn[out, j] = g
+            fn[g, 1] = base + start[b]          # across (b, eye): the edge leaving b
+        for e in range(nh):
+            fn[base + start[h_b[e]], 2] = base + e  # across (eye, a) of the next one
+        count += nh
+        # The visible facets' outside points go to the new facets they are outside of.
+        for v in range(nvis):
+            g = visible[v]
+            alive[g] = False
+            i = head[g]
+            while i >= 0:
+                following = nxt[i]
+                if i != eye:
+                    assign(i, base, nh)
+                i = following
+            head[g] = -1
+        f += 1
+
+    # The result, renumbered, and checked: closed, convex, simplicial (F = 2V - 4).
+    index = np.full(count, -1, dtype=np.int64)
+    faces_out = 0
+    for g in range(count):
+        if alive[g]:
+            index[g] = faces_out
+            faces_out += 1
+    simplices = np.empty((faces_out, 3), dtype=np.int64)
+    neighbours = np.empty((faces_out, 3), dtype=np.int64)
+    normals = np.empty((faces_out, 3))
+    volume = 0.0
+    used = np.zeros(n, dtype=np.bool_)
+    tol = 1e3 * eps
+    for g in range(count):
+        if not alive[g]:
+            continue
+        r = index[g]
+        for k in range(3):
+            simplices[r, k] = fv[g, k]
+            used[fv[g, k]] = True
+            h = fn[g, (k + 1) % 3]  # opposite corner k: the edge (k + 1, k + 2)
+            if not alive[h] or fn[h, 0] != g and fn[h, 1] != g and fn[h, 2] != g:
+                return none_i, none_i, none_f, 0.0
+            neighbours[r, k] = index[h]
+            # Convex: the neighbour's far corner is not above this facet.
+            for j in range(3):
+                if above(g, fv[h, j]) > tol:
+                    return none_i, none_i, none_f, 0.0
+            normals[r, k] = normal[g, k]
+        a, b, c = fv[g, 0], fv[g, 1], fv[g, 2]
+        volume += (p[a, 0] * (p[b, 1] * p[c, 2] - p[b, 2] * p[c, 1])
+                   + p[a, 1] * (p[b, 2] * p[c, 0] - p[b, 0] * p[c, 2])
+                   + p[a, 2] * (p[b, 0] * p[c, 1] - p[b, 1] * p[c, 0]))
+    vertices = 0
+    for i in range(n):
+        if used[i]:
+            vertices += 1
+    if faces_out != 2 * vertices - 4:
+        return none_i, none_i, none_f, 0.0
+    return simplices, neighbours, normals, volume / 6.0
+
+
+@compiled("f8[:, ::1](f8[:, ::1], i8)")
+def _principal_kernel(columns, stride):  # pragma: no cover - compiled; see principal_axes
+    """The principal axes of every ``stride``-th column of ``columns (3, N)``: the scatter
+    matrix's eigenvectors, largest eigenvalue first, the third negated if need be so that
+    the frame is right-handed."""
+    n = columns.shape[1]
+    count = (n + stride - 1) // stride
+    mean = np.zeros(3)
+    for i in range(0, n, stride):
+        for k in range(3):
+            mean[k] += columns[k, i]
+    for k in range(3):
+        mean[k] /= count
+    scatter = np.zeros((3, 3))
+    for i in range(0, n, stride):
+        x, y, z = columns[0, i] - mean[0], columns[1, i] - mean[1], columns[2, i] - mean[2]
+        scatter[0, 0] += x * x
+        scatter[0, 1] += x * y
+        scatter[0, 2] += x * z
+        scatter[1, 1] += y * y
+        scatter[1, 2] += y * z
+        scatter[2, 2] += z * z
+    scatter[1, 0], scatter[2, 0], scatter[2, 1] = scatter[0, 1], scatter[0, 2], scatter[1, 2]
+    _, vectors = np.linalg.eigh(scatter)
+    rotation = np.empty((3, 3))
+    for k in range(3):
+        for j in range(3):
+            rotation[k, j] = vectors[k, 2 - j]
+    det = (rotation[0, 0] * (rotation[1, 1] * rotation[2, 2] - rotation[1, 2] * rotation[2, 1])
+           - rotation[0, 1] * (rotation[1, 0] * rotation[2, 2] - rotation[1, 2] * rotation[2, 0])
+           + rotation[0, 2] * (rotation[1, 0] * rotation[2, 1] - rotation[1, 1] * rotation[2, 0]))
+    if det < 0:
+        for k in range(3):
+            rotation[k, 2] = -rotation[k, 2]
+    return rotation

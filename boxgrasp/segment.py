@@ -8,8 +8,8 @@ objects, choose the one to plan for (step 1 of the method, after the points).
   bowl's bottom — give no support plane. The winner is refined by least squares on its
   inliers.
 * Objects: Euclidean clustering — the points are merged into cells of the clustering tolerance,
-  cells closer than the tolerance are linked (scipy's cKDTree), and the connected components
-  (scipy.sparse.csgraph) are the objects; clusters one above the other (their footprints
+  cells that touch are linked, and the connected components (a compiled union-find) are the
+  objects; clusters one above the other (their footprints
   overlap) are one object; clusters under ``min_cluster`` points are dropped.
 * The object: the largest, the one nearest to a point (or to a pixel's ray), or all.
 """
@@ -20,8 +20,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from boxgrasp.box import plane_basis
@@ -196,26 +194,81 @@ class _Extents:
 def _extents(points: np.ndarray, heights: np.ndarray, normals: np.ndarray,
              threshold: float, margin: float = 0.01) -> _Extents:
     """:class:`_Extents` of ``C`` planes (the points' signed ``heights (N, C)`` above them,
-    ``normals (C, 3)``), all at once: the percentiles by numpy's linear rule (np.percentile's
-    values), over each plane's inliers sorted first."""
-    flat = np.array([points @ plane_basis(n) for n in normals]).reshape(-1, len(points), 2)
-    on = (np.abs(heights) < threshold).T  # (C, N)
-    count = on.sum(axis=1)
-    ordered = np.sort(np.where(on[:, :, None], flat, np.inf), axis=1)  # inliers first
-    virtual = (count - 1)[:, None] * (np.array([2.0, 98.0]) / 100)  # (C, 2)
-    previous = np.minimum(np.floor(virtual), count[:, None] - 1).astype(np.intp)
-    following = np.minimum(previous + 1, count[:, None] - 1)
-    gamma = (virtual - previous)[:, :, None]  # (C, 2 percentiles, 1)
-    rows = np.arange(len(normals))[:, None]
-    a, b = ordered[rows, previous], ordered[rows, following]  # (C, 2 percentiles, 2 axes)
-    step = b - a
-    bounds = a + step * gamma
-    np.subtract(b, step * (1 - gamma), out=bounds, where=gamma >= 0.5)
-    low, high = bounds[:, 0], bounds[:, 1]  # (C, 2)
-    inside = (flat >= (low - margin)[:, None]) & (flat <= (high + margin)[:, None])
-    inside = inside[:, :, 0] & inside[:, :, 1]
-    below = (heights <= -threshold).T
-    return _Extents(flat, low, high, inside, (below & inside).sum(axis=1) > UNDER * count)
+    ``normals (C, 3)``), all at once, in one compiled pass (:func:`_extents_kernel`): the
+    percentiles by numpy's linear rule (np.percentile's values)."""
+    flat, low, high, inside, under = _extents_kernel(
+        np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(heights, dtype=float),
+        np.ascontiguousarray(normals, dtype=float), threshold, margin, UNDER)
+    return _Extents(flat, low, high, inside, under)
+
+
+@compiled("Tuple((f8[:, :, ::1], f8[:, ::1], f8[:, ::1], b1[:, ::1], b1[::1]))"
+          "(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8, f8, f8)")
+def _extents_kernel(points, heights, normals, threshold, margin,
+                    under_share):  # pragma: no cover - compiled; see _extents
+    """:func:`_extents`: for each plane ``c``, the points in its plane basis (that of
+    :func:`~boxgrasp.box.plane_basis`), the 2 % and 98 % points of its inliers' coordinates
+    per axis (two neighbouring order statistics by selection, then numpy's linear rule: to the
+    bit np.percentile's; NaN without inliers), which points lie within that range grown by
+    ``margin``, and whether more than ``under_share`` of the inliers' count lie beyond the
+    plane below within it."""
+    n, planes = points.shape[0], normals.shape[0]
+    flat = np.empty((planes, n, 2))
+    low = np.full((planes, 2), np.nan)
+    high = np.full((planes, 2), np.nan)
+    inside = np.zeros((planes, n), dtype=np.bool_)
+    under = np.zeros(planes, dtype=np.bool_)
+    values = np.empty(n)
+    for c in range(planes):
+        a0, a1, a2 = normals[c, 0], normals[c, 1], normals[c, 2]
+        k = 0  # argmin |normal|, the first on a tie (as np.argmin)
+        if abs(a1) < abs(a0):
+            k = 1
+        if abs(a2) < abs(normals[c, k]):
+            k = 2
+        b0, b1, b2 = (1.0 if k == 0 else 0.0), (1.0 if k == 1 else 0.0), (1.0 if k == 2 else 0.0)
+        f0, f1, f2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+        length = np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+        f0, f1, f2 = f0 / length, f1 / length, f2 / length
+        s0, s1, s2 = a1 * f2 - a2 * f1, a2 * f0 - a0 * f2, a0 * f1 - a1 * f0
+        for i in range(n):
+            x, y, z = points[i, 0], points[i, 1], points[i, 2]
+            flat[c, i, 0] = x * f0 + y * f1 + z * f2
+            flat[c, i, 1] = x * s0 + y * s1 + z * s2
+        count = 0
+        for axis in range(2):
+            m = 0
+            for i in range(n):
+                if abs(heights[i, c]) < threshold:
+                    values[m] = flat[c, i, axis]
+                    m += 1
+            count = m
+            if m == 0:
+                continue
+            for q in range(2):
+                virtual = (m - 1) * (0.02 if q == 0 else 0.98)
+                previous = min(int(np.floor(virtual)), m - 1)
+                following = min(previous + 1, m - 1)
+                gamma = virtual - previous
+                ordered = np.partition(values[:m], previous)
+                a = ordered[previous]
+                b = a if following == previous else ordered[following:m].min()
+                step = b - a
+                value = b - step * (1 - gamma) if gamma >= 0.5 else a + step * gamma
+                if q == 0:
+                    low[c, axis] = value
+                else:
+                    high[c, axis] = value
+        lo0, hi0 = low[c, 0] - margin, high[c, 0] + margin
+        lo1, hi1 = low[c, 1] - margin, high[c, 1] + margin
+        below = 0
+        for i in range(n):
+            within = (flat[c, i, 0] >= lo0 and flat[c, i, 0] <= hi0
+                      and flat[c, i, 1] >= lo1 and flat[c, i, 1] <= hi1)
+            inside[c, i] = within
+            below += within and heights[i, c] <= -threshold
+        under[c] = below > under_share * count
+    return flat, low, high, inside, under
 
 
 def _carried(extents: _Extents, c: int, height: np.ndarray, threshold: float) -> bool:
@@ -246,10 +299,10 @@ def _refine(points, height, normal, offset, threshold) -> Plane:
 def cluster(points: np.ndarray, tolerance: float = 0.01) -> np.ndarray:
     """Euclidean-cluster labels ``(N,)``: points chained by gaps under ``tolerance`` (m)
     share a label. The points fall into cubic cells of ``tolerance``; cells that touch (a
-    face, an edge or a corner) are linked, and the connected components (scipy.sparse.csgraph)
-    are the clusters: two points closer than the tolerance always share a label (and points
-    up to twice the cell's diagonal apart may), and the cost follows the occupied cells, not
-    the points."""
+    face, an edge or a corner) are linked, and the connected components (union-find,
+    :func:`_components`) are the clusters: two points closer than the tolerance always
+    share a label (and points up to twice the cell's diagonal apart may), and the cost
+    follows the occupied cells, not the points."""
     if not len(points):
         return np.zeros(0, dtype=np.int64)
     cell = tolerance
@@ -273,10 +326,41 @@ def cluster(points: np.ndarray, tolerance: float = 0.01) -> np.ndarray:
     found = np.minimum(np.searchsorted(cells, ahead), len(cells) - 1)
     linked = cells[found] == ahead
     first = np.broadcast_to(np.arange(len(cells)), ahead.shape)[linked]
-    graph = coo_matrix((np.ones(len(first)), (first, found[linked])),
-                       shape=(len(cells), len(cells)))
-    _, labels = connected_components(graph, directed=False)
-    return labels[inverse]
+    return _components(len(cells), np.ascontiguousarray(first, dtype=np.int64),
+                       np.ascontiguousarray(found[linked], dtype=np.int64))[inverse]
+
+
+@compiled("i8[::1](i8, i8[::1], i8[::1])")
+def _components(count, first, second):  # pragma: no cover - compiled; see cluster
+    """Connected components of ``count`` nodes linked in pairs ``first[i], second[i]``: a
+    label per node, numbered by each component's lowest node (scipy.sparse.csgraph's
+    connected_components' labels), by union-find."""
+    parent = np.arange(count)
+    for i in range(first.shape[0]):
+        a, b = first[i], second[i]
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        while parent[b] != b:
+            parent[b] = parent[parent[b]]
+            b = parent[b]
+        if a != b:
+            if a < b:
+                parent[b] = a
+            else:
+                parent[a] = b
+    labels = np.empty(count, dtype=np.int64)
+    next_label = 0
+    for node in range(count):
+        root = node
+        while parent[root] != root:
+            root = parent[root]
+        if root == node:
+            labels[node] = next_label
+            next_label += 1
+        else:
+            labels[node] = labels[root]
+    return labels
 
 
 def merge_stacked(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
@@ -310,8 +394,8 @@ def merge_stacked(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
     edge, shared = np.unique(a * count + b, return_counts=True)
     a, b = np.divmod(edge, count)
     keep = shared >= share * np.minimum(footprint[a], footprint[b])
-    graph = coo_matrix((np.ones(int(keep.sum())), (a[keep], b[keep])), shape=(count, count))
-    return connected_components(graph, directed=False)[1][labels]
+    return _components(count, np.ascontiguousarray(a[keep], dtype=np.int64),
+                       np.ascontiguousarray(b[keep], dtype=np.int64))[labels]
 
 
 def segment(points: np.ndarray, *, up=None, viewpoint=None,

@@ -301,3 +301,20 @@ def test_every_cut_of_a_voxel_block_against_its_halves_cut_out(seed):
     for one, w, b in zip(blocks, whole, best, strict=True):
         alone = _Cuts(one)
         assert w == alone.whole and b == alone.best_volume()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_cloud_moved_by_a_tenth_of_a_nanometre_gives_the_same_boxes(seed):
+    # A T's faces are flat: many of its rectangles tie, and which hull edge a search keeps
+    # for them turns on the last bits of the points (a float32 cloud sent as PCD text moves
+    # them by ~1e-10 m). Each box's frame depends on the box alone, so the cuts do not.
+    from boxgrasp.decompose import fit_and_split
+
+    points = shapes.cloud("T", n=4000, seed=seed)
+    moved = points + np.random.default_rng(seed).normal(size=points.shape) * 1e-10
+
+    def boxes(cloud):
+        parts = fit_and_split(cloud).boxes
+        return sorted((*np.round(p.box.center, 6), *np.round(p.box.extents, 6)) for p in parts)
+
+    assert boxes(moved) == boxes(points)

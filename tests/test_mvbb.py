@@ -238,3 +238,69 @@ def test_extreme_sample_keeps_each_cells_lowest_and_highest_point(seed):
             expected.add(members[np.argmin(top)])  # the first of ties
     got = _extreme_sample(local, cells)
     assert list(got) == sorted(expected)
+
+
+def _hull_checks(points, simplices, neighbours, normals, tolerance):
+    """A closed outward-oriented simplicial hull of ``points``: each facet's neighbour
+    opposite corner j shares the other two corners; every point lies under every facet."""
+    for f, corners in enumerate(simplices):
+        for j in range(3):
+            shared = {corners[(j + 1) % 3], corners[(j + 2) % 3]}
+            assert shared <= set(simplices[neighbours[f, j]]) and neighbours[f, j] != f
+    offsets = np.einsum("fk,fk->f", normals, points[simplices[:, 0]])
+    assert (points @ normals.T - offsets <= tolerance).all()
+    assert np.allclose(np.linalg.norm(normals, axis=1), 1)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_quickhull_is_qhulls_hull(seed):
+    # The compiled quickhull against Qhull on anisotropic random clouds of 5–600 points:
+    # the same vertices, the same volume, facets that close the hull with every point inside.
+    from boxgrasp.mvbb import _quickhull
+
+    rng = np.random.default_rng(seed)
+    for _ in range(10):
+        points = (rng.normal(size=(int(rng.integers(5, 600)), 3)) * rng.uniform(1e-3, 0.2, 3)
+                  + rng.normal(size=3))
+        simplices, neighbours, normals, volume = _quickhull(points)
+        reference = ConvexHull(points)
+        assert len(simplices) == len(reference.simplices)
+        assert set(simplices.ravel()) == set(reference.vertices)
+        assert volume == pytest.approx(reference.volume, rel=1e-9)
+        _hull_checks(points, simplices, neighbours, normals, 1e-12)
+
+
+def test_quickhull_of_points_on_a_grid_and_of_a_flat_sample():
+    # Many points on each facet's plane (a lattice in a cube): the eight corners and a closed
+    # hull of the cube's volume. A flat sample has no 3D hull: no facets, and _Hull falls
+    # back to Qhull's joggled hull, whose volume is ~0.
+    from boxgrasp.mvbb import _Hull, _quickhull
+
+    lattice = np.stack(np.meshgrid(*[np.linspace(0, 0.1, 5)] * 3), axis=-1).reshape(-1, 3)
+    simplices, neighbours, normals, volume = _quickhull(lattice)
+    assert volume == pytest.approx(1e-3, rel=1e-12)
+    corners = lattice[np.unique(simplices)]
+    assert len(corners) == 8 and set(np.round(corners.ravel(), 12)) == {0.0, 0.1}
+    _hull_checks(lattice, simplices, neighbours, normals, 1e-12)
+    flat = lattice.copy()
+    flat[:, 2] = 0.02
+    assert len(_quickhull(flat)[0]) == 0
+    hull = _Hull(flat)
+    assert hull.volume == pytest.approx(0, abs=1e-12) and len(hull.vertices) >= 4
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_principal_axes_are_the_scatters_eigenvectors(seed):
+    from boxgrasp.mvbb import principal_axes
+
+    rng = np.random.default_rng(seed)
+    rotation = Rotation.random(random_state=seed).as_matrix()
+    columns = np.ascontiguousarray((rng.normal(size=(3000, 3)) * [0.3, 0.1, 0.02]) @ rotation.T
+                                   + rng.normal(size=3)).T
+    for stride_points in (8192, 500):
+        frame = principal_axes(columns, max_points=stride_points)
+        sample = columns[:, ::max(1, columns.shape[1] // stride_points)]
+        centred = sample - sample.mean(axis=1, keepdims=True)
+        values, vectors = np.linalg.eigh(centred @ centred.T)
+        assert np.allclose(np.abs(np.sum(frame * vectors[:, ::-1], axis=0)), 1, atol=1e-9)
+        assert np.isclose(np.linalg.det(frame), 1) and np.allclose(frame.T @ frame, np.eye(3))

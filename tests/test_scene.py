@@ -251,3 +251,50 @@ def test_ransac_counts_each_planes_inliers_and_the_points_on_either_side():
     np.testing.assert_array_equal(above, (distance > 0.004).sum(axis=0))
     np.testing.assert_array_equal(below, (distance < -0.004).sum(axis=0))
     assert inliers[0] > 450 and inliers[0] == inliers.max()
+
+
+def test_plane_extents_are_numpys_percentiles_of_the_inliers():
+    # The compiled extents against np.percentile on random clouds and planes (axis-aligned
+    # normals too, where plane_basis's helper axis is a tie).
+    from boxgrasp.box import plane_basis
+    from boxgrasp.segment import UNDER
+
+    rng = np.random.default_rng(0)
+    for trial in range(40):
+        points = rng.normal(size=(int(rng.integers(1, 3000)), 3))
+        normals = rng.normal(size=(8, 3))
+        if trial % 3 == 0:
+            normals[:, rng.integers(0, 3)] = 0
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        heights = points @ normals.T - rng.normal(size=8) * 0.3
+        threshold = rng.uniform(0.01, 1)
+        extents = _extents(points, heights, normals, threshold)
+        for c in range(8):
+            on = np.abs(heights[:, c]) < threshold
+            assert np.allclose(extents.flat[c], points @ plane_basis(normals[c]), rtol=0,
+                               atol=1e-15)
+            if not on.any():
+                assert np.isnan(extents.low[c]).all()
+                continue
+            low, high = np.percentile(extents.flat[c][on], [2, 98], axis=0)
+            assert (extents.low[c] == low).all() and (extents.high[c] == high).all()
+            inside = ((extents.flat[c] >= low - 0.01) & (extents.flat[c] <= high + 0.01)).all(1)
+            assert (extents.inside[c] == inside).all()
+            assert extents.under[c] == (((heights[:, c] <= -threshold) & inside).sum()
+                                        > UNDER * on.sum())
+
+
+def test_components_are_scipys_connected_components():
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from boxgrasp.segment import _components
+
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        count = int(rng.integers(1, 200))
+        links = int(rng.integers(0, 2 * count))
+        a, b = rng.integers(0, count, links), rng.integers(0, count, links)
+        graph = coo_matrix((np.ones(links), (a, b)), shape=(count, count))
+        expected = connected_components(graph, directed=False)[1]
+        assert (_components(count, a, b) == expected).all()
