@@ -162,6 +162,7 @@ def fit_hull(columns: np.ndarray, frame: np.ndarray, hull: _Hull, *,
 #: A fixed direction in no simple relation to the axes, whose side each box axis is turned
 #: to (see :func:`_canonical`); its largest part is along z, so a vertical axis points up.
 _SIDE = np.array([1.0, 1.6180339887498949, 2.6180339887498949]) / 3.2360679774997898
+_SIDE_LIST = _SIDE.tolist()
 
 
 def _canonical(lower: np.ndarray, upper: np.ndarray, rotation: np.ndarray,
@@ -176,20 +177,25 @@ def _canonical(lower: np.ndarray, upper: np.ndarray, rotation: np.ndarray,
     axis either way), and which of them the search keeps depends on the order of the hull's
     facets, which a change in the last bits of a point changes; the decomposition's cuts and
     the hypotheses' faces follow the frame."""
-    lower, upper = np.array(lower, dtype=float), np.array(upper, dtype=float)
+    # In Python floats: a handful of numbers, where numpy's calls cost more than the sums.
+    lower, upper = [float(v) for v in lower], [float(v) for v in upper]
+    axes = rotation.T.tolist()  # the axes as rows
     count = 2 if keep_third else 3
-    order = np.concatenate([np.argsort(-(upper - lower)[:count], kind="stable"),
-                            np.arange(count, 3)])
-    rotation, lower, upper = rotation[:, order].copy(), lower[order], upper[order]
-    free = [0] if keep_third else [0, 1]  # turned to _SIDE; the last free axis follows
-    last = 1 if keep_third else 2
-    for k in free:
-        if rotation[:, k] @ _SIDE < 0:
-            rotation[:, k] *= -1
-            lower[k], upper[k] = -upper[k], -lower[k]
-    if rotation[:, 0] @ cross(rotation[:, 1], rotation[:, 2]) < 0:
-        rotation[:, last] *= -1
-        lower[last], upper[last] = -upper[last], -lower[last]
+    order = sorted(range(count), key=lambda k: lower[k] - upper[k]) + list(range(count, 3))
+    axes, lower, upper = [axes[k] for k in order], [lower[k] for k in order], \
+        [upper[k] for k in order]
+
+    def turn(k: int) -> None:
+        axes[k] = [-v for v in axes[k]]
+        lower[k], upper[k] = -upper[k], -lower[k]
+
+    for k in [0] if keep_third else [0, 1]:  # turned to _SIDE; the last free axis follows
+        if sum(a * s for a, s in zip(axes[k], _SIDE_LIST, strict=True)) < 0:
+            turn(k)
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = axes
+    if a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0) < 0:
+        turn(1 if keep_third else 2)  # right-handed
+    lower, upper, rotation = np.array(lower), np.array(upper), np.array(axes).T.copy()
     return Box.from_local_bounds(lower, upper, rotation)
 
 
