@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 
@@ -232,6 +233,7 @@ class ZenohClient(_Client):
         self.retries = retries
         self._lock = threading.Lock()
         self.replicas: dict[str, float] = {}  # zid -> load (busy + waiting per worker)
+        self._sampled: dict[str, tuple[float, int]] = {}  # zid -> (when its load came, workers)
         self._turn = 0
         replicas = f"{prefix}/replicas/*"
         self._alive = self.session.liveliness().declare_subscriber(
@@ -258,6 +260,17 @@ class ZenohClient(_Client):
         with self._lock:
             if zid in self.replicas:
                 self.replicas[zid] = value
+                self._sampled[zid] = (time.monotonic(), max(int(load["workers"]), 1))
+
+    def _done(self, zid: str, start: float) -> None:
+        """A call to replica ``zid`` that began at ``start`` was answered. A load that came
+        while it ran counted it as busy; a replica puts its load only every 0.2 s, and a dozen
+        plans of a small cloud fit in that time, so until the next one the call is taken off
+        here (else the replica is passed over as busy with a call that has ended)."""
+        with self._lock:
+            sampled, workers = self._sampled.get(zid, (-math.inf, 1))
+            if zid in self.replicas and sampled >= start:
+                self.replicas[zid] = max(0.0, self.replicas[zid] - 1.0 / workers)
 
     def _order(self) -> list[str]:
         """Live replicas, least loaded first, turning among equals (calls spread)."""
@@ -293,8 +306,12 @@ class ZenohClient(_Client):
     def _call(self, parameters: str, payload: bytes, encoding: str) -> Plan:
         def attempt(zid: str | None) -> Plan | _Next:
             key = f"{self.prefix}/replicas/{zid}/plan" if zid else f"{self.prefix}/plan"
+            start = time.monotonic()
             try:
-                return self._get(key + parameters, payload, encoding)
+                plan = self._get(key + parameters, payload, encoding)
+                if zid:
+                    self._done(zid, start)
+                return plan
             except PlanError as error:
                 if error.status == 503:
                     if zid:  # busy: try the others first
