@@ -127,36 +127,96 @@ def search_hull(columns: np.ndarray, *, sample_grid: int = SAMPLE_GRID,
 def fit_hull(columns: np.ndarray, frame: np.ndarray, hull: _Hull, *,
              direction_grid: int = DIRECTION_GRID, refine_rounds: int = REFINE_ROUNDS,
              facet_axes: int = FACET_AXES, refine_starts: int = REFINE_STARTS) -> Box:
-    """The second half of :func:`fit_columns`, from :func:`search_hull`'s frame and hull."""
-    volumes, rotations = hull.fit_around(
-        np.concatenate(
-            [_directions(direction_grid), hull.large_facet_normals(facet_axes), hull.edge_axes()]
-        )
-    )
-    volumes = np.append(volumes, hull.aligned_volume())
-    rotations = np.concatenate([rotations, np.eye(3)[None]])
-    # Refine the best few starts together: hold each axis of each box in turn and refit the
-    # rectangle around it; a start keeps a refit that lowers its volume.
-    starts = np.argsort(volumes)[:refine_starts]
-    volume, rotation = volumes[starts], rotations[starts]
-    for _ in range(refine_rounds):
-        refits, frames = hull.fit_around(rotation.transpose(0, 2, 1).reshape(-1, 3))
-        refits, frames = refits.reshape(-1, 3), frames.reshape(-1, 3, 3, 3)
-        k = np.argmin(refits, axis=1)
-        better = refits[np.arange(len(k)), k] < volume * (1 - REFINE_GAIN)
-        if not better.any():
-            break
-        volume = np.where(better, refits[np.arange(len(k)), k], volume)
-        rotation = np.where(better[:, None, None], frames[np.arange(len(k)), k], rotation)
-    rotation = rotation[int(np.argmin(volume))]
+    """The second half of :func:`fit_columns`, from :func:`search_hull`'s frame and hull:
+    steps 3–5 in one compiled call (:func:`_fit_kernel`), then step 6."""
+    axes = np.concatenate(
+        [_directions(direction_grid), hull.large_facet_normals(facet_axes), hull.edge_axes()])
+    lower, upper, rotation = _fit_kernel(
+        np.ascontiguousarray(columns, dtype=float), np.ascontiguousarray(frame, dtype=float),
+        np.ascontiguousarray(axes, dtype=float), hull.normals, hull.facets, hull.edges,
+        hull.ends, hull.sample, hull.vertices, MIN_EXTENT, refine_rounds, refine_starts,
+        REFINE_GAIN)
+    return _canonical(lower, upper, rotation)
 
-    # Grow the best box and the PCA box over all points in one pass; the PCA box is the floor.
-    rotations = (frame @ rotation, frame)
-    local = np.concatenate(rotations, axis=1).T @ columns  # (6, N)
-    lower, upper = local.min(axis=1), local.max(axis=1)
-    sizes = np.maximum(upper - lower, MIN_EXTENT)
-    i = 3 if np.prod(sizes[3:]) < np.prod(sizes[:3]) else 0  # the smaller; the fit on a tie
-    return _canonical(lower[i : i + 3], upper[i : i + 3], rotations[i // 3])
+
+@compiled("Tuple((f8[::1], f8[::1], f8[:, ::1]))(f8[:, ::1], f8[:, ::1], f8[:, ::1], "
+          "f8[:, ::1], i8[:, ::1], f8[:, ::1], i8[:, ::1], f8[:, ::1], f8[:, ::1], f8, i8, "
+          "i8, f8)")
+def _fit_kernel(columns, frame, axes, normals, facets, edges, ends, sample, vertices,
+                min_extent, refine_rounds, refine_starts,
+                refine_gain):  # pragma: no cover - compiled; see fit_hull
+    """Steps 3–5 of the module's algorithm: the rectangle around the hull for every axis of
+    ``axes (K, 3)`` and the hull's own frame (the PCA frame, in which the sample is); the
+    best ``refine_starts`` refined together, each axis of each held in turn and its
+    rectangle refitted, a start keeping a refit that lowers its volume by ``refine_gain``;
+    the best box and the PCA box grown over every point of ``columns (3, N)`` (world
+    coordinates; ``frame`` the PCA frame), the smaller kept (the fit on a tie). Returns its
+    bounds ``(3,)`` each and its frame ``(3, 3)``."""
+    volumes, rotations = _rectangles(axes, normals, facets, edges, ends, sample, vertices,
+                                     min_extent)
+    count = volumes.shape[0]
+    aligned = 1.0
+    for k in range(3):
+        lo, hi = vertices[0, k], vertices[0, k]
+        for v in range(1, vertices.shape[0]):
+            lo, hi = min(lo, vertices[v, k]), max(hi, vertices[v, k])
+        aligned *= max(hi - lo, min_extent)
+    every = np.empty(count + 1)
+    every[:count] = volumes
+    every[count] = aligned
+    starts = np.argsort(every, kind="mergesort")[:refine_starts]
+    s = starts.shape[0]
+    volume = np.empty(s)
+    rotation = np.empty((s, 3, 3))
+    for j in range(s):
+        if starts[j] == count:
+            volume[j] = aligned
+            rotation[j] = np.eye(3)
+        else:
+            volume[j] = volumes[starts[j]]
+            rotation[j] = rotations[starts[j]]
+    held = np.empty((3 * s, 3))
+    for _ in range(refine_rounds):
+        for j in range(s):
+            for a in range(3):
+                for k in range(3):
+                    held[3 * j + a, k] = rotation[j, k, a]
+        refits, frames = _rectangles(held, normals, facets, edges, ends, sample, vertices,
+                                     min_extent)
+        better = False
+        for j in range(s):
+            k = 3 * j
+            for a in range(1, 3):
+                if refits[3 * j + a] < refits[k]:
+                    k = 3 * j + a
+            if refits[k] < volume[j] * (1 - refine_gain):
+                volume[j] = refits[k]
+                rotation[j] = frames[k]
+                better = True
+        if not better:
+            break
+    best = 0
+    for j in range(1, s):
+        if volume[j] < volume[best]:
+            best = j
+    fitted = frame @ rotation[best]
+    bounds = np.empty((2, 6))
+    for a in range(6):
+        f = fitted if a < 3 else frame
+        c = a % 3
+        r0, r1, r2 = f[0, c], f[1, c], f[2, c]
+        lo, hi = np.inf, -np.inf
+        for i in range(columns.shape[1]):
+            t = r0 * columns[0, i] + r1 * columns[1, i] + r2 * columns[2, i]
+            lo, hi = min(lo, t), max(hi, t)
+        bounds[0, a], bounds[1, a] = lo, hi
+    first, second = 1.0, 1.0
+    for c in range(3):
+        first *= max(bounds[1, c] - bounds[0, c], min_extent)
+        second *= max(bounds[1, 3 + c] - bounds[0, 3 + c], min_extent)
+    i = 3 if second < first else 0
+    chosen = fitted if i == 0 else frame.copy()
+    return bounds[0, i:i + 3].copy(), bounds[1, i:i + 3].copy(), np.ascontiguousarray(chosen)
 
 
 #: A fixed direction in no simple relation to the axes, whose side each box axis is turned

@@ -304,3 +304,50 @@ def test_principal_axes_are_the_scatters_eigenvectors(seed):
         values, vectors = np.linalg.eigh(centred @ centred.T)
         assert np.allclose(np.abs(np.sum(frame * vectors[:, ::-1], axis=0)), 1, atol=1e-9)
         assert np.isclose(np.linalg.det(frame), 1) and np.allclose(frame.T @ frame, np.eye(3))
+
+
+def _fit_hull_in_numpy(columns, frame, hull):
+    """Steps 3–6 of :mod:`boxgrasp.mvbb` written out in numpy (the compiled fit's reference)."""
+    from boxgrasp.mvbb import REFINE_GAIN, _canonical, _directions
+
+    volumes, rotations = hull.fit_around(np.concatenate(
+        [_directions(1), hull.large_facet_normals(8), hull.edge_axes()]))
+    volumes = np.append(volumes, hull.aligned_volume())
+    rotations = np.concatenate([rotations, np.eye(3)[None]])
+    starts = np.argsort(volumes, kind="stable")[:2]
+    volume, rotation = volumes[starts], rotations[starts]
+    for _ in range(3):
+        refits, frames = hull.fit_around(rotation.transpose(0, 2, 1).reshape(-1, 3))
+        refits, frames = refits.reshape(-1, 3), frames.reshape(-1, 3, 3, 3)
+        k = np.argmin(refits, axis=1)
+        better = refits[np.arange(len(k)), k] < volume * (1 - REFINE_GAIN)
+        if not better.any():
+            break
+        volume = np.where(better, refits[np.arange(len(k)), k], volume)
+        rotation = np.where(better[:, None, None], frames[np.arange(len(k)), k], rotation)
+    frames = (frame @ rotation[int(np.argmin(volume))], frame)
+    local = np.concatenate(frames, axis=1).T @ columns
+    lower, upper = local.min(axis=1), local.max(axis=1)
+    sizes = np.maximum(upper - lower, MIN_EXTENT)
+    i = 3 if np.prod(sizes[3:]) < np.prod(sizes[:3]) else 0
+    return _canonical(lower[i:i + 3], upper[i:i + 3], frames[i // 3])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_compiled_fit_is_the_fit_written_in_numpy(seed):
+    # The fit's compiled call (one kernel calling the rectangle search) against the same steps
+    # in numpy, on boxes, random clouds and the duck: the same box to rounding.
+    from boxgrasp.mvbb import fit_hull, search_hull
+
+    rng = np.random.default_rng(seed)
+    duck = load_mesh("duck")
+    clouds = [surface_box(rng)[0], interior_box(rng)[0],
+              rng.normal(size=(int(rng.integers(50, 3000)), 3)) * rng.uniform(0.01, 0.2, 3),
+              surface_points(duck, 3000, seed=seed)]
+    for points in clouds:
+        columns = np.ascontiguousarray(points.T)
+        frame, hull = search_hull(columns)
+        box, reference = fit_hull(columns, frame, hull), _fit_hull_in_numpy(columns, frame, hull)
+        assert np.allclose(box.rotation, reference.rotation, atol=1e-12)
+        assert np.allclose(box.center, reference.center, atol=1e-12)
+        assert np.allclose(box.extents, reference.extents, atol=1e-12)
