@@ -453,9 +453,10 @@ def test_a_client_that_hangs_up_in_the_queue_is_not_planned_for(server):
 
 def test_zenoh_payload_bytes_and_the_expected_wait_are_limits_before_work():
     """One worker, a queue, a 16 MB body limit: a zenoh payload over it is a 413 reply naming
-    the payload (not decoded); and once plans are known to take about a second, a request
-    whose deadline is shorter than its expected wait in the queue is a 503 at once — before
-    its body is planned — while the request in the worker finishes."""
+    the payload (not decoded); and once plans are known to take a few hundred milliseconds
+    (a million points), a request whose deadline is shorter than its expected wait in the
+    queue is a 503 at once — before its body is planned — while the request in the worker
+    finishes."""
     from test_service_live import in_background, wait_busy
 
     running = launch(workers=1, queue_depth=4, max_body_bytes=str(16 << 20))
@@ -471,14 +472,14 @@ def test_zenoh_payload_bytes_and_the_expected_wait_are_limits_before_work():
         rng = np.random.default_rng(0)
         slow = (rng.normal(size=(1_000_000, 3)) * [0.08, 0.05, 0.03]).astype("<f4").tobytes()
         small = (rng.normal(size=(2000, 3)) * 0.03).astype("<f4").tobytes()
-        for _ in range(2):  # the service learns how long a plan takes
+        for _ in range(5):  # the service learns how long a plan takes (a running mean)
             assert httpx.post(f"{base}/plan", content=slow, headers=BINARY,
                               timeout=60).status_code == 200
         thread, result = in_background(lambda: httpx.post(
             f"{base}/plan", content=slow, headers=BINARY, timeout=60))
         wait_busy(base)
         start = time.perf_counter()
-        refused = httpx.post(f"{base}/plan?deadline_ms=200", content=small, headers=BINARY,
+        refused = httpx.post(f"{base}/plan?deadline_ms=100", content=small, headers=BINARY,
                              timeout=30)
         elapsed = time.perf_counter() - start
         thread.join(timeout=60)
