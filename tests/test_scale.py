@@ -174,3 +174,29 @@ def test_a_replica_that_goes_away_is_left_within_a_second(cluster, cloud, how):
         session.close()
     states = [readiness(r)["zenoh"] for r in cluster if r["process"].poll() is None]
     assert [s["leader"] for s in states].count(True) == 1, states
+
+
+def test_a_replicas_load_that_counted_our_own_call_is_taken_down_when_it_is_answered():
+    # The client's bookkeeping alone (no session): a load that arrived while our call to the
+    # replica ran counted that call as busy; once the call is answered the replica is not
+    # passed over for it. A load from before the call is another client's, and stays.
+    from types import SimpleNamespace
+
+    client = ZenohClient.__new__(ZenohClient)
+    client._lock, client._turn, client._sampled = threading.Lock(), 0, {}
+    client.replicas = {"a": 0.0, "b": 0.0}
+
+    def load(zid, busy, workers=1):
+        payload = json.dumps({"workers": workers, "busy": busy, "waiting": 0}).encode()
+        client._on_load(SimpleNamespace(key_expr=f"boxgrasp/replicas/{zid}/load",
+                                        payload=SimpleNamespace(to_bytes=lambda: payload)))
+
+    start = time.monotonic()
+    load("a", 1)  # while our call to a runs
+    assert client._order()[-1] == "a"
+    client._done("a", start)
+    assert client.replicas["a"] == 0.0
+    load("b", 2, workers=2)  # before our call to b began
+    client._done("b", time.monotonic())
+    assert client.replicas["b"] == 1.0
+    assert client._order()[0] == "a"
