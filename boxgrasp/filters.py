@@ -24,7 +24,7 @@ from boxgrasp.box import FACE_NAMES, Box
 from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.hypotheses import Hypotheses
-from boxgrasp.points import column_max, column_min, minus
+from boxgrasp.points import column_max, column_min, least_at, minus
 from boxgrasp.schema import Filters, Hand, PlanRequest
 
 ORDER = ("task", "size", "occlusion", "blocking", "visibility", "support", "approach_cone",
@@ -174,9 +174,8 @@ def thin_out(points: np.ndarray, spacing: float = POINT_SPACING,
     keys = (cells[:, 0] * size[1] + cells[:, 1]) * size[2] + cells[:, 2]
     count, total = len(points), int(np.prod(size))
     if total <= 8 * count + 1_000_000:  # a table of the cells: no sort of every key
-        table = np.full(total, count, dtype=np.int64)
-        np.minimum.at(table, keys, np.arange(count))
-        first = table[table < count]
+        table = least_at(keys, np.arange(count, dtype=np.float64), total)  # exact integers
+        first = table[table < count].astype(np.int64)
     else:
         first = np.unique(keys, return_index=True)[1]
     kept = points[np.sort(first)]

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.limits import MAX_COORDINATE
 
@@ -258,3 +259,26 @@ def preprocess(
         )
     report = CleanReport(n_input, nonfinite, merged, outliers, len(array))
     return array, report
+
+
+def least_at(index: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
+    """``(size,)`` float: the least of ``values (N,)`` at each ``index (N,)``, inf where none —
+    ``np.minimum.at(np.full(size, np.inf), index, values)`` in one compiled pass (numpy's
+    unbuffered ``at`` costs about 1 ms for 30k points)."""
+    return _least_at(np.ascontiguousarray(index, dtype=np.int64),
+                     np.ascontiguousarray(values, dtype=np.float64), int(size))
+
+
+def greatest_at(index: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
+    """``(size,)`` float: the greatest of ``values (N,)`` at each ``index (N,)``, -inf where
+    none (``np.maximum.at``; negation is exact)."""
+    return -least_at(index, -np.asarray(values, dtype=np.float64), size)
+
+
+@compiled("f8[::1](i8[::1], f8[::1], i8)")
+def _least_at(index, values, size):  # pragma: no cover - compiled; see least_at
+    out = np.full(size, np.inf)
+    for i in range(index.shape[0]):
+        if values[i] < out[index[i]]:
+            out[index[i]] = values[i]
+    return out

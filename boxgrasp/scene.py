@@ -29,6 +29,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from boxgrasp.box import Box, plane_basis
+from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.limits import MAX_COORDINATE
 from boxgrasp.mvbb import fit_columns, upright_box
@@ -37,6 +38,8 @@ from boxgrasp.points import (
     column_max,
     column_mean,
     column_min,
+    greatest_at,
+    least_at,
     minus,
     pick,
     plus,
@@ -352,8 +355,7 @@ def hidden_share(points: np.ndarray, viewpoint, tolerance: float = 0.015,
     key = iu * (int(iv.max()) + 1) + iv
     if int(key.max()) >= 8 * len(key):  # sparse bins: number the occupied ones
         key = np.unique(key, return_inverse=True)[1].ravel()
-    nearest = np.full(int(key.max()) + 1, np.inf)
-    np.minimum.at(nearest, key, r)  # each bin's nearest point
+    nearest = least_at(key, r, int(key.max()) + 1)  # each bin's nearest point
     ahead = r - nearest[key]
     hidden = (ahead > tolerance + slope * size * r).sum() + (~front).sum()
     return float(hidden) / len(points)
@@ -409,16 +411,33 @@ CAVITY_CELL = 0.005
 CAVITY_DEPTH = 0.015
 
 
-def _erode(grid: np.ndarray) -> np.ndarray:
-    """Each cell of ``grid (n, m)`` the least of its 3 x 3 neighbourhood, as scipy's
-    ``grey_erosion(size=3)``; the outermost cells are left as they are (the flood of
-    :func:`in_cavity` keeps them at -inf, the least there is), which spares the padding.
-    Two passes of two minima instead of scipy's call, which costs several times more on the
-    small grids of one object."""
-    rows = np.minimum(np.minimum(grid[:-2], grid[1:-1]), grid[2:])  # (n - 2, m)
-    out = grid.copy()
-    out[1:-1, 1:-1] = np.minimum(np.minimum(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
-    return out
+@compiled("f8[:, ::1](f8[:, ::1])")
+def _flood(level):  # pragma: no cover - compiled; see in_cavity
+    """The rim level around each cell of the height map ``level (n, m)`` (-inf where nothing
+    was seen): the map flooded from its border, -inf there, by morphological reconstruction
+    by erosion — ``flood = max(level, the least of flood's 3 x 3 neighbourhood)`` for the
+    inner cells, from +inf, repeated until nothing changes (scipy's ``grey_erosion(size=3)``
+    for the least; the same sweeps as in numpy, so the same fixed point)."""
+    n, m = level.shape
+    flood = np.full((n, m), np.inf)
+    flood[0, :], flood[n - 1, :] = -np.inf, -np.inf
+    flood[:, 0], flood[:, m - 1] = -np.inf, -np.inf
+    spread = flood.copy()
+    for _ in range(n + m):
+        changed = False
+        for i in range(1, n - 1):
+            for j in range(1, m - 1):
+                least = flood[i - 1, j - 1]
+                for di in range(-1, 2):
+                    for dj in range(-1, 2):
+                        least = min(least, flood[i + di, j + dj])
+                value = max(level[i, j], least)
+                spread[i, j] = value
+                changed = changed or value != flood[i, j]
+        if not changed:
+            break
+        flood, spread = spread, flood
+    return flood
 
 
 def in_cavity(seen: np.ndarray, filled: np.ndarray, up) -> np.ndarray:
@@ -437,21 +456,12 @@ def in_cavity(seen: np.ndarray, filled: np.ndarray, up) -> np.ndarray:
     shape = tuple(column_max(cells) + 3)
     if np.prod(shape) > 1 << 20:  # larger than a table: not one container
         return np.zeros(len(filled), dtype=bool)
-    key = cells[:, 0] * shape[1] + cells[:, 1]
-    height = np.full(np.prod(shape), -np.inf)
-    np.maximum.at(height, key, seen @ up)
-    height = height.reshape(shape)
+    key = np.ascontiguousarray(cells[:, 0] * shape[1] + cells[:, 1])
+    height = greatest_at(key, seen @ up, int(np.prod(shape))).reshape(shape)
     seen_cell = np.isfinite(height)
     # The rim level around each cell: flood the map from its border (morphological
     # reconstruction by erosion), what is not seen counting as low as the table.
-    level = np.where(seen_cell, height, -np.inf)
-    flood = np.full(shape, np.inf)
-    flood[[0, -1], :], flood[:, [0, -1]] = -np.inf, -np.inf
-    for _ in range(sum(shape)):
-        spread = np.maximum(level, _erode(flood))
-        if np.array_equal(spread, flood):
-            break
-        flood = spread
+    flood = _flood(np.where(seen_cell, height, -np.inf))
     with np.errstate(invalid="ignore"):  # -inf - -inf: outside, no basin
         basin = flood - np.where(seen_cell, height, -np.inf) >= CAVITY_DEPTH
     if not basin.any():

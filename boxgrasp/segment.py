@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from boxgrasp.box import plane_basis
 from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
-from boxgrasp.points import MIN_POINTS, column_max, column_min, minus, pick
+from boxgrasp.points import MIN_POINTS, column_max, column_min, least_at, minus, pick
 
 #: Clusters whose footprints overlap by this share of the smaller one's are one object (see
 #: :func:`merge_stacked`).
@@ -479,8 +479,7 @@ def merge_floating(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
     if count < 2:
         return labels  # one cluster: none floats beside another
     height = points @ normal
-    lowest = np.full(count, np.inf)
-    np.minimum.at(lowest, labels, height)
+    lowest = least_at(labels, height, count)
     sizes = np.bincount(labels, minlength=count)
     base = float(lowest.min()) if floor is None else floor
     floating = (lowest - base > lift) & (sizes >= least)

@@ -181,3 +181,18 @@ def test_offsets_and_picks_are_numpys_operations_a_column_at_a_time():
     assert np.array_equal(pick(points, index), points[index])
     assert np.array_equal(pick(points.T, mask, axis=1), points.T[:, mask])
     assert np.array_equal(pick(np.arange(5000), mask), np.flatnonzero(mask))
+
+
+def test_least_and_greatest_at_are_numpys_unbuffered_at():
+    from boxgrasp.points import greatest_at, least_at
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        size = int(rng.integers(1, 300))
+        index = rng.integers(0, size, int(rng.integers(0, 2000)))
+        values = rng.normal(size=len(index))
+        low, high = np.full(size, np.inf), np.full(size, -np.inf)
+        np.minimum.at(low, index, values)
+        np.maximum.at(high, index, values)
+        np.testing.assert_array_equal(least_at(index, values, size), low)
+        np.testing.assert_array_equal(greatest_at(index, values, size), high)

@@ -217,19 +217,26 @@ def test_organized_clouds_keep_their_pixel_grid(table_scene):
     assert error.value.field == "points" and "(H, W, 3)" in error.value.message
 
 
-def test_the_cavity_flood_erodes_as_scipy_does():
-    """``_erode`` (two passes of minima) gives scipy's 3 x 3 grey erosion on grids whose
-    outermost cells are -inf, as the cavity flood keeps them."""
+def test_the_cavity_flood_is_the_reconstruction_by_scipys_erosion():
+    """The compiled flood against the same sweeps in numpy with scipy's 3 x 3 grey erosion
+    (border cells -inf, inner cells from +inf, ``max(level, eroded)`` until nothing changes)."""
     from scipy.ndimage import grey_erosion
 
-    from boxgrasp.scene import _erode
+    from boxgrasp.scene import _flood
 
     rng = np.random.default_rng(0)
     for _ in range(200):
-        grid = rng.normal(size=(rng.integers(3, 40), rng.integers(3, 40)))
-        grid[rng.random(grid.shape) < 0.2] = np.inf  # not yet reached by the flood
-        grid[[0, -1], :], grid[:, [0, -1]] = -np.inf, -np.inf
-        np.testing.assert_array_equal(_erode(grid), grey_erosion(grid, size=3))
+        level = rng.normal(size=(rng.integers(3, 40), rng.integers(3, 40)))
+        level[rng.random(level.shape) < 0.3] = -np.inf  # cells the view did not see
+        expected = np.full(level.shape, np.inf)
+        expected[[0, -1], :], expected[:, [0, -1]] = -np.inf, -np.inf
+        for _ in range(sum(level.shape)):
+            spread = np.maximum(level, grey_erosion(expected, size=3))
+            spread[[0, -1], :], spread[:, [0, -1]] = -np.inf, -np.inf
+            if np.array_equal(spread, expected):
+                break
+            expected = spread
+        np.testing.assert_array_equal(_flood(level), expected)
 
 
 def test_ransac_counts_each_planes_inliers_and_the_points_on_either_side():
