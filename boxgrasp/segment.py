@@ -9,8 +9,8 @@ objects, choose the one to plan for (step 1 of the method, after the points).
   inliers.
 * Objects: Euclidean clustering — the points are merged into cells of the clustering tolerance,
   cells that touch are linked, and the connected components (a compiled union-find) are the
-  objects; clusters one above the other (their footprints
-  overlap) are one object; clusters under ``min_cluster`` points are dropped.
+  objects; clusters one above the other (their footprints overlap) are one object; clusters
+  under ``min_cluster`` points are dropped.
 * The object: the largest, the one nearest to a point (or to a pixel's ray), or all.
 """
 
