@@ -351,3 +351,40 @@ def test_the_compiled_fit_is_the_fit_written_in_numpy(seed):
         assert np.allclose(box.rotation, reference.rotation, atol=1e-12)
         assert np.allclose(box.center, reference.center, atol=1e-12)
         assert np.allclose(box.extents, reference.extents, atol=1e-12)
+
+
+def test_a_boxs_frame_of_its_own_is_the_same_box_in_one_frame_for_all_its_frames():
+    # Any of a box's 24 frames (axes permuted, turned) gives the same canonical frame: the
+    # same corners, extents longest first, the first two axes to the fixed side, right-handed;
+    # an upright box (keep_third) keeps its third axis.
+    from itertools import permutations
+
+    from boxgrasp.mvbb import _SIDE, _canonical
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        rotation = Rotation.random(random_state=rng).as_matrix()
+        lower = rng.normal(size=3)
+        upper = lower + rng.uniform(0.01, 0.2, 3)
+        boxes = []
+        for order in permutations(range(3)):
+            for signs in np.array(np.meshgrid(*[[-1, 1]] * 3)).T.reshape(-1, 3):
+                frame = rotation[:, order] * signs
+                if np.linalg.det(frame) < 0:
+                    continue
+                lo, hi = lower[list(order)] * signs, upper[list(order)] * signs
+                boxes.append(_canonical(np.minimum(lo, hi), np.maximum(lo, hi), frame))
+        assert len(boxes) == 24
+        first = boxes[0]
+        assert (np.diff(first.extents) <= 0).all()
+        assert (first.rotation[:, :2].T @ _SIDE >= 0).all()
+        assert np.isclose(np.linalg.det(first.rotation), 1)
+        for box in boxes[1:]:
+            assert np.allclose(box.rotation, first.rotation, atol=1e-12)
+            assert np.allclose(box.center, first.center, atol=1e-12)
+            assert np.allclose(box.extents, first.extents, atol=1e-12)
+        upright = _canonical(lower, upper, rotation, keep_third=True)
+        assert np.allclose(upright.rotation[:, 2], rotation[:, 2])
+        assert upright.extents[0] >= upright.extents[1]
+        assert np.allclose(upright.center, first.center) and np.isclose(upright.volume,
+                                                                          first.volume)
