@@ -215,14 +215,13 @@ def _fit_kernel(columns, frame, axes, normals, facets, edges, ends, sample, vert
         first *= max(bounds[1, c] - bounds[0, c], min_extent)
         second *= max(bounds[1, 3 + c] - bounds[0, 3 + c], min_extent)
     i = 3 if second < first else 0
-    chosen = fitted if i == 0 else frame.copy()
-    return bounds[0, i:i + 3].copy(), bounds[1, i:i + 3].copy(), np.ascontiguousarray(chosen)
+    return bounds[0, i:i + 3].copy(), bounds[1, i:i + 3].copy(), fitted if i == 0 else frame.copy()
 
 
 #: A fixed direction in no simple relation to the axes, whose side each box axis is turned
 #: to (see :func:`_canonical`); its largest part is along z, so a vertical axis points up.
-_SIDE = np.array([1.0, 1.6180339887498949, 2.6180339887498949]) / 3.2360679774997898
-_SIDE_LIST = _SIDE.tolist()
+_SIDE = tuple((np.array([1.0, 1.6180339887498949, 2.6180339887498949])
+               / 3.2360679774997898).tolist())
 
 
 def _canonical(lower: np.ndarray, upper: np.ndarray, rotation: np.ndarray,
@@ -250,7 +249,7 @@ def _canonical(lower: np.ndarray, upper: np.ndarray, rotation: np.ndarray,
         lower[k], upper[k] = -upper[k], -lower[k]
 
     for k in [0] if keep_third else [0, 1]:  # turned to _SIDE; the last free axis follows
-        if sum(a * s for a, s in zip(axes[k], _SIDE_LIST, strict=True)) < 0:
+        if sum(a * s for a, s in zip(axes[k], _SIDE, strict=True)) < 0:
             turn(k)
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = axes
     if a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0) < 0:
@@ -404,9 +403,6 @@ class _Hull:
         i, j = np.triu_indices(len(edges), 1)
         axes = np.concatenate([edges, cross(edges[i], edges[j])])
         return axes[np.linalg.norm(axes, axis=1) > 1e-12]
-
-    def aligned_volume(self) -> float:
-        return float(np.prod(np.maximum(np.ptp(self.vertices, axis=0), MIN_EXTENT)))
 
     def fit_around(self, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For each unit axis ``(K, 3)``, the smallest box with that axis around the hull.
@@ -667,6 +663,19 @@ def _quickhull(sample):  # pragma: no cover - compiled; see _Hull
     def above(f, i):  # how far point i lies above facet f's plane
         return normal[f, 0] * p[i, 0] + normal[f, 1] * p[i, 1] + normal[f, 2] * p[i, 2] + offset[f]
 
+    def plane(g, a, b, c):  # facet g on corners a, b, c (counter-clockwise from outside)
+        e1 = p[b] - p[a]
+        e2 = p[c] - p[a]
+        x = e1[1] * e2[2] - e1[2] * e2[1]
+        y = e1[2] * e2[0] - e1[0] * e2[2]
+        z = e1[0] * e2[1] - e1[1] * e2[0]
+        length = np.sqrt(x * x + y * y + z * z)
+        fv[g, 0], fv[g, 1], fv[g, 2] = a, b, c
+        normal[g, 0], normal[g, 1], normal[g, 2] = x / length, y / length, z / length
+        offset[g] = -(normal[g, 0] * p[a, 0] + normal[g, 1] * p[a, 1] + normal[g, 2] * p[a, 2])
+        alive[g] = True
+        return length  # 0: a sliver with no normal
+
     def assign(i, first, facets):  # point i to the facet of first..first+facets it is
         best, to = eps, -1         # farthest above (by more than eps), if any
         for f in range(first, first + facets):
@@ -678,23 +687,12 @@ def _quickhull(sample):  # pragma: no cover - compiled; see _Hull
             head[to] = i
 
     simplex = np.array([i0, i1, i2, i3])
-    faces = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [0, 2, 3]])
-    centre = (p[i0] + p[i1] + p[i2] + p[i3]) / 4.0
+    faces = np.array([[0, 1, 2, 3], [0, 3, 1, 2], [1, 3, 2, 0], [0, 2, 3, 1]])  # + opposite
     for f in range(4):
         a, b, c = simplex[faces[f, 0]], simplex[faces[f, 1]], simplex[faces[f, 2]]
-        e1 = p[b] - p[a]
-        e2 = p[c] - p[a]
-        x = e1[1] * e2[2] - e1[2] * e2[1]
-        y = e1[2] * e2[0] - e1[0] * e2[2]
-        z = e1[0] * e2[1] - e1[1] * e2[0]
-        if x * (centre[0] - p[a, 0]) + y * (centre[1] - p[a, 1]) + z * (centre[2] - p[a, 2]) > 0:
-            b, c = c, b
-            x, y, z = -x, -y, -z
-        length = np.sqrt(x * x + y * y + z * z)
-        fv[f, 0], fv[f, 1], fv[f, 2] = a, b, c
-        normal[f, 0], normal[f, 1], normal[f, 2] = x / length, y / length, z / length
-        offset[f] = -(normal[f, 0] * p[a, 0] + normal[f, 1] * p[a, 1] + normal[f, 2] * p[a, 2])
-        alive[f] = True
+        plane(f, a, b, c)
+        if above(f, simplex[faces[f, 3]]) > 0:  # facing the opposite corner: turn it
+            plane(f, a, c, b)
     count = 4
     for f in range(4):
         for k in range(3):
@@ -773,18 +771,8 @@ def _quickhull(sample):  # pragma: no cover - compiled; see _Hull
         base = count
         for e in range(nh):
             a, b, g = h_a[e], h_b[e], base + e
-            e1 = p[b] - p[a]
-            e2 = p[eye] - p[a]
-            x = e1[1] * e2[2] - e1[2] * e2[1]
-            y = e1[2] * e2[0] - e1[0] * e2[2]
-            z = e1[0] * e2[1] - e1[1] * e2[0]
-            length = np.sqrt(x * x + y * y + z * z)
-            if not length > 0.0:
+            if not plane(g, a, b, eye) > 0.0:
                 return none_i, none_i, none_f, 0.0
-            fv[g, 0], fv[g, 1], fv[g, 2] = a, b, eye
-            normal[g, 0], normal[g, 1], normal[g, 2] = x / length, y / length, z / length
-            offset[g] = -(normal[g, 0] * p[a, 0] + normal[g, 1] * p[a, 1] + normal[g, 2] * p[a, 2])
-            alive[g] = True
             head[g] = -1
             out = h_out[e]
             fn[g, 0] = out

@@ -312,7 +312,7 @@ def _fit_hull_in_numpy(columns, frame, hull):
 
     volumes, rotations = hull.fit_around(np.concatenate(
         [_directions(1), hull.large_facet_normals(8), hull.edge_axes()]))
-    volumes = np.append(volumes, hull.aligned_volume())
+    volumes = np.append(volumes, np.prod(np.maximum(np.ptp(hull.vertices, axis=0), MIN_EXTENT)))
     rotations = np.concatenate([rotations, np.eye(3)[None]])
     starts = np.argsort(volumes, kind="stable")[:2]
     volume, rotation = volumes[starts], rotations[starts]
