@@ -456,7 +456,7 @@ def in_cavity(seen: np.ndarray, filled: np.ndarray, up) -> np.ndarray:
     shape = tuple(column_max(cells) + 3)
     if np.prod(shape) > 1 << 20:  # larger than a table: not one container
         return np.zeros(len(filled), dtype=bool)
-    key = np.ascontiguousarray(cells[:, 0] * shape[1] + cells[:, 1])
+    key = cells[:, 0] * shape[1] + cells[:, 1]
     height = greatest_at(key, seen @ up, int(np.prod(shape))).reshape(shape)
     seen_cell = np.isfinite(height)
     # The rim level around each cell: flood the map from its border (morphological

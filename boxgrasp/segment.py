@@ -196,23 +196,24 @@ def _extents(points: np.ndarray, heights: np.ndarray, normals: np.ndarray,
     """:class:`_Extents` of ``C`` planes (the points' signed ``heights (N, C)`` above them,
     ``normals (C, 3)``), all at once, in one compiled pass (:func:`_extents_kernel`): the
     percentiles by numpy's linear rule (np.percentile's values)."""
+    bases = np.array([plane_basis(n) for n in normals]).reshape(-1, 3, 2)
     flat, low, high, inside, under = _extents_kernel(
         np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(heights, dtype=float),
-        np.ascontiguousarray(normals, dtype=float), threshold, margin, UNDER)
+        bases, threshold, margin, UNDER)
     return _Extents(flat, low, high, inside, under)
 
 
 @compiled("Tuple((f8[:, :, ::1], f8[:, ::1], f8[:, ::1], b1[:, ::1], b1[::1]))"
-          "(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8, f8, f8)")
-def _extents_kernel(points, heights, normals, threshold, margin,
+          "(f8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8, f8, f8)")
+def _extents_kernel(points, heights, bases, threshold, margin,
                     under_share):  # pragma: no cover - compiled; see _extents
-    """:func:`_extents`: for each plane ``c``, the points in its plane basis (that of
-    :func:`~boxgrasp.box.plane_basis`), the 2 % and 98 % points of its inliers' coordinates
+    """:func:`_extents`: for each plane ``c``, the points in its plane basis ``bases[c]``
+    (:func:`~boxgrasp.box.plane_basis`), the 2 % and 98 % points of its inliers' coordinates
     per axis (two neighbouring order statistics by selection, then numpy's linear rule: to the
     bit np.percentile's; NaN without inliers), which points lie within that range grown by
     ``margin``, and whether more than ``under_share`` of the inliers' count lie beyond the
     plane below within it."""
-    n, planes = points.shape[0], normals.shape[0]
+    n, planes = points.shape[0], bases.shape[0]
     flat = np.empty((planes, n, 2))
     low = np.full((planes, 2), np.nan)
     high = np.full((planes, 2), np.nan)
@@ -220,17 +221,8 @@ def _extents_kernel(points, heights, normals, threshold, margin,
     under = np.zeros(planes, dtype=np.bool_)
     values = np.empty(n)
     for c in range(planes):
-        a0, a1, a2 = normals[c, 0], normals[c, 1], normals[c, 2]
-        k = 0  # argmin |normal|, the first on a tie (as np.argmin)
-        if abs(a1) < abs(a0):
-            k = 1
-        if abs(a2) < abs(normals[c, k]):
-            k = 2
-        b0, b1, b2 = (1.0 if k == 0 else 0.0), (1.0 if k == 1 else 0.0), (1.0 if k == 2 else 0.0)
-        f0, f1, f2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
-        length = np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
-        f0, f1, f2 = f0 / length, f1 / length, f2 / length
-        s0, s1, s2 = a1 * f2 - a2 * f1, a2 * f0 - a0 * f2, a0 * f1 - a1 * f0
+        f0, f1, f2 = bases[c, 0, 0], bases[c, 1, 0], bases[c, 2, 0]
+        s0, s1, s2 = bases[c, 0, 1], bases[c, 1, 1], bases[c, 2, 1]
         for i in range(n):
             x, y, z = points[i, 0], points[i, 1], points[i, 2]
             flat[c, i, 0] = x * f0 + y * f1 + z * f2
