@@ -404,17 +404,21 @@ def _triples(body, start):  # pragma: no cover - compiled; see _json_points
     powers[0] = 1.0
     for k in range(1, 23):
         powers[k] = powers[k - 1] * 10.0  # exact up to 1e22
+
+    def skip(i):  # past JSON's white space from body[i]
+        while i < n and (body[i] == 32 or body[i] == 9 or body[i] == 10 or body[i] == 13):
+            i += 1
+        return i
+
     i, count = start + 1, 0
     slow = False
     while True:
-        while i < n and (body[i] == 32 or body[i] == 9 or body[i] == 10 or body[i] == 13):
-            i += 1
+        i = skip(i)
         if i >= n or body[i] != 91:  # '['
             return 1, i, out[:0]
         i += 1
         for k in range(3):
-            while i < n and (body[i] == 32 or body[i] == 9 or body[i] == 10 or body[i] == 13):
-                i += 1
+            i = skip(i)
             negative = i < n and body[i] == 45  # '-'
             if negative:
                 i += 1
@@ -468,13 +472,11 @@ def _triples(body, start):  # pragma: no cover - compiled; see _json_points
             # An integer's minus zero is the integer 0, as JSON readers give it.
             out[count] = -value if negative and not (integer and value == 0.0) else value
             count += 1
-            while i < n and (body[i] == 32 or body[i] == 9 or body[i] == 10 or body[i] == 13):
-                i += 1
+            i = skip(i)
             if i >= n or body[i] != (44 if k < 2 else 93):  # ',' between, ']' after the third
                 return 1, i, out[:0]
             i += 1
-        while i < n and (body[i] == 32 or body[i] == 9 or body[i] == 10 or body[i] == 13):
-            i += 1
+        i = skip(i)
         if i < n and body[i] == 44:  # another point
             i += 1
             continue
