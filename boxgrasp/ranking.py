@@ -9,8 +9,9 @@ no box anything, the task's first box answers below the threshold and the plan s
 (``filters.quality.fallback``, on by default: a robot needs an answer; off, the paper's rule
 gives an empty plan; ``Plan.quality_rule`` says which answered). The
 survivors are ranked by the predicted lift-and-shake ``success`` (the paper's ``vol`` on
-request, ``rank_by``); for a parallel jaw a pre-grasp's 180° twin comes after every distinct
-one (``twins_last``).
+request, ``rank_by``); for a parallel jaw a backup pre-grasp ranks no higher than its pincher
+twin (``pincher_first``) and a pre-grasp's 180° twin comes after every distinct one
+(``twins_last``).
 
 The paper's network reads one face of one box (its grid and dimensions); a part's grasp also
 depends on where it sits on the whole object (a blob held by one arm's tip, a grasp far from
@@ -232,12 +233,38 @@ def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
                else f"the model {model.version} has no {key} output")
         raise InputError(f"rank_by {key!r} needs the learned model: {why}", field="rank_by",
                          code="unavailable")
-    best = np.argsort(-scores[key], kind="stable")
-    if request.twins_last and request.hand.type == HandType.parallel_jaw:
+    jaw = request.hand.type == HandType.parallel_jaw
+    order = pincher_first(h, survivors, scores[key]) if jaw and request.pincher_first else None
+    best = np.argsort(-scores[key], kind="stable") if order is None else order
+    if request.twins_last and jaw:
         best = twins_last(h, survivors, best)
     best = best[: request.max_results]
     return Ranked(survivors[best], {k: v[best] for k, v in scores.items()},
                   scored.rows[at[best]], scored.context[at[best]])
+
+
+def pincher_first(h: Hypotheses, survivors: np.ndarray, key: np.ndarray) -> np.ndarray | None:
+    """The ``survivors``' ranking (positions, best first) by ``key (S,)``, each backup
+    pre-grasp whose pincher twin (the same box, face and orientation) also survives ranked by
+    the lower of the two keys and, at equal keys, after the twin; None where no backup has a
+    surviving twin. The teacher executed both pre-shapes of 16,440 hypotheses: the backup
+    held where the pincher did not in 1.3 %, the pincher where the backup did not in 9.8 %
+    (``bench/results/household.md``, "The pincher before its backup twin")."""
+    preshape = h.preshape[survivors]
+    backup, pincher = preshape == "backup", preshape == "pincher"
+    if not backup.any() or not pincher.any():
+        return None
+    pose = (h.box[survivors] * 6 + h.face[survivors]) * 4 + h.orientation[survivors]
+    twins = np.flatnonzero(pincher)[np.argsort(pose[pincher], kind="stable")]
+    found = np.searchsorted(pose[twins], pose[backup])
+    found = np.minimum(found, len(twins) - 1)
+    paired = pose[twins[found]] == pose[backup]
+    if not paired.any():
+        return None
+    lowered = np.asarray(key, float).copy()
+    which, twin = np.flatnonzero(backup)[paired], twins[found[paired]]
+    lowered[which] = np.minimum(lowered[which], lowered[twin])
+    return np.lexsort((backup, -lowered))  # by key, then pincher first; stable otherwise
 
 
 def twins_last(h: Hypotheses, survivors: np.ndarray, best: np.ndarray) -> np.ndarray:

@@ -369,6 +369,11 @@ class PlanRequest(Model):
         "for a parallel jaw, a pre-grasp's twin turned 180° about the approach (the same "
         "face, the fingers swapped: the same grasp) is ranked after every distinct pre-grasp, "
         "so that the next in the list is another grasp to retry; the first choice is the same"))
+    pincher_first: bool = Field(True, description=(
+        "for a parallel jaw, a backup pre-grasp ranks no higher than its pincher twin (the "
+        "same box, face and orientation, the fingertips at the face's mid-depth) where both "
+        "survive: in the teacher's executed pairs the backup held where the pincher did not "
+        "in 1.3 %, the pincher where the backup did not in 9.8 %; false: the model's order"))
     standoff: float = Field(0.1, ge=0, le=1, description="pre-grasp distance before the target")
     projection_cells: int = Field(CELLS, ge=2, le=64,
                                   description="projection grid size per side")

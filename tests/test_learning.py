@@ -6,8 +6,11 @@ import numpy as np
 import pytest
 
 from boxgrasp import plan
+from boxgrasp.box import Box
+from boxgrasp.hypotheses import generate as hypotheses_of
+from boxgrasp.hypotheses import join
 from boxgrasp.quality import QualityModel, shipped
-from boxgrasp.ranking import CONTEXT
+from boxgrasp.ranking import CONTEXT, pincher_first
 from boxgrasp.teacher.clouds import view_cloud
 from boxgrasp.teacher.dataset import PRESHAPES, generate, load
 from boxgrasp.teacher.evaluate import EMPTY, evaluate, mean_interval, planner_choices, roc_auc
@@ -234,9 +237,9 @@ def test_the_planner_ranks_with_the_shipped_model():
     assert model is not None, "boxgrasp/data/quality.npz is missing"
     block = shapes.cloud("box")  # 12 x 7 x 6 cm
     # The ranking keys alone (twins_last, which moves the parallel jaw's 180° twins after the
-    # distinct grasps, is tested in test_plan).
+    # distinct grasps, is tested in test_plan; pincher_first below).
     options = {"viewpoint": [0.5, -0.4, 0.5], "up": [0, 0, 1], "max_results": 50,
-               "hand": {"max_opening": 0.09}, "twins_last": False}
+               "hand": {"max_opening": 0.09}, "twins_last": False, "pincher_first": False}
     result = plan(block, **options)
     assert result.versions["model"] == model.version
     assert result.pregrasps
@@ -299,6 +302,40 @@ def test_the_planner_ranks_with_the_shipped_model():
     geometric = [g.scores.geometric for g in loose.pregrasps]
     assert geometric == sorted(geometric, reverse=True)
     assert len(loose.pregrasps) >= len(result.pregrasps)
+
+
+def test_a_backup_ranks_no_higher_than_its_pincher_twin(duck):
+    """The teacher's pairs (the pincher held where the backup did not far more often than the
+    reverse): a backup pre-grasp whose pincher twin survives ranks after it, by the lower of
+    the two keys; one without a surviving twin keeps the model's place; the scores stay the
+    model's."""
+    boxes = [Box(np.zeros(3), np.eye(3), np.array([0.05, 0.04, 0.03]))]
+    both = join([hypotheses_of(boxes, finger_length=0.05, preshape=kind) for kind in PRESHAPES])
+    survivors = np.array([0, 1, 2, 24, 25, 26, 30])  # backups 0-2; their twins; a pincher
+    key = np.array([0.9, 0.5, 0.7, 0.6, 0.8, 0.7, 0.65])
+    best = pincher_first(both, survivors, key)
+    # backup 0 (0.9) falls to its twin's 0.6, after it; backup 1 (0.5) stays below its twin;
+    # backup 2 ties its twin and follows it.
+    assert survivors[best].tolist() == [25, 26, 2, 30, 24, 0, 1]
+    assert pincher_first(both, survivors[:3], key[:3]) is None  # no twin survives
+    assert pincher_first(both, survivors[3:], key[3:]) is None  # no backup
+    # A plan: the model ranked a backup of the duck's view above its pincher twin.
+    options = {"viewpoint": [0.35, -0.25, 0.35], "up": [0, 0, 1], "max_results": 1000,
+               "twins_last": False}
+    model, ranked = plan(duck, pincher_first=False, **options), plan(duck, **options)
+    place = {(g.box, g.face, g.orientation_deg, g.preshape): k
+             for k, g in enumerate(ranked.pregrasps)}
+    twin = {k: place.get((b, f, d, "pincher")) for (b, f, d, kind), k in place.items()
+            if kind == "backup"}
+    before = {(g.box, g.face, g.orientation_deg, g.preshape): k
+              for k, g in enumerate(model.pregrasps)}
+    assert any(before[(b, f, d, "backup")] < before.get((b, f, d, "pincher"), -1)
+               for b, f, d, kind in before if kind == "backup")
+    assert all(t is None or t < k for k, t in twin.items())
+    assert sorted(g.hypothesis for g in ranked.pregrasps) == sorted(
+        g.hypothesis for g in model.pregrasps)
+    scores = {g.hypothesis: g.scores for g in model.pregrasps}
+    assert all(scores[g.hypothesis] == g.scores for g in ranked.pregrasps)
 
 
 def test_each_hand_type_is_ranked_by_its_own_model(tmp_path, monkeypatch):

@@ -178,7 +178,7 @@ def test_pick_ranks_the_grasps_of_every_box_together():
              shapes.cuboid([0, 0, 0.09], [0.03, 0.03, 0.06])]
     points, _ = shapes.union_surface(parts, 8000, np.random.default_rng(0))
     ask = {"viewpoint": [0.5, 0.4, 0.6], "up": [0, 0, 1], "task": "pick", "max_results": 200,
-           "twins_last": False}
+           "twins_last": False, "pincher_first": False}
     every = plan(points, **ask)
     largest = plan(points, box="largest", **ask)
     assert len({g.box for g in largest.pregrasps}) == 1
