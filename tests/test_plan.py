@@ -103,7 +103,10 @@ def test_pick_takes_each_hypothesis_in_both_preshapes(duck):
     assert {r.preshape for r in both.rejected} == {"backup", "pincher"}
     assert {r.preshape for r in backup.rejected} == {"backup"}
     assert {g.preshape for g in both.pregrasps} <= {"backup", "pincher"}
-    assert both.pregrasps[0].scores.success >= backup.pregrasps[0].scores.success
+    # By the model alone, the first choice is at least the power grasp's best (by default a
+    # backup ranks no higher than its pincher twin: test_learning).
+    model = plan(duck, pincher_first=False, **ask)
+    assert model.pregrasps[0].scores.success >= backup.pregrasps[0].scores.success
     lines = [(g.box, g.face, g.orientation_deg % 180) for g in both.pregrasps]
     lead = [i for i, line in enumerate(lines) if line not in lines[:i]]
     assert lead == list(range(len(lead)))
