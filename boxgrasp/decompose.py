@@ -313,7 +313,7 @@ class _Splitter:
 
     def try_split(self, part: Part) -> None:
         box = part.box
-        local = box.rotation.T @ self.columns[:, part.indices]
+        local = box.rotation.T @ np.take(self.columns, part.indices, axis=1)
         local -= (box.rotation.T @ box.center)[:, None]
         cells = int(np.clip(math.isqrt(part.count) // 2, 8, self.grid_cells))
         grid = _VoxelGrid(local, box.half_extents, float(box.extents.max()) / cells)
@@ -424,7 +424,9 @@ class _Splitter:
         if empty >= self.gain:
             trial.theta, trial.bound = empty, "box"
             return trial  # too small a share of the whole for any split of it to pass
-        columns = [self.columns[:, h] for h in halves]  # gathered once, for hull and fit
+        # Gathered once, for hull and fit (np.take: numpy's fancy indexing of the (3, N) array's
+        # columns is some 6x slower, 0.36 against 0.06 ms for 30k points).
+        columns = [np.take(self.columns, h, axis=1) for h in halves]
         searched = [search_hull(c) for c in columns]
         lowest = self.scoped(box.volume, sum(hull.volume for _, hull in searched))
         if bound and lowest >= self.gain:
