@@ -92,8 +92,23 @@ def column_max(array: np.ndarray) -> np.ndarray:
 
 def column_mean(array: np.ndarray) -> np.ndarray:
     """``array.mean(axis=0)`` of a float64 ``(N, k)`` array (N >= 1): numpy sums axis 0 row
-    after row, as a running sum does."""
+    after row, as a running sum does (:func:`_running_sums`: a cumulative sum's last values,
+    without the array of the others)."""
+    if array.dtype == np.float64 and array.ndim == 2 and array.flags.c_contiguous:
+        return _running_sums(array) / len(array)
     return np.array([np.cumsum(array[:, k])[-1] for k in range(array.shape[1])]) / len(array)
+
+
+@compiled("f8[::1](f8[:, ::1])")
+def _running_sums(array):  # pragma: no cover - compiled; see column_mean
+    """Each column's sum, row after row from the first (``np.cumsum``'s last value)."""
+    out = np.zeros(array.shape[1])
+    for k in range(array.shape[1]):
+        total = array[0, k]
+        for i in range(1, array.shape[0]):
+            total += array[i, k]
+        out[k] = total
+    return out
 
 
 def minus(array: np.ndarray, vector) -> np.ndarray:

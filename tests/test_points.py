@@ -155,7 +155,8 @@ def test_column_and_row_reductions_give_numpys_values_bit_for_bit(count):
     assert np.array_equal(row_min(points), points.min(axis=1))
     finite = points.copy()
     finite[0, 1] = 0.25
-    assert np.array_equal(column_mean(finite), finite.mean(axis=0))
+    assert np.array_equal(column_mean(finite), finite.mean(axis=0))  # the compiled sums
+    assert np.array_equal(column_mean(finite[::2]), finite[::2].mean(axis=0))  # a view
     assert np.array_equal(row_norm(finite), np.linalg.norm(finite, axis=1))
     cells = np.floor(finite * 7).astype(np.int64)
     assert np.array_equal(column_max(cells), cells.max(axis=0))
