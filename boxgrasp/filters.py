@@ -238,12 +238,12 @@ def size(h: Hypotheses, ctx: Context) -> Verdict:
     narrow = h.width < ctx.hand.min_opening
     verdict = Verdict(wide | narrow)
     hand = ctx.hand
-    verdict.explain(wide, "too_wide", lambda i: (
-        f"face extent {h.width[i]:.3f} m along closing (+{2 * least:.3f} m clearance at least) "
-        f"exceeds max opening {hand.max_opening:.3f} m"))
-    verdict.explain(narrow & ~wide, "too_narrow", lambda i: (
-        f"face extent {h.width[i]:.3f} m along closing is below min opening "
-        f"{hand.min_opening:.3f} m"))
+    # The sentences' fixed ends written once: most rejections are the size filter's.
+    over = (f" m along closing (+{2 * least:.3f} m clearance at least) exceeds max opening "
+            f"{hand.max_opening:.3f} m")
+    under = f" m along closing is below min opening {hand.min_opening:.3f} m"
+    verdict.explain(wide, "too_wide", lambda i: f"face extent {h.width[i]:.3f}{over}")
+    verdict.explain(narrow & ~wide, "too_narrow", lambda i: f"face extent {h.width[i]:.3f}{under}")
     return verdict
 
 
@@ -354,10 +354,10 @@ def visibility(h: Hypotheses, ctx: Context) -> Verdict:
     for name, cos in view_cos(h, ctx).items():
         away = (cos <= settings.min_cos) & ~removed
         angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
-        verdict.explain(away, "face_not_visible", lambda i, name=name, angle=angle: (
+        tail = f"° between its normal and the view ray; visible below {limit:.0f}°)"
+        verdict.explain(away, "face_not_visible", lambda i, name=name, angle=angle, tail=tail: (
             f"face {FACE_NAMES[h.face[i]]} of box {h.box[i]} is turned away from the {name} "
-            f"({angle[i]:.0f}° between its normal and the view ray; visible below "
-            f"{limit:.0f}°)"))
+            f"({angle[i]:.0f}{tail}"))
         removed |= away
     verdict.removed = removed
     return verdict
