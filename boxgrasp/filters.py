@@ -24,7 +24,7 @@ from boxgrasp.box import FACE_NAMES, Box
 from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.hypotheses import Hypotheses
-from boxgrasp.points import column_max, column_min, least_at, minus
+from boxgrasp.points import column_max, column_min, floor_cells, least_at
 from boxgrasp.schema import Filters, Hand, PlanRequest
 
 ORDER = ("task", "size", "occlusion", "blocking", "visibility", "support", "approach_cone",
@@ -169,7 +169,7 @@ def thin_out(points: np.ndarray, spacing: float = POINT_SPACING,
              most: int = OBJECT_POINTS) -> np.ndarray:
     """One point ``(M, 3)`` per occupied cell of a grid of ``spacing`` over ``points (N, 3)``
     (the first in each), at most ``most`` of them: the shape, not the sensor's density."""
-    cells = np.floor(minus(points, column_min(points)) / spacing).astype(np.int64)
+    cells = floor_cells(points, column_min(points), spacing)
     size = column_max(cells) + 1
     keys = (cells[:, 0] * size[1] + cells[:, 1]) * size[2] + cells[:, 2]
     count, total = len(points), int(np.prod(size))

@@ -276,6 +276,44 @@ def preprocess(
     return array, report
 
 
+def floor_cells(points: np.ndarray, low: np.ndarray, spacing: float) -> np.ndarray:
+    """``np.floor(minus(points, low) / spacing).astype(np.int64)``: the grid cell of each of
+    ``points (N, 3)`` from the corner ``low (3,)``, in one compiled pass for float64 points
+    (numpy makes four arrays of them on the way)."""
+    if points.dtype == np.float64 and points.ndim == 2 and points.flags.c_contiguous:
+        return _floor_cells(points, np.ascontiguousarray(low, dtype=np.float64),
+                            float(spacing))
+    return np.floor(minus(points, low) / spacing).astype(np.int64)
+
+
+def scaled_cells(points: np.ndarray, low: np.ndarray, scale: float) -> np.ndarray:
+    """``(minus(points, low) * scale).astype(np.int64)`` (toward zero), in one compiled pass
+    for float32 points (numpy's arithmetic of them, with ``scale`` as a float32)."""
+    low = np.asarray(low)
+    if (points.dtype == np.float32 and low.dtype == np.float32 and points.ndim == 2
+            and points.flags.c_contiguous):
+        return _scaled_cells(points, np.ascontiguousarray(low), np.float32(scale))
+    return (minus(points, low) * scale).astype(np.int64)
+
+
+@compiled("i8[:, ::1](f8[:, ::1], f8[::1], f8)")
+def _floor_cells(points, low, spacing):  # pragma: no cover - compiled; see floor_cells
+    out = np.empty(points.shape, dtype=np.int64)
+    for i in range(points.shape[0]):
+        for k in range(points.shape[1]):
+            out[i, k] = np.int64(np.floor((points[i, k] - low[k]) / spacing))
+    return out
+
+
+@compiled("i8[:, ::1](f4[:, ::1], f4[::1], f4)")
+def _scaled_cells(points, low, scale):  # pragma: no cover - compiled; see scaled_cells
+    out = np.empty(points.shape, dtype=np.int64)
+    for i in range(points.shape[0]):
+        for k in range(points.shape[1]):
+            out[i, k] = np.int64((points[i, k] - low[k]) * scale)
+    return out
+
+
 def least_at(index: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
     """``(size,)`` float: the least of ``values (N,)`` at each ``index (N,)``, inf where none —
     ``np.minimum.at(np.full(size, np.inf), index, values)`` in one compiled pass (numpy's

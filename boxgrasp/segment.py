@@ -25,7 +25,14 @@ from scipy.spatial import cKDTree
 from boxgrasp.box import plane_basis
 from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
-from boxgrasp.points import MIN_POINTS, column_max, column_min, least_at, minus, pick
+from boxgrasp.points import (
+    MIN_POINTS,
+    column_max,
+    column_min,
+    least_at,
+    pick,
+    scaled_cells,
+)
 
 #: Clusters whose footprints overlap by this share of the smaller one's are one object (see
 #: :func:`merge_stacked`).
@@ -298,7 +305,7 @@ def cluster(points: np.ndarray, tolerance: float = 0.01) -> np.ndarray:
     if not len(points):
         return np.zeros(0, dtype=np.int64)
     cell = tolerance
-    grid = (minus(points, column_min(points)) * (1 / cell)).astype(np.int64) + 1  # a margin of 1
+    grid = scaled_cells(points, column_min(points), 1 / cell) + 1  # a margin of 1
     size = column_max(grid) + 2
     keys = (grid[:, 0] * size[1] + grid[:, 1]) * size[2] + grid[:, 2]  # one int per cell
     total = int(np.prod(size))

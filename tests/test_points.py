@@ -7,12 +7,14 @@ from boxgrasp.points import (
     column_max,
     column_mean,
     column_min,
+    floor_cells,
     minus,
     pick,
     plus,
     row_all,
     row_min,
     row_norm,
+    scaled_cells,
     statistical_outliers,
     voxel_downsample,
 )
@@ -164,6 +166,27 @@ def test_column_and_row_reductions_give_numpys_values_bit_for_bit(count):
     flags = finite > 0
     assert np.array_equal(row_all(flags), flags.all(axis=1))
     assert np.array_equal(row_all(flags[:, :2]), flags[:, :2].all(axis=1))
+
+
+@pytest.mark.parametrize("count", [1, 5, 1000, 65_537])
+def test_grid_cells_are_numpys_arithmetic_bit_for_bit(count):
+    # The compiled cells of the collision filter's thinning (float64) and of the clusters
+    # (float32, numpy's float32 arithmetic with the scale as a float32), and the numpy
+    # fallback for any other dtype or layout.
+    rng = np.random.default_rng(count)
+    points = rng.standard_normal((count, 3)) * 0.2 + [0.3, -0.2, 0.05]
+    low = column_min(points)
+    assert np.array_equal(floor_cells(points, low, 0.004),
+                          np.floor((points - low) / 0.004).astype(np.int64))
+    assert np.array_equal(floor_cells(points[::2], low, 0.004),
+                          np.floor((points[::2] - low) / 0.004).astype(np.int64))
+    single = points.astype(np.float32)
+    low = column_min(single)
+    assert low.dtype == np.float32
+    assert np.array_equal(scaled_cells(single, low, 1 / 0.01),
+                          ((single - low) * (1 / 0.01)).astype(np.int64))
+    assert np.array_equal(scaled_cells(points, column_min(points), 1 / 0.01),
+                          ((points - column_min(points)) * (1 / 0.01)).astype(np.int64))
 
 
 def test_offsets_and_picks_are_numpys_operations_a_column_at_a_time():
