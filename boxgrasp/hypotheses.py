@@ -80,7 +80,10 @@ class Hypotheses:
 
     def quaternions(self, which: np.ndarray) -> np.ndarray:
         """Hand orientations ``(len(which), 4)`` of hypotheses ``which``, as ``[x, y, z, w]``."""
-        return Rotation.from_matrix(self.rotation[which]).as_quat().reshape(-1, 4)
+        # The hand frames are orthonormal by construction (closing, closing x approach,
+        # approach): scipy need not find the nearest rotation first (10x the cost).
+        return Rotation.from_matrix(self.rotation[which], assume_valid=True).as_quat().reshape(
+            -1, 4)
 
 
 def generate(
