@@ -191,9 +191,12 @@ def test_pick_ranks_the_grasps_of_every_box_together():
     success = [g.scores.success for g in every.pregrasps]
     assert success == sorted(success, reverse=True)
     assert success[0] >= max(g.scores.success for g in largest.pregrasps)
-    # Every grasp the largest box keeps is among them, with the same scores.
-    by_hypothesis = {g.hypothesis: g.scores for g in every.pregrasps}
-    assert all(by_hypothesis[g.hypothesis] == g.scores for g in largest.pregrasps)
+    # Every grasp the largest box keeps is among them, with the same scores (to the last
+    # bits: BLAS may sum a batch of other rows in another order).
+    by_hypothesis = {g.hypothesis: g.scores.model_dump() for g in every.pregrasps}
+    assert all(by_hypothesis[g.hypothesis] == pytest.approx(g.scores.model_dump(), rel=1e-12,
+                                                            abs=1e-15)
+               for g in largest.pregrasps)
 
 
 def test_request_contract_and_errors(duck):
