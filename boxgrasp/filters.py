@@ -482,8 +482,9 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
     good = grip >= need[rows] - 1e-9
     offset = np.zeros((len(rows), 3))
     if ctx.up is not None and (~good).any():
-        lifted, lift_offset, lift_advance, lift_grip = _lifted(h, rows[~good], planned, need,
-                                                               points, floor, ctx)
+        lifted, lift_offset, lift_advance, lift_grip = _lifted(h, rows[~good], local, half,
+                                                               planned, need, points, floor,
+                                                               ctx)
         bad = np.flatnonzero(~good)
         offset[bad[lifted]] = lift_offset[lifted]
         advance[bad[lifted]] = lift_advance[lifted]
@@ -556,10 +557,7 @@ def _reach(h: Hypotheses, rows: np.ndarray, offset: np.ndarray, local: np.ndarra
     origin = h.standoff[rows] + offset
     limit = planned[rows].copy()
     if floor is not None:
-        world = origin[:, None] + np.einsum("rij,rpj->rpi", frames, local[rows])
-        radius = np.einsum("rpj,rpj->rp", np.abs(np.einsum("rij,i->rj", frames, ctx.up))[:, None],
-                           half[rows])
-        lowest = (world @ ctx.up - radius).min(axis=1)
+        lowest = _lowest(frames, origin, local[rows], half[rows], ctx.up)
         down = -(h.approach[rows] @ ctx.up)
         with np.errstate(divide="ignore", invalid="ignore"):
             to_floor = np.where(down > 1e-9, (lowest - floor) / down,
@@ -583,6 +581,15 @@ def _reach(h: Hypotheses, rows: np.ndarray, offset: np.ndarray, local: np.ndarra
     by_floor = (to_floor <= advance + STOP_SHORT + 1e-9) & (to_floor < np.inf)
     grip = np.where(np.isfinite(advance), np.clip(grip, 0, None), 0.0)
     return advance, grip, by_floor
+
+
+def _lowest(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, half: np.ndarray,
+            up: np.ndarray) -> np.ndarray:
+    """The lowest point along ``up`` ``(R,)`` of each hand at ``frames (R, 3, 3)`` and
+    ``origin (R, 3)``, its parts ``local``, ``half (R, parts, 3)`` in the hand's frame."""
+    world = origin[:, None] + np.einsum("rij,rpj->rpi", frames, local)
+    radius = np.einsum("rpj,rpj->rp", np.abs(np.einsum("rij,i->rj", frames, up))[:, None], half)
+    return (world @ up - radius).min(axis=1)
 
 
 def _swept_bounds(frames, origin, local, half, opening, advance, hand):
@@ -641,10 +648,11 @@ def _reach_points(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, hal
     return advance, np.where(np.isfinite(third), advance - third, 0.0)
 
 
-def _lifted(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx: Context):
+def _lifted(h: Hypotheses, rows: np.ndarray, local: np.ndarray, half: np.ndarray, planned,
+            need, points, floor, ctx: Context):
     """Side grasps among ``rows`` tried lifted along ``up`` by :data:`SHIFT_STEPS` fractions of
     the most that leaves the fingers on the face: which grip (the least lift), their offset,
-    advance and grip ``(R,)`` each."""
+    advance and grip ``(R,)`` each. (``local``, ``half``: every hypothesis's hand parts.)"""
     lift_dir = ctx.up - (h.approach[rows] @ ctx.up)[:, None] * h.approach[rows]
     norm = np.linalg.norm(lift_dir, axis=1)
     side = norm > 0.7  # approach within 45° of horizontal
@@ -652,21 +660,38 @@ def _lifted(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx: 
     face_half = _box_half_along(h, rows, lift_dir, ctx)
     most = np.where(side, np.clip(face_half + ctx.hand.finger_width / 2
                                   - np.minimum(MIN_GRIP, face_half), 0, None), 0.0)
+    tried = side & (most > 0)
+    if floor is not None and tried.any():
+        # Those that cannot come in even lifted the most (the palm of a low object's side
+        # grasp) do not grip at any lift: not tried (a need of nothing would be met anyway).
+        tried &= ~(_under_the_plane(h, rows, lift_dir * most[:, None], local, half, floor,
+                                    ctx.up) & (need[rows] > 1e-9))
     steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
     shift = lift_dir[:, None] * (most[:, None] * steps)[:, :, None]  # (R, S, 3)
     opening = np.repeat(h.opening[rows][:, None], len(steps), axis=1)  # as they are
-    ok, pick, advance, grip = _first_grip(h, rows, side & (most > 0), opening, shift, planned,
-                                          need, points, floor, ctx)
+    ok, pick, advance, grip = _first_grip(h, rows, tried, opening, shift, planned, need,
+                                          points, floor, ctx)
     return ok, shift[pick], advance, grip
+
+
+def _under_the_plane(h: Hypotheses, rows: np.ndarray, lift: np.ndarray, local: np.ndarray,
+                     half: np.ndarray, floor: float, up: np.ndarray) -> np.ndarray:
+    """Which hands ``rows (R,)`` come in without coming down and are still under ``floor``
+    at their stand-off moved by ``lift (R, 3)`` (along ``up`` or level), and so at any part
+    of that lift: :func:`_reach` gives them no advance and no grip ``(R,)``. The margins leave
+    every hand near either bound to the reach test itself."""
+    lowest = _lowest(h.rotation[rows], h.standoff[rows], local[rows], half[rows], up)
+    level = -(h.approach[rows] @ up) <= 1e-9 - 1e-12  # _reach's `down > 1e-9` fails
+    return level & (lowest + lift @ up < floor - 1e-9)
 
 
 def _box_half_along(h: Hypotheses, rows: np.ndarray, directions: np.ndarray,
                     ctx: Context) -> np.ndarray:
     """Half the extent ``(R,)`` of the box of each hypothesis ``rows`` along ``directions
     (R, 3)`` (unit)."""
-    boxes = ctx.boxes
-    extents = np.array([boxes[b].half_extents for b in h.box[rows]]).reshape(-1, 3)
-    frames = np.array([boxes[b].rotation for b in h.box[rows]]).reshape(-1, 3, 3)
+    which = h.box[rows]  # each box's arrays once, then a row's by its box
+    extents = np.array([box.half_extents for box in ctx.boxes]).reshape(-1, 3)[which]
+    frames = np.array([box.rotation for box in ctx.boxes]).reshape(-1, 3, 3)[which]
     return np.einsum("ik,ik->i", np.abs(np.einsum("ij,ijk->ik", directions, frames)), extents)
 
 

@@ -171,6 +171,44 @@ def test_a_side_grasp_of_a_low_object_is_lifted_clear_of_the_table():
     assert found["support"].codes[side] == "fingers_below_support"
 
 
+def test_a_hand_under_the_plane_even_lifted_the_most_is_not_tried_lifted():
+    """The side grasps the lift does not try (``_under_the_plane``): at every lift up to the
+    most, the reach test gives them no advance and no grip; level hands it does not screen
+    out do come in lifted the most."""
+    from scipy.spatial.transform import Rotation
+
+    from boxgrasp.filters import SHIFT_STEPS, _hand_frame_parts, _reach, _under_the_plane
+
+    rng = np.random.default_rng(3)
+    up, floor = np.array([0.0, 0.0, 1.0]), 0.005
+    screened = kept = 0
+    for _ in range(6):
+        boxes = []
+        for _ in range(3):
+            size = rng.uniform([0.02, 0.02, 0.01], [0.09, 0.09, 0.12])
+            turn = Rotation.from_euler("z", rng.uniform(0, 180), degrees=True).as_matrix()
+            boxes.append(Box([*rng.uniform(-0.05, 0.05, 2), size[2] / 2], turn, size))
+        ctx = context(boxes, up=up, support=0.0)
+        for preshape in ("backup", "pincher"):
+            h = hypotheses(boxes, ctx, preshape)
+            local, half = _hand_frame_parts(h, ctx.hand)
+            rows = np.arange(len(h))
+            lift = np.outer(rng.uniform(0, 0.04, len(h)), up)
+            planned = np.einsum("ij,ij->i", h.position - h.standoff, h.approach)
+            under = _under_the_plane(h, rows, lift, local, half, floor, up)
+            none = np.zeros((0, 3), np.float32)
+            for fraction in np.linspace(0, 1, SHIFT_STEPS)[1:]:
+                advance, grip, _ = _reach(h, rows[under], lift[under] * fraction, local, half,
+                                          planned, none, floor, ctx)
+                assert np.all(advance == -np.inf) and np.all(grip == 0)
+            level = np.abs(h.approach @ up) < 1e-6
+            advance, _, _ = _reach(h, rows[level & ~under], lift[level & ~under], local, half,
+                                   planned, none, floor, ctx)
+            assert np.all(advance > -np.inf)
+            screened, kept = screened + under.sum(), kept + (level & ~under).sum()
+    assert screened > 20 and kept > 20
+
+
 def test_a_grasp_is_withdrawn_clear_of_a_neighbour_before_it_is_rejected():
     # A 3 cm bump on a 4 cm block: the fingers of a deep top-down grasp of the bump would reach
     # into the block below. Withdrawn, they stop short and keep a grip.
