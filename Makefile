@@ -24,7 +24,7 @@ test: setup-test
 	$(BIN)/python -m pytest
 
 bench: setup-test
-	for name in mvbb decompose plan views scene quality stereo service scale; do \
+	for name in mvbb decompose plan views pauses scene quality stereo service scale; do \
 		$(BIN)/python bench/page.py $$name || exit 1; done
 
 lint: setup-test

@@ -25,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import logging
 import multiprocessing as mp
 import os
@@ -175,6 +176,12 @@ def _worker_main(conn, warm: bool, limits) -> None:
         compiled.warm()  # the compiled loops: from numba's cache, or compiled (seconds) once
         rng = np.random.default_rng(0)
         plan(rng.uniform(-0.03, 0.03, (500, 3)))
+    # What the process has loaded (modules, the weights, the compiled loops, the warm-up's
+    # caches: some 130k objects) is moved out of the collector's reach; a full collection
+    # would walk it all, about 90 ms on a 2-core machine, once every hundred plans or so
+    # (bench/pauses.py).
+    gc.collect()
+    gc.freeze()
     conn.send(("ready", os.getpid()))
     blocks = _Blocks()
     while True:
