@@ -26,11 +26,10 @@ from pathlib import Path
 ROOT = Path(__file__).parent.parent
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(ROOT))
+from _timing import interleaved  # noqa: E402, I001  (one BLAS thread: before numpy)
 
 import numpy as np  # noqa: E402
 from scipy.spatial import ConvexHull  # noqa: E402
-
-from _timing import interleaved  # noqa: E402  (sets one thread first)
 
 OLD = "boxgrasp_against"
 

@@ -15,11 +15,10 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _timing import median_ms  # noqa: E402, I001  (one BLAS thread: before numpy)
 from boxgrasp import mvbb  # noqa: E402
 from boxgrasp.decompose import decompose  # noqa: E402
 from boxgrasp.teacher.clouds import view_cloud  # noqa: E402
-
-from _timing import median_ms  # noqa: E402  (sets one thread first)
 
 
 def main() -> None:

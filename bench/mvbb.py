@@ -14,12 +14,11 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _timing import median_ms  # noqa: E402, I001  (one BLAS thread: before numpy)
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from boxgrasp import mvbb, pca_box  # noqa: E402
-
-from _timing import median_ms  # noqa: E402  (sets one thread first)
 
 
 def cloud(count: int, seed: int = 0) -> np.ndarray:

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _timing import interleaved, median_ms, report  # noqa: E402, I001  (one BLAS thread: before numpy)
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
@@ -21,8 +22,6 @@ from boxgrasp import Box, plan  # noqa: E402
 from boxgrasp.decompose import Decomposition, Part, decompose  # noqa: E402
 from boxgrasp.plan import parse_request, select  # noqa: E402
 from boxgrasp.teacher.clouds import view_cloud  # noqa: E402
-
-from _timing import interleaved, median_ms, report  # noqa: E402  (sets one thread first)
 
 CAMERA = [0.35, -0.25, 0.35]
 

@@ -30,14 +30,13 @@ from http.client import HTTPConnection
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _timing import interleaved  # noqa: E402, I001  (one BLAS thread: before numpy)
 import httpx  # noqa: E402
 import numpy as np  # noqa: E402
 
 from boxgrasp import plan  # noqa: E402
 from boxgrasp.teacher.clouds import view_cloud  # noqa: E402
 from clients.client import HttpClient, ZenohClient  # noqa: E402
-
-from _timing import interleaved  # noqa: E402  (one BLAS thread, as in the workers)
 
 CAMERA = [0.35, -0.25, 0.35]
 OPTIONS = {"viewpoint": CAMERA, "up": [0, 0, 1], "task": "show", "hand": {"max_opening": 0.15}}

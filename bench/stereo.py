@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _timing import median_ms, report  # noqa: E402, I001  (one BLAS thread: before numpy)
 import numpy as np  # noqa: E402
 
 from boxgrasp.decompose import decompose  # noqa: E402
@@ -25,8 +26,6 @@ from boxgrasp.stereo import (  # noqa: E402
     trim_edges,
 )
 from boxgrasp.teacher.render import Scene, StereoCamera  # noqa: E402
-
-from _timing import median_ms, report  # noqa: E402  (sets one thread first)
 
 CAMERA = StereoCamera(eye=(0.38, -0.3, 0.37))
 RANGE = {"near": 0.3, "far": 1.5}

@@ -25,13 +25,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).parent.parent))
+from _timing import interleaved  # noqa: E402, I001  (one BLAS thread: before numpy)
 import numpy as np  # noqa: E402
 from scipy.spatial import ConvexHull  # noqa: E402
 
 from boxgrasp import plan  # noqa: E402
 from boxgrasp.teacher.clouds import view_cloud  # noqa: E402
-
-from _timing import interleaved  # noqa: E402  (sets one thread first)
 
 CACHE = Path(__file__).parent.parent / "data" / "bench"
 
