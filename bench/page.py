@@ -15,6 +15,7 @@ import ast
 import datetime
 import os
 import platform
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -63,9 +64,19 @@ def main() -> int:
         "```",
         "",
     ]
-    (RESULTS / f"{args.name}.md").write_text("\n".join(page))
+    path = RESULTS / f"{args.name}.md"
+    notes = written_after_the_figures(path.read_text()) if path.exists() else ""
+    path.write_text("\n".join(page) + (f"\n{notes}" if notes else ""))
     print("\n".join(lines))
     return 0
+
+
+def written_after_the_figures(page: str) -> str:
+    """The sections of an existing page after its figures (what was written about earlier
+    runs and changes): a new run replaces the figures, and keeps those."""
+    _, found, after = page.partition("\n## The figures\n")
+    start = re.search(r"^## ", after, re.MULTILINE) if found else None
+    return after[start.start():] if start else ""
 
 
 if __name__ == "__main__":

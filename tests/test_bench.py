@@ -33,3 +33,17 @@ def test_a_timed_benchmark_sets_one_thread_before_numpy_loads(path):
         f"{path.name}: _timing (line {timing}) after a module that loads BLAS "
         f"(line {first_blas})")
     assert len(TIMED) >= 8
+
+
+def test_a_page_written_again_keeps_what_was_written_after_its_figures():
+    import sys
+
+    sys.path.insert(0, str(BENCH))
+    from page import written_after_the_figures
+
+    page = ("# Title\n\nWhat it measures.\n\n## The figures\n\n```\nmedian 5.2x\n```\n\n"
+            "## Against the tree before\n\nA note.\n\n## Another change\n\nMore.\n")
+    kept = written_after_the_figures(page)
+    assert kept == "## Against the tree before\n\nA note.\n\n## Another change\n\nMore.\n"
+    assert written_after_the_figures("# Title\n\n## The figures\n\n```\n5x\n```\n") == ""
+    assert written_after_the_figures("# A page without figures\n\n## Notes\n") == ""
