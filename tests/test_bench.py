@@ -36,10 +36,14 @@ def test_a_timed_benchmark_sets_one_thread_before_numpy_loads(path):
 
 
 def test_a_page_written_again_keeps_what_was_written_after_its_figures():
-    import sys
+    import importlib.util
 
-    sys.path.insert(0, str(BENCH))
-    from page import written_after_the_figures
+    # Loaded from its file: bench/ on sys.path would shadow the service package (its
+    # bench/service.py) for every process started after it.
+    spec = importlib.util.spec_from_file_location("bench_page", BENCH / "page.py")
+    page_module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(page_module)
+    written_after_the_figures = page_module.written_after_the_figures
 
     page = ("# Title\n\nWhat it measures.\n\n## The figures\n\n```\nmedian 5.2x\n```\n\n"
             "## Against the tree before\n\nA note.\n\n## Another change\n\nMore.\n")
