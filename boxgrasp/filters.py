@@ -25,7 +25,7 @@ from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.hypotheses import Hypotheses
 from boxgrasp.points import column_max, column_min, floor_cells, least_at
-from boxgrasp.schema import Filters, Hand, PlanRequest
+from boxgrasp.schema import CollisionFilter, Filters, Hand, PlanRequest
 
 ORDER = ("task", "size", "occlusion", "blocking", "visibility", "support", "approach_cone",
          "collision", "quality")
@@ -151,6 +151,16 @@ class Context:
         self.nudged = (rows, _nudged(stuck, np.arange(len(stuck)), planned, need, points,
                                      floor, self))
         return bool(self.nudged[1][0].any())
+
+    def short_of_a_grip(self, need: np.ndarray, shallow: np.ndarray) -> bool:
+        """Whether a hand :func:`clear_hand` brought in got less than its grip ``need (H,)``
+        but at least ``shallow (H,)``, or stopped on the object short of a grip (opened
+        wider or moved, it may get that)."""
+        if self.grip is None:
+            return False
+        with np.errstate(invalid="ignore"):  # NaN: not brought in
+            between = (self.grip >= shallow - 1e-9) & (self.grip < need - 1e-9)
+        return self._widen_args is not None or bool(between.any())
 
     def hand_parts(self, h: Hypotheses) -> tuple[np.ndarray, ...]:
         """The hand's palm and fingers at every hypothesis (see :func:`_finger_boxes`), once."""
@@ -388,8 +398,9 @@ def _hand_frame_parts(h: Hypotheses, hand: Hand) -> tuple[np.ndarray, np.ndarray
     return local, half
 
 
-#: The least depth (m) a raised hypothesis keeps its fingers on the object (see below).
-MIN_GRIP = 0.01
+#: The least depth (m) a raised hypothesis keeps its fingers on the object (see below): the
+#: collision filter's default ``min_grip``.
+MIN_GRIP = CollisionFilter.model_fields["min_grip"].default
 #: A box thinner than twice :data:`MIN_GRIP` along the approach is gripped by half its depth;
 #: by a pincher, which plans to close on that half, by this fraction of its depth (80 % of the
 #: half). The box reaches up to the highest of its noisy points, so the material a pincher's
@@ -399,11 +410,12 @@ MIN_GRIP = 0.01
 THIN_GRIP = 0.4
 
 
-def grip_needed(h: Hypotheses) -> np.ndarray:
+def grip_needed(h: Hypotheses, least: float = MIN_GRIP) -> np.ndarray:
     """The material ``(H,)`` (m along the approach) each hypothesis's fingers must have
-    between them to grip (see :data:`MIN_GRIP` and :data:`THIN_GRIP`)."""
+    between them to grip: ``least`` (``filters.collision.min_grip``), less on a thin box (see
+    :data:`MIN_GRIP` and :data:`THIN_GRIP`)."""
     share = np.where(h.preshape == "pincher", THIN_GRIP, 0.5)
-    return np.minimum(MIN_GRIP, share * h.depth)
+    return np.minimum(least, share * h.depth)
 
 
 def lowest_point(centers, half, rotations, up: np.ndarray) -> np.ndarray:
@@ -476,7 +488,7 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
         return 0
     local, half = _hand_frame_parts(h, ctx.hand)
     planned = np.einsum("ij,ij->i", h.position - h.standoff, h.approach)
-    need = grip_needed(h)
+    need = grip_needed(h, s.collision.min_grip)
     advance, grip, by_floor = _reach(h, rows, np.zeros((len(rows), 3)), local, half, planned,
                                      points, floor, ctx)
     good = grip >= need[rows] - 1e-9
@@ -887,7 +899,7 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
         return verdict
     rows = np.arange(len(h)) if which is None else np.flatnonzero(which)
     if ctx.stopped is not None:
-        need, grip = grip_needed(h), ctx.grip
+        need, grip = grip_needed(h, ctx.settings.collision.min_grip), ctx.grip
         stopped = rows[ctx.stopped[rows]]
         removed[stopped] = True
         verdict.explain(stopped, "object_in_the_way", lambda i: (

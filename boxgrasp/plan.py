@@ -27,7 +27,7 @@ from boxgrasp import answer, ranking, scene
 from boxgrasp.box import Box
 from boxgrasp.decompose import Decomposition, Part, fit_and_split
 from boxgrasp.errors import InputError
-from boxgrasp.filters import Context, order_boxes, run_all, task, view_cos
+from boxgrasp.filters import Context, grip_needed, order_boxes, run_all, task, view_cos
 from boxgrasp.hypotheses import generate, join
 from boxgrasp.points import MIN_POINTS, column_mean, pick
 from boxgrasp.ranking import model_version
@@ -196,17 +196,18 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     if result.pregrasps:
         return result
 
-    def again(stage: str, setting: tuple[str, str, object], cause: str, remedy: str):
-        """The selection made again with one filter ``setting`` (filter, field, value)
-        changed: its plan when that keeps a pre-grasp — its stages the second selection's,
-        the total both (``stage``: the second's time), the explanation saying why — else
-        None."""
+    def again(stage: str, settings: list[tuple[str, str, object]], cause: str, remedy: str,
+              *, nudged: tuple | None = None):
+        """The selection made again with filter ``settings`` (filter, field, value) changed:
+        its plan when that keeps a pre-grasp — its stages the second selection's, the total
+        both (``stage``: the second's time), the explanation saying why — else None.
+        ``nudged``: this selection's widened hands, when the second needs the same grip."""
         changed = request.model_copy(deep=True)
-        section, name, value = setting
-        setattr(getattr(changed.filters, section), name, value)
+        for section, name, value in settings:
+            setattr(getattr(changed.filters, section), name, value)
         start = time.perf_counter()
         second = select(points, decomposition, changed, counts=counts, timings=dict(timings),
-                        whole_box=whole_box, scene=scene, nudged=context.nudged)
+                        whole_box=whole_box, scene=scene, nudged=nudged)
         if not second.pregrasps:
             return None
         second.timings[stage] = (time.perf_counter() - start) * 1e3
@@ -225,21 +226,41 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         # below), the seen faces alone, opened wider, leave no more. With no face seen
         # edge-on, that selection would be this one: it is not made.
         limit = np.degrees(np.arccos(visible.edge_on_cos))
-        return again("edge_on_selection", ("visibility", "min_cos", visible.edge_on_cos),
+        return again("edge_on_selection", [("visibility", "min_cos", visible.edge_on_cos)],
                      "no face turned towards the camera leaves a grasp",
                      f"faces seen edge-on, up to {limit:.1f}° from the view ray, are allowed"
                      ) or result
     collision = request.filters.collision
-    if collision.enabled and collision.widen == "fallback" and context.would_widen():
+    if not (collision.enabled and collision.widen == "fallback"):
+        return result
+    wider = (f"opened wider, up to max_opening {request.hand.max_opening:.3f} m, or moved "
+             "along the face beside what stopped it")
+    if context.would_widen():
         # Nothing grips at the opening each box needs, at the middle of its face: the hand
         # opened wider, a finger goes down beside a rim's wall instead of onto the slope next
         # to it; or moved along the face, beside a part that joins its middle. Only here: a
         # wider hand ranked among the others was chosen over ones that hold.
-        return again("widened_selection", ("collision", "widen", "always"),
-                     "no hand opened as wide as its box needs keeps a grasp",
-                     f"opened wider, up to max_opening {request.hand.max_opening:.3f} m, or "
-                     "moved along the face beside what stopped it") or result
+        widened = again("widened_selection", [("collision", "widen", "always")],
+                        "no hand opened as wide as its box needs keeps a grasp", wider,
+                        nudged=context.nudged)
+        if widened is not None:
+            return widened
+    shallow = collision.min_grip * SHALLOW_GRIP
+    if context.short_of_a_grip(grip_needed(hypotheses, collision.min_grip),
+                               grip_needed(hypotheses, shallow)):
+        # Nothing grips with min_grip of the object between the fingers, even opened wider
+        # or moved: the fingers on half as much (the near bar of a lying I, seen deeper than
+        # it is: a hand that gets down beside its stem closes on 7 mm of it).
+        return again("shallow_selection", [("collision", "widen", "always"),
+                                           ("collision", "min_grip", shallow)],
+                     f"no hand keeps a grasp with {collision.min_grip:.3f} m of the object "
+                     "between its fingers",
+                     f"a grip on {shallow:.3f} m is allowed, the hand {wider}") or result
     return result
+
+
+#: A plan that would be empty is made again with this share of ``filters.collision.min_grip``.
+SHALLOW_GRIP = 0.5
 
 
 def preshapes(request: PlanRequest) -> tuple[str, ...]:

@@ -172,6 +172,11 @@ class CollisionFilter(Switch):
         "else moved along its face so that a finger goes down beside a part joining the "
         "face's middle (a bar's stem): `fallback` only when the plan would otherwise be empty "
         "(the plan says so), `always`, or `never`"))
+    min_grip: float = Field(0.01, gt=0, le=0.05, description=(
+        "the least material (m along the approach) a grip needs between the fingers, less on "
+        "a thin box (half its depth; a pincher 40 %); with `widen: fallback`, a plan that "
+        "would otherwise be empty is made again with half of it, opened wider or moved where "
+        "that helps (the plan says so)"))
 
 
 class QualityFilter(Switch):
