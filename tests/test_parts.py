@@ -234,6 +234,32 @@ def test_a_bar_whose_middle_a_stem_joins_is_grasped_beside_the_stem():
     assert outcome.success, outcome.reason
 
 
+def test_a_bar_seen_deeper_than_it_is_is_grasped_on_less_of_it():
+    """The same slab at seed 4: its near bar is seen 4 cm deep, wider than it is, and opened
+    wider or moved beside the stem the hand closes on 7-8 mm of it, short of the 1 cm
+    (``filters.collision.min_grip``) a grip needs: every hypothesis goes. The plan is then
+    made again on half of that, and says so; its first grasp lifts the slab in pybullet."""
+    world, body = drop("random/200", seed=4)
+    try:
+        view = view_of(world)
+        strict = plan_images(**view, filters={"collision": {"widen": "never"}})
+        result = plan_images(**view, task="pick", max_results=3)
+        assert strict.pregrasps == []
+        assert result.pregrasps, result.explanation
+        assert "with 0.010 m of the object between its fingers" in result.explanation
+        assert "a grip on 0.005 m is allowed" in result.explanation
+        assert "shallow_selection" in result.timings
+        # The same setting asked for: the same pre-grasps, with no selection made again.
+        asked = plan_images(**view, task="pick", max_results=3,
+                            filters={"collision": {"widen": "always", "min_grip": 0.005}})
+        assert [g.model_dump() for g in asked.pregrasps] == [g.model_dump()
+                                                             for g in result.pregrasps]
+        outcome = execute(PandaHand(world.client), body, result.pregrasps[0])
+    finally:
+        world.close()
+    assert outcome.success, outcome.reason
+
+
 def test_a_plan_that_grips_at_the_fitted_opening_is_not_widened():
     """The fallback changes only empty plans: an upright cup's plan is the same with
     ``widen: never`` and by default, every hand opened to what its box needs."""
