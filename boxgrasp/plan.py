@@ -228,8 +228,8 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         limit = np.degrees(np.arccos(visible.edge_on_cos))
         return again("edge_on_selection", [("visibility", "min_cos", visible.edge_on_cos)],
                      "no face turned towards the camera leaves a grasp",
-                     f"faces seen edge-on, up to {limit:.1f}° from the view ray, are allowed"
-                     ) or result
+                     f"faces seen edge-on, up to {limit:.1f}° from the view ray, are allowed",
+                     nudged=context.nudged) or result
     collision = request.filters.collision
     if not (collision.enabled and collision.widen == "fallback"):
         return result
