@@ -828,11 +828,12 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
     floor = ctx.support_height + settings.clearance
     deep = lowest < floor - 1e-6  # a hand stopped at the floor is on it, not under it
     degrees = np.degrees(np.arcsin(np.clip(upward, -1, 1)))
+    least = ctx.settings.collision.min_grip  # what clear_hand withdraws the hand to
     verdict.explain(below, "approach_from_below", lambda i: (
         f"approach points {degrees[i]:.0f}° upward, from below the support plane"))
     verdict.explain(deep & ~below, "fingers_below_support", lambda i: (
         f"the hand would reach {floor - lowest[i]:.3f} m below the support plane "
-        f"(+{settings.clearance:.3f} m clearance), even withdrawn to {MIN_GRIP:.3f} m of grip"))
+        f"(+{settings.clearance:.3f} m clearance), even withdrawn to {least:.3f} m of grip"))
     verdict.removed = below | deep
     return verdict
 
@@ -911,6 +912,7 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
         hit = _collides(centers[rows], half[rows], rotations[rows], ctx.obstacles,
                         ctx.settings.collision.clearance, none)
         names = ("palm", "a finger", "a finger")
+        least = ctx.settings.collision.min_grip
         met = np.flatnonzero(hit.any(axis=(1, 2)) & ~removed[rows])
         removed[rows[met]] = True
         row = dict(zip(rows[met].tolist(), met.tolist(), strict=True))
@@ -918,7 +920,7 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
         def reason(i: int) -> str:
             part, box = np.argwhere(hit[row[i]])[0]  # the first part, and the first box it meets
             return (f"{names[part]} would intersect scene box {box} (another object) at the "
-                    f"grasp pose, even withdrawn to {MIN_GRIP:.3f} m of grip")
+                    f"grasp pose, even withdrawn to {least:.3f} m of grip")
 
         verdict.explain(rows[met], "hand_collision", reason)
     verdict.removed = removed
