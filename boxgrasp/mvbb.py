@@ -389,8 +389,7 @@ class _Hull:
         """Unit normals ``(<=count, 3)`` of the largest hull facets."""
         if len(self.normals) == 0 or count <= 0:
             return np.zeros((0, 3))
-        a, b, c = (self.sample[self.simplices[:, i]] for i in range(3))
-        area = np.linalg.norm(cross(b - a, c - a), axis=1)
+        area = _facet_areas(self.sample, self.simplices)  # twice each facet's area
         return self.normals[np.argsort(area)[::-1][:count]]
 
     def edge_axes(self, max_vertices: int = SMALL_HULL) -> np.ndarray:
@@ -399,10 +398,7 @@ class _Hull:
         hundred axes cost less than the search on a large hull."""
         if len(self.vertices) > max_vertices:
             return np.zeros((0, 3))
-        edges = self.edges[np.linalg.norm(self.edges, axis=1) > 1e-12]
-        i, j = np.triu_indices(len(edges), 1)
-        axes = np.concatenate([edges, cross(edges[i], edges[j])])
-        return axes[np.linalg.norm(axes, axis=1) > 1e-12]
+        return _edge_axes(np.ascontiguousarray(self.edges, dtype=float))
 
     def fit_around(self, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For each unit axis ``(K, 3)``, the smallest box with that axis around the hull.
@@ -545,6 +541,47 @@ def _rectangles(axes, normals, facets, edges, ends, sample, vertices,
         rotations[k, 2, 1] = d0 * s1 - d1 * s0
         rotations[k, 0, 2], rotations[k, 1, 2], rotations[k, 2, 2] = d0, d1, d2
     return volumes, rotations
+
+
+@compiled("f8[::1](f8[:, ::1], i8[:, ::1])")
+def _facet_areas(sample, simplices):  # pragma: no cover - compiled; see _Hull
+    """The length of the cross product of each facet's two sides from its first corner
+    (twice its area), numpy's arithmetic in numpy's order (:func:`cross`, then the norm)."""
+    area = np.empty(simplices.shape[0])
+    for f in range(simplices.shape[0]):
+        a, b, c = simplices[f, 0], simplices[f, 1], simplices[f, 2]
+        u0, u1, u2 = (sample[b, 0] - sample[a, 0], sample[b, 1] - sample[a, 1],
+                      sample[b, 2] - sample[a, 2])
+        v0, v1, v2 = (sample[c, 0] - sample[a, 0], sample[c, 1] - sample[a, 1],
+                      sample[c, 2] - sample[a, 2])
+        x, y, z = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+        area[f] = np.sqrt(x * x + y * y + z * z)
+    return area
+
+
+@compiled("f8[:, ::1](f8[:, ::1])")
+def _edge_axes(edges):  # pragma: no cover - compiled; see _Hull.edge_axes
+    """The edges ``(E, 3)`` longer than 1e-12, then the cross product of each pair of them
+    (``i < j``, row by row), those longer than 1e-12: :meth:`_Hull.edge_axes`'s axes."""
+    kept = np.empty((edges.shape[0], 3))
+    m = 0
+    for e in range(edges.shape[0]):
+        x, y, z = edges[e, 0], edges[e, 1], edges[e, 2]
+        if np.sqrt(x * x + y * y + z * z) > 1e-12:
+            kept[m, 0], kept[m, 1], kept[m, 2] = x, y, z
+            m += 1
+    axes = np.empty((m + m * (m - 1) // 2, 3))
+    axes[:m] = kept[:m]
+    k = m
+    for i in range(m):
+        a0, a1, a2 = kept[i, 0], kept[i, 1], kept[i, 2]
+        for j in range(i + 1, m):
+            b0, b1, b2 = kept[j, 0], kept[j, 1], kept[j, 2]
+            x, y, z = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+            if np.sqrt(x * x + y * y + z * z) > 1e-12:
+                axes[k, 0], axes[k, 1], axes[k, 2] = x, y, z
+                k += 1
+    return axes[:k].copy()
 
 
 @compiled("Tuple((i8[:, ::1], i8[:, ::1], i8[::1]))(i8[:, ::1], i8[:, ::1], i8)")

@@ -135,10 +135,10 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
     kept = ~np.logical_or.reduce([v.removed for v in verdicts.values()])
     model = model_of(request)
     verdict = verdicts["quality"] = Verdict(np.zeros(len(h), dtype=bool))
+    # The scores by name arrive with the first box scored; with none, the model's names with
+    # no rows (one network pass on nothing, some 0.2 ms, only then).
     scored = Scored(model, np.zeros(0, int), np.zeros((0, request.projection_cells ** 2 + 3)),
-                    _learned(model, np.zeros((0, request.projection_cells ** 2 + 3)),
-                             np.zeros((0, len(CONTEXT))), np.zeros(0, int), verdict,
-                             request, h.preshape[:0]))
+                    {})
     boxes = [part.box for part in parts]
     members = {b: np.flatnonzero(kept & (h.box == b)) for b in order}
     pending = [b for b in order if len(members[b])]
@@ -157,9 +157,13 @@ def score(h: Hypotheses, verdicts: dict[str, Verdict], order: list[int], parts: 
         scored.candidates = np.concatenate([scored.candidates, which])
         scored.rows = np.concatenate([scored.rows, block])
         scored.context = np.concatenate([scored.context, around])
-        scored.learned = {k: np.concatenate([v, learned[k]]) for k, v in scored.learned.items()}
+        scored.learned = learned if not scored.learned else {
+            k: np.concatenate([v, learned[k]]) for k, v in scored.learned.items()}
         if not every and not verdict.removed[which].all():
             break
+    if not len(scored.candidates):
+        scored.learned = _learned(model, scored.rows, scored.context, scored.candidates, verdict,
+                                  request, h.preshape[:0])
     if (request.filters.quality.fallback and len(scored.candidates)
             and verdict.removed[scored.candidates].all()):
         # The first box the heuristics keep, or every box they keep.

@@ -247,11 +247,8 @@ def _extents_kernel(points, heights, bases, threshold, margin,
             for q in range(2):
                 virtual = (m - 1) * (0.02 if q == 0 else 0.98)
                 previous = min(int(np.floor(virtual)), m - 1)
-                following = min(previous + 1, m - 1)
                 gamma = virtual - previous
-                ordered = np.partition(values[:m], previous)
-                a = ordered[previous]
-                b = a if following == previous else ordered[following:m].min()
+                a, b = _order_pair(values, m, previous, q == 1)
                 step = b - a
                 value = b - step * (1 - gamma) if gamma >= 0.5 else a + step * gamma
                 if q == 0:
@@ -268,6 +265,54 @@ def _extents_kernel(points, heights, bases, threshold, margin,
             below += within and heights[i, c] <= -threshold
         under[c] = below > under_share * count
     return flat, low, high, inside, under
+
+
+@compiled("UniTuple(f8, 2)(f8[::1], i8, i8, b1)")
+def _order_pair(values, m, previous, top):  # pragma: no cover - compiled; _extents
+    """The ``previous``-th smallest of ``values[:m]`` and the next one (itself when it is the
+    last): ``np.partition(values[:m], previous)[previous]`` and the least after it, the two
+    order statistics np.percentile's linear rule reads. From a max-heap of the
+    few values past the nearer end (``top``: the largest), not a partition of all ``m``:
+    the 2 % and 98 % points need some 2 % of them."""
+    sign = -1.0 if top else 1.0
+    t = m - 1 - previous
+    size = t + 1 if top else min(previous + 2, m)
+    heap = np.empty(size)
+    count = 0
+    for i in range(m):
+        w = sign * values[i]
+        if count < size:  # push, sifting up
+            j = count
+            count += 1
+            while j > 0:
+                parent = (j - 1) // 2
+                if heap[parent] >= w:
+                    break
+                heap[j] = heap[parent]
+                j = parent
+            heap[j] = w
+        elif w < heap[0]:  # replace the largest, sifting down
+            j = 0
+            while True:
+                child = 2 * j + 1
+                if child >= size:
+                    break
+                if child + 1 < size and heap[child + 1] > heap[child]:
+                    child += 1
+                if heap[child] <= w:
+                    break
+                heap[j] = heap[child]
+                j = child
+            heap[j] = w
+    largest = heap[0]  # the heap's: order statistic size - 1 of the signed values
+    second = largest
+    if size >= 2:
+        second = heap[1] if size == 2 or heap[1] >= heap[2] else heap[2]
+    if top:
+        return sign * largest, (sign * second if t >= 1 else sign * largest)
+    if size == previous + 2:
+        return second, largest
+    return largest, largest
 
 
 def _carried(extents: _Extents, c: int, height: np.ndarray, threshold: float) -> bool:

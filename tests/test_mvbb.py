@@ -289,6 +289,35 @@ def test_quickhull_of_points_on_a_grid_and_of_a_flat_sample():
     assert hull.volume == pytest.approx(0, abs=1e-12) and len(hull.vertices) >= 4
 
 
+def test_the_hulls_axes_are_numpys_facet_areas_and_edge_crosses():
+    # The compiled facet areas and edge axes against the numpy they replace, to the bit: the
+    # largest facets in the same order, the same axes in the same order; on random hulls,
+    # on a cube's lattice (equal facets), and on hulls of a handful of points.
+    from boxgrasp.mvbb import _edge_axes, _facet_areas, _Hull, cross
+
+    rng = np.random.default_rng(3)
+    lattice = np.stack(np.meshgrid(*[np.linspace(0, 0.1, 5)] * 3), axis=-1).reshape(-1, 3)
+    samples = [lattice] + [rng.normal(size=(int(rng.integers(5, 400)), 3))
+                           * rng.uniform(1e-3, 0.2, 3) for _ in range(12)]
+    samples += [rng.normal(size=(n, 3)) * 0.05 for n in (5, 6, 9, 12)]
+    for sample in samples:
+        hull = _Hull(sample)
+        a, b, c = (hull.sample[hull.simplices[:, i]] for i in range(3))
+        area = np.linalg.norm(cross(b - a, c - a), axis=1)
+        np.testing.assert_array_equal(_facet_areas(hull.sample, hull.simplices), area)
+        np.testing.assert_array_equal(hull.large_facet_normals(8),
+                                      hull.normals[np.argsort(area)[::-1][:8]])
+        edges = hull.edges[np.linalg.norm(hull.edges, axis=1) > 1e-12]
+        i, j = np.triu_indices(len(edges), 1)
+        axes = np.concatenate([edges, cross(edges[i], edges[j])])
+        np.testing.assert_array_equal(_edge_axes(np.ascontiguousarray(hull.edges)),
+                                      axes[np.linalg.norm(axes, axis=1) > 1e-12])
+    # Zero-length and parallel edges are left out, as numpy's masks leave them out.
+    edges = np.array([[1.0, 0, 0], [0, 0, 0], [2.0, 0, 0], [0, 1.0, 0]])
+    np.testing.assert_array_equal(_edge_axes(edges), [[1, 0, 0], [2, 0, 0], [0, 1, 0],
+                                                      [0, 0, 1], [0, 0, 2]])
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_principal_axes_are_the_scatters_eigenvectors(seed):
     from boxgrasp.mvbb import principal_axes

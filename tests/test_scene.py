@@ -291,6 +291,30 @@ def test_plane_extents_are_numpys_percentiles_of_the_inliers():
                                         > UNDER * on.sum())
 
 
+def test_order_pairs_are_numpys_partition():
+    # The compiled pair of order statistics (a heap of the values past the nearer end) against
+    # np.partition, at numpy's 2 % and 98 % positions and at every position of short arrays,
+    # on values with many ties and on sorted ones (every value enters the heap).
+    from boxgrasp.segment import _order_pair
+
+    rng = np.random.default_rng(2)
+    arrays = [rng.normal(size=int(rng.integers(1, 3000))) for _ in range(30)]
+    arrays += [rng.integers(0, 4, size=int(rng.integers(1, 50))).astype(float)
+               for _ in range(30)]
+    arrays += [np.arange(500.0), np.arange(500.0)[::-1].copy(), np.zeros(7)]
+    for values in arrays:
+        m = len(values)
+        positions = (range(m) if m <= 12 else
+                     {min(int(np.floor((m - 1) * q)), m - 1) for q in (0.02, 0.98)})
+        for previous in positions:
+            following = min(previous + 1, m - 1)
+            ordered = np.partition(values, previous)
+            expected = (ordered[previous], ordered[previous] if following == previous
+                        else ordered[following:].min())
+            for top in (False, True):
+                assert _order_pair(values, m, previous, top) == expected, (m, previous, top)
+
+
 def test_components_are_scipys_connected_components():
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
