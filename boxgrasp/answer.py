@@ -112,8 +112,8 @@ def rejections(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection
     preshapes, faces = h.preshape.tolist(), [FACE_NAMES[f] for f in h.face.tolist()]
     listed: dict[tuple[int, str], list[str]] = {}
     rejected = []
-    for i, pattern in zip(blamed.tolist(), bits, strict=True):
-        name = selection.blame[i]
+    names = selection.blame[blamed].tolist()
+    for i, pattern, name in zip(blamed.tolist(), bits, names, strict=True):
         also = listed.get((pattern, name))
         if also is None:
             also = listed[pattern, name] = [n for k, n in enumerate(later)
@@ -123,7 +123,8 @@ def rejections(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection
             reason = (f"box {boxes[i]} is not the task's box: {request.task} uses {what}, "
                       f"box {chosen}{order_text}")
         else:
-            code, reason = verdicts[name].codes[i], verdicts[name].reasons[i]
+            verdict = verdicts[name]
+            code, reason = verdict.codes[i], verdict.reasons[i]
         rejected.append({"hypothesis": i, "box": boxes[i], "face": faces[i],
                          "orientation_deg": degrees[i], "preshape": preshapes[i],
                          "filter": name, "code": code, "reason": reason, "also": also})

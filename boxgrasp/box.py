@@ -56,6 +56,9 @@ def _face_axes() -> tuple[np.ndarray, ...]:
 
 
 _FACE_AXES = _face_axes()
+#: Each face's two side axes ``(6, 2)``, and its name, axis and sign as Python values.
+_FACE_SIDES = np.stack(_FACE_AXES[2:], axis=1)
+_FACE_KEYS = tuple(zip(FACE_NAMES, _FACE_AXES[0].tolist(), _FACE_AXES[1].tolist(), strict=True))
 
 
 def _frozen(array) -> np.ndarray:
@@ -165,18 +168,24 @@ class Box:
     @cached_property
     def faces(self) -> tuple[Face, ...]:
         """The six faces, in the order of :data:`FACE_NAMES`."""
-        axis, sign, first, second = _FACE_AXES
+        axis, sign = _FACE_AXES[:2]
         normals = sign[:, None] * self.rotation.T[axis]  # (6, 3)
         centers = self.center + normals * self.half_extents[axis][:, None]
-        edges = self.rotation.T[np.stack([first, second], axis=1)]  # (6, 2, 3)
-        lengths = self.extents[np.stack([first, second], axis=1)]  # (6, 2)
+        edges = self.rotation.T[_FACE_SIDES]  # (6, 2, 3)
+        lengths = self.extents[_FACE_SIDES]  # (6, 2)
         for array in (normals, centers, edges, lengths):
             array.flags.writeable = False  # each face's arrays are read-only views of these
         depth = self.extents[axis].tolist()
-        return tuple(Face(name=name, axis=int(axis[f]), sign=int(sign[f]), center=centers[f],
-                          normal=normals[f], edges=edges[f], lengths=lengths[f],
-                          depth=depth[f])
-                     for f, name in enumerate(FACE_NAMES))
+        # A box's faces are made for most boxes of a plan: the frozen dataclass's fields are
+        # set at once (its __init__ sets each through object.__setattr__, 2.5 against 1.2 µs).
+        faces = []
+        for f, (name, k, side) in enumerate(_FACE_KEYS):
+            face = object.__new__(Face)
+            face.__dict__.update(name=name, axis=k, sign=side, center=centers[f],
+                                 normal=normals[f], edges=edges[f], lengths=lengths[f],
+                                 depth=depth[f])
+            faces.append(face)
+        return tuple(faces)
 
     def face(self, name: str) -> Face:
         try:

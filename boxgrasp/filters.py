@@ -62,6 +62,22 @@ class Reasons(MutableMapping):
         self._entries.update(dict.fromkeys(indices, writer))
 
 
+class Listed:
+    """An array's values as Python numbers, for the reasons written from it: converted once,
+    when the first is read (numpy's scalars cost some 0.5 µs more each to index and format,
+    and a plan reads hundreds of reasons)."""
+
+    __slots__ = ("_array", "_values")
+
+    def __init__(self, array: np.ndarray) -> None:
+        self._array, self._values = array, None
+
+    def __getitem__(self, i: int):
+        if self._values is None:
+            self._values = self._array.tolist()
+        return self._values[i]
+
+
 @dataclass
 class Verdict:
     """What one filter says: ``removed (H,)`` bool, and for each removed hypothesis its code and
@@ -252,8 +268,9 @@ def size(h: Hypotheses, ctx: Context) -> Verdict:
     over = (f" m along closing (+{2 * least:.3f} m clearance at least) exceeds max opening "
             f"{hand.max_opening:.3f} m")
     under = f" m along closing is below min opening {hand.min_opening:.3f} m"
-    verdict.explain(wide, "too_wide", lambda i: f"face extent {h.width[i]:.3f}{over}")
-    verdict.explain(narrow & ~wide, "too_narrow", lambda i: f"face extent {h.width[i]:.3f}{under}")
+    width = Listed(h.width)
+    verdict.explain(wide, "too_wide", lambda i: f"face extent {width[i]:.3f}{over}")
+    verdict.explain(narrow & ~wide, "too_narrow", lambda i: f"face extent {width[i]:.3f}{under}")
     return verdict
 
 
@@ -318,9 +335,10 @@ def occlusion(h: Hypotheses, ctx: Context, cover: np.ndarray) -> Verdict:
     limit = ctx.settings.occlusion.max_covered
     covered = cover[h.box, h.face]
     verdict = Verdict(covered > limit)
+    face, box, share = Listed(h.face), Listed(h.box), Listed(covered)
+    tail = f" covered by another box (limit {limit:.0%})"
     verdict.explain(verdict.removed, "face_occluded", lambda i: (
-        f"face {FACE_NAMES[h.face[i]]} of box {h.box[i]} is {covered[i]:.0%} covered by another "
-        f"box (limit {limit:.0%})"))
+        f"face {FACE_NAMES[face[i]]} of box {box[i]} is {share[i]:.0%}{tail}"))
     return verdict
 
 
@@ -331,9 +349,12 @@ def blocking(h: Hypotheses, ctx: Context, cover: np.ndarray) -> Verdict:
     blocked = (contact_cover > limit).any(axis=1)
     verdict = Verdict(blocked)
     finger = np.argmax(contact_cover, axis=1)
+    rows = np.arange(len(h))
+    touched, share = Listed(h.contact[rows, finger]), Listed(contact_cover[rows, finger])
+    box = Listed(h.box)
     verdict.explain(blocked, "fingers_blocked", lambda i: (
-        f"a finger would touch face {FACE_NAMES[h.contact[i, finger[i]]]} of box {h.box[i]}, "
-        f"{contact_cover[i, finger[i]]:.0%} covered by another box"))
+        f"a finger would touch face {FACE_NAMES[touched[i]]} of box {box[i]}, "
+        f"{share[i]:.0%} covered by another box"))
     return verdict
 
 
@@ -361,12 +382,13 @@ def visibility(h: Hypotheses, ctx: Context) -> Verdict:
     removed = np.zeros(len(h), dtype=bool)
     verdict = Verdict(removed)
     limit = np.degrees(np.arccos(settings.min_cos))
+    face, box = Listed(h.face), Listed(h.box)
     for name, cos in view_cos(h, ctx).items():
         away = (cos <= settings.min_cos) & ~removed
-        angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+        angle = Listed(np.degrees(np.arccos(np.clip(cos, -1, 1))))
         tail = f"° between its normal and the view ray; visible below {limit:.0f}°)"
         verdict.explain(away, "face_not_visible", lambda i, name=name, angle=angle, tail=tail: (
-            f"face {FACE_NAMES[h.face[i]]} of box {h.box[i]} is turned away from the {name} "
+            f"face {FACE_NAMES[face[i]]} of box {box[i]} is turned away from the {name} "
             f"({angle[i]:.0f}{tail}"))
         removed |= away
     verdict.removed = removed
@@ -827,13 +849,15 @@ def support(h: Hypotheses, ctx: Context) -> Verdict:
     lowest = lowest_point(*ctx.hand_parts(h), ctx.up)
     floor = ctx.support_height + settings.clearance
     deep = lowest < floor - 1e-6  # a hand stopped at the floor is on it, not under it
-    degrees = np.degrees(np.arcsin(np.clip(upward, -1, 1)))
+    degrees = Listed(np.degrees(np.arcsin(np.clip(upward, -1, 1))))
     least = ctx.settings.collision.min_grip  # what clear_hand withdraws the hand to
     verdict.explain(below, "approach_from_below", lambda i: (
         f"approach points {degrees[i]:.0f}° upward, from below the support plane"))
+    under = Listed(floor - lowest)
+    tail = (f" m below the support plane (+{settings.clearance:.3f} m clearance), even "
+            f"withdrawn to {least:.3f} m of grip")
     verdict.explain(deep & ~below, "fingers_below_support", lambda i: (
-        f"the hand would reach {floor - lowest[i]:.3f} m below the support plane "
-        f"(+{settings.clearance:.3f} m clearance), even withdrawn to {least:.3f} m of grip"))
+        f"the hand would reach {under[i]:.3f}{tail}"))
     verdict.removed = below | deep
     return verdict
 
@@ -861,8 +885,9 @@ def approach_cone(h: Hypotheses, ctx: Context) -> Verdict:
         return verdict
     angle = cone_angles(h.approach, ctx)
     verdict.removed = angle > settings.max_angle_deg
+    degrees = Listed(angle)
     verdict.explain(verdict.removed, "outside_approach_cone", lambda i: (
-        f"approach is {angle[i]:.0f}° from the allowed direction "
+        f"approach is {degrees[i]:.0f}° from the allowed direction "
         f"(cone {settings.max_angle_deg:.0f}°)"))
     return verdict
 
@@ -903,6 +928,7 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
         need, grip = grip_needed(h, ctx.settings.collision.min_grip), ctx.grip
         stopped = rows[ctx.stopped[rows]]
         removed[stopped] = True
+        grip, need = Listed(grip), Listed(need)
         verdict.explain(stopped, "object_in_the_way", lambda i: (
             f"the hand meets the object itself with {max(grip[i], 0.0):.3f} m of it between "
             f"the fingers; a grip needs {need[i]:.3f} m"))

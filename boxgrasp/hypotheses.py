@@ -90,7 +90,7 @@ def generate(
     boxes: Sequence[Box],
     *,
     finger_length: float,
-    preshape: str = "backup",
+    preshape: str | Sequence[str] = "backup",
     standoff: float = 0.1,
     max_opening: float = np.inf,
     clearance: float = 0.0,
@@ -102,14 +102,18 @@ def generate(
     of what it closes on where it can, in the pre-shape ``backup`` or ``pincher``. Seen from
     ``viewpoint``, a grasp one of whose contact faces is turned away from it (more than 60°
     past square to the view: the camera saw the near side, the far one is where the box's fill
-    ends) opens ``unseen`` more, for the depth one view underestimates.
+    ends) opens ``unseen`` more, for the depth one view underestimates. Several pre-shapes
+    (a sequence): each one's hypotheses after the other's, as :func:`join` gives them, with the
+    part that does not depend on the pre-shape worked out once.
 
     TCP depth below the face: ``pincher`` reaches the face's central depth (half the box's depth
     along the approach, at most the finger length); ``backup`` goes in until the palm would touch
     the face and retreats :data:`BACKUP_RETREAT` (at most the box's depth).
     """
-    if preshape not in ("backup", "pincher"):
-        raise ValueError(f"preshape must be backup or pincher, got {preshape!r}")
+    kinds = (preshape,) if isinstance(preshape, str) else tuple(preshape)
+    for kind in kinds:
+        if kind not in ("backup", "pincher"):
+            raise ValueError(f"preshape must be backup or pincher, got {kind!r}")
     count = len(boxes)
     centers = np.array([b.center for b in boxes]).reshape(count, 3)
     rotations = np.array([b.rotation for b in boxes]).reshape(count, 3, 3)
@@ -134,11 +138,6 @@ def generate(
     depth = extents[box, axis]
     width = extents[box, closing_axis]
     target = centers[box] + normal * half[rows, axis][:, None]
-    if preshape == "pincher":
-        reach = np.minimum(depth / 2, finger_length)
-    else:
-        reach = np.clip(finger_length - BACKUP_RETREAT, 0.0, depth)
-    position = target + approach * reach[:, None]
     x = cross(closing, approach)
     hand = np.stack([x, closing, approach], axis=2)
     contact = np.stack([2 * closing_axis, 2 * closing_axis + 1], axis=1)
@@ -149,13 +148,22 @@ def generate(
         to_eye /= np.maximum(np.linalg.norm(to_eye, axis=1, keepdims=True), 1e-12)
         along = np.abs(np.einsum("ij,ij->i", closing, to_eye))
         margin = np.where(along > 0.5, unseen, 0.0)
-    return Hypotheses(
+    common = dict(
         box=box, face=face, orientation=orientation, closing_axis=closing_axis, contact=contact,
-        approach=approach, closing=closing, target=target, position=position,
-        standoff=position - approach * standoff, rotation=hand, width=width,
+        approach=approach, closing=closing, target=target, rotation=hand, width=width,
         opening=np.minimum(width + 2 * clearance + margin, max_opening), depth=depth,
-        preshape=np.full(len(box), preshape), unseen=margin,
-    )
+        unseen=margin)
+    sets = []
+    for kind in kinds:
+        if kind == "pincher":
+            reach = np.minimum(depth / 2, finger_length)
+        else:
+            reach = np.clip(finger_length - BACKUP_RETREAT, 0.0, depth)
+        position = target + approach * reach[:, None]
+        sets.append(Hypotheses(**common, position=position,
+                               standoff=position - approach * standoff,
+                               preshape=np.full(len(box), kind)))
+    return join(sets)
 
 
 def join(sets: Sequence[Hypotheses]) -> Hypotheses:

@@ -28,7 +28,7 @@ from boxgrasp.box import Box
 from boxgrasp.decompose import Decomposition, Part, fit_and_split
 from boxgrasp.errors import InputError
 from boxgrasp.filters import Context, grip_needed, order_boxes, run_all, task, view_cos
-from boxgrasp.hypotheses import generate, join
+from boxgrasp.hypotheses import generate
 from boxgrasp.points import MIN_POINTS, column_mean, pick
 from boxgrasp.ranking import model_version
 from boxgrasp.schema import Calibration, Plan, PlanRequest
@@ -157,12 +157,11 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     lap = _Stopwatch(timings)
     parts, whole, parents = candidates(decomposition, points, request, whole_box)
     boxes = [part.box for part in parts]
-    hypotheses = join([generate(boxes, finger_length=request.hand.finger_length,
-                                preshape=preshape, standoff=request.standoff,
-                                max_opening=request.hand.max_opening,
-                                clearance=request.filters.size.clearance,
-                                viewpoint=request.viewpoint, unseen=request.filters.size.unseen)
-                       for preshape in preshapes(request)])
+    hypotheses = generate(boxes, finger_length=request.hand.finger_length,
+                          preshape=preshapes(request), standoff=request.standoff,
+                          max_opening=request.hand.max_opening,
+                          clearance=request.filters.size.clearance,
+                          viewpoint=request.viewpoint, unseen=request.filters.size.unseen)
     lap("hypotheses")
     context = Context.of(boxes, request, whole, points=points, parents=parents)
     context.nudged = nudged  # a first selection's widened hands (see Context.nudged)

@@ -71,3 +71,17 @@ def test_a_grasp_whose_far_finger_lands_on_an_unseen_face_opens_wider():
     assert np.allclose(wide.opening[np.abs(wide.closing[:, 0]) > 0.99], 0.08)  # as far as it opens
     plain = generate([box], finger_length=0.05)  # no viewpoint, no clearance: as wide as the box
     assert np.allclose(plain.opening, plain.width) and not plain.unseen.any()
+
+
+def test_several_preshapes_are_each_ones_hypotheses_one_after_the_other(boxes):
+    from boxgrasp.hypotheses import Hypotheses, join
+
+    options = dict(finger_length=0.05, max_opening=0.08, clearance=0.005,
+                   viewpoint=[0.5, -0.3, 0.6], unseen=0.01)
+    both = generate(boxes, preshape=("backup", "pincher"), **options)
+    apart = join([generate(boxes, preshape=p, **options) for p in ("backup", "pincher")])
+    for name in Hypotheses.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(both, name), getattr(apart, name), err_msg=name)
+    assert list(both.preshape[:len(both) // 2]) == ["backup"] * (len(both) // 2)
+    with pytest.raises(ValueError, match="got 'power'"):
+        generate(boxes, preshape=("backup", "power"), finger_length=0.05)
