@@ -633,20 +633,19 @@ class _Cuts:
         self.whole = int(whole[0])
         self.volumes: list[np.ndarray] = []
         self.faces: list[list[tuple[int, np.ndarray, np.ndarray]]] = []
+        # Every cut's area ratio on both of its face grids at once ((2, C): the parts' summed
+        # areas over the whole's on that grid), then each axis's cuts.
+        axis_of = np.repeat(np.arange(3), np.maximum(np.array(occupied.shape) - 1, 0))
+        area = parts[0, 0] * spans[:, 0, 0] + parts[1, 0] * spans[:, 1, 0]
+        ratios = np.where((parts[0, 0] == 0) | (parts[1, 0] == 0), np.inf,
+                          area / np.maximum(extent[0, axis_of] * across[:, 0, axis_of], 1))
         start = 0
         for axis, n in enumerate(occupied.shape):
             cuts = slice(start, start + max(n - 1, 0))
             start = cuts.stop
             self.volumes.append(volumes[0, cuts])
-            parts_a, parts_b = parts[0, 0, cuts], parts[1, 0, cuts]
-            empty = (parts_a == 0) | (parts_b == 0)
-            ratios_jumps = []
-            for j, face_axis in enumerate(f for f in range(3) if f != axis):
-                area = parts_a * spans[j, 0, 0, cuts] + parts_b * spans[j, 1, 0, cuts]
-                ratios = np.where(empty, np.inf,
-                                  area / max(int(extent[0, axis]) * int(across[j, 0, axis]), 1))
-                ratios_jumps.append((face_axis, ratios, jumps[j, 0, cuts]))
-            self.faces.append(ratios_jumps)
+            self.faces.append([(face_axis, ratios[j, cuts], jumps[j, 0, cuts]) for j, face_axis
+                               in enumerate(f for f in range(3) if f != axis)])
 
     def best_volume(self) -> int:
         """The smaller of the block's bounding volume and the best single cut's."""

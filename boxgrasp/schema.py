@@ -517,6 +517,11 @@ class Pregrasp(Model):
 
 
 class Rejection(Model):
+    # A plan lists hundreds of these, built by the planner alone: without the check for
+    # unknown keys a row validates in 2.2 instead of 2.8 µs. The schema still forbids them.
+    model_config = ConfigDict(extra="ignore", use_enum_values=True,
+                              json_schema_extra={"additionalProperties": False})
+
     hypothesis: int
     box: int
     face: str
