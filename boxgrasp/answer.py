@@ -28,13 +28,13 @@ from boxgrasp.schema import (
     PlanRequest,
     Pregrasp,
     Rejection,
-    Scores,
     Stage,
     StepOut,
 )
 from boxgrasp.version import __version__
 
 _REJECTIONS = TypeAdapter(list[Rejection])
+_PREGRASPS = TypeAdapter(list[Pregrasp])
 
 
 def plan(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection, scored: Scored,
@@ -55,12 +55,7 @@ def plan(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection, scor
                        f"{request.filters.quality.min_force_closure:.2f}; filters.quality."
                        f"fallback ranks {which} without the threshold (see each "
                        "pre-grasp's scores.force_closure)")
-    quaternions = h.quaternions(ranked.hypotheses)
-    pregrasps = [
-        _pregrasp(rank, int(i), h, quaternions[rank],
-                  {k: float(v[rank]) for k, v in ranked.scores.items()})
-        for rank, i in enumerate(ranked.hypotheses.tolist())
-    ]
+    pregrasps = _pregrasps(h, ranked)
     rule = "none"
     if pregrasps and scored.model is not None and request.filters.quality.enabled:
         rule = "fallback" if scored.relaxed is not None else "threshold"
@@ -190,13 +185,24 @@ def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str
     return f"{head}; {hint}"
 
 
-def _pregrasp(rank: int, i: int, h: Hypotheses, quaternion, scores) -> Pregrasp:
-    return Pregrasp(
-        rank=rank, hypothesis=i, box=int(h.box[i]), face=h.face_name(i),
-        orientation_deg=int(h.orientation_deg[i]), preshape=str(h.preshape[i]),
-        position=h.position[i].tolist(), quaternion=quaternion.tolist(),
-        approach=h.approach[i].tolist(), closing=h.closing[i].tolist(),
-        width=float(h.width[i]), opening=float(h.opening[i]), target=h.target[i].tolist(),
-        standoff=h.standoff[i].tolist(),
-        contact_faces=[FACE_NAMES[int(f)] for f in h.contact[i]], scores=Scores(**scores),
-    )
+def _pregrasps(h: Hypotheses, ranked: Ranked) -> list[Pregrasp]:
+    """The ranked hypotheses as pre-grasps: each one's fields as Python values, taken from
+    the arrays at once, then validated in one call (pydantic-core loops in Rust)."""
+    chosen = ranked.hypotheses
+    if not len(chosen):
+        return []
+    columns = {"box": h.box[chosen], "orientation_deg": h.orientation_deg[chosen].astype(int),
+               "preshape": h.preshape[chosen], "position": h.position[chosen],
+               "quaternion": h.quaternions(chosen), "approach": h.approach[chosen],
+               "closing": h.closing[chosen], "width": h.width[chosen],
+               "opening": h.opening[chosen], "target": h.target[chosen],
+               "standoff": h.standoff[chosen]}
+    values = {name: column.tolist() for name, column in columns.items()}
+    faces = [FACE_NAMES[f] for f in h.face[chosen].tolist()]
+    contacts = [[FACE_NAMES[f] for f in pair] for pair in h.contact[chosen].tolist()]
+    scores = {name: score.astype(float).tolist() for name, score in ranked.scores.items()}
+    return _PREGRASPS.validate_python([
+        {"rank": rank, "hypothesis": i, "face": faces[rank], "contact_faces": contacts[rank],
+         "scores": {name: score[rank] for name, score in scores.items()},
+         **{name: column[rank] for name, column in values.items()}}
+        for rank, i in enumerate(chosen.tolist())])
