@@ -43,6 +43,14 @@ class Model(BaseModel):
     model_config = ConfigDict(extra="forbid", use_enum_values=True)
 
 
+def _section(model: type[BaseModel]):
+    """A settings section's default: made afresh for each request, shown in the schema as
+    before. (Given as an instance, pydantic deep-copies the default into every request: some
+    0.2 ms a plan for the filters' and the hand's.)"""
+    return Field(default_factory=model,
+                 json_schema_extra={"default": model().model_dump(mode="json")})
+
+
 class Task(StrEnum):
     pick = "pick"
     show = "show"
@@ -193,14 +201,14 @@ class QualityFilter(Switch):
 class Filters(Model):
     """Per-filter switches and thresholds, applied in this order after the task filter."""
 
-    size: SizeFilter = SizeFilter()
-    visibility: VisibilityFilter = VisibilityFilter()
-    occlusion: OcclusionFilter = OcclusionFilter()
-    blocking: Switch = Switch()
-    support: SupportFilter = SupportFilter()
-    approach_cone: ApproachCone = ApproachCone()
-    collision: CollisionFilter = CollisionFilter()
-    quality: QualityFilter = QualityFilter()
+    size: SizeFilter = _section(SizeFilter)
+    visibility: VisibilityFilter = _section(VisibilityFilter)
+    occlusion: OcclusionFilter = _section(OcclusionFilter)
+    blocking: Switch = _section(Switch)
+    support: SupportFilter = _section(SupportFilter)
+    approach_cone: ApproachCone = _section(ApproachCone)
+    collision: CollisionFilter = _section(CollisionFilter)
+    quality: QualityFilter = _section(QualityFilter)
 
 
 class RankKey(StrEnum):
@@ -361,9 +369,9 @@ class PlanRequest(Model):
     box: Criterion | int | None = Field(None, description=(
         "box criterion or id (default: the task's); `any`: every box, their grasps ranked "
         "together"))
-    hand: Hand = Hand()
+    hand: Hand = _section(Hand)
     preshape: Preshape | None = Field(None, description="default: the task's")
-    filters: Filters = Filters()
+    filters: Filters = _section(Filters)
     gain: float = Field(GAIN, gt=0, le=1, description="decomposition volume-gain threshold")
     max_results: int = Field(10, ge=1, le=1000)
     rank_by: RankKey | None = Field(None, description=(
@@ -404,8 +412,8 @@ class PlanRequest(Model):
     return_points: int = Field(0, ge=0, le=50_000, description=(
         "answer with up to this many of the object's points and as many of the rest of the "
         "scene's (`cloud`), for a viewer; 0: none"))
-    stereo: StereoOptions = StereoOptions()
-    segmentation: SegmentationOptions = SegmentationOptions()
+    stereo: StereoOptions = _section(StereoOptions)
+    segmentation: SegmentationOptions = _section(SegmentationOptions)
     deadline_ms: float | None = Field(None, ge=MIN_DEADLINE_MS, description=(
         f"the service's time budget, at least {MIN_DEADLINE_MS:g} ms (no plan finishes sooner;"
         " past it the answer is 504)"))
