@@ -115,13 +115,20 @@ def search_hull(columns: np.ndarray, *, sample_grid: int = SAMPLE_GRID,
     and the convex hull of their grid-extreme sample in it. The hull's :attr:`_Hull.volume`
     is a lower bound on the volume of any box around the points (the sample is a subset of
     them), which lets the decomposition turn down a split before fitting its boxes."""
-    frame = principal_axes(columns)
     # The search runs on an even stride of at most ~2 * search_points points; only the final
     # box is grown over all of them. On dense clouds the stride changes the hull by less than
     # the point spacing, and it keeps the fit linear in N with a small constant.
+    columns = np.ascontiguousarray(columns, dtype=float)
     stride = max(1, columns.shape[1] // search_points)
-    local = frame.T @ (columns[:, ::stride] if stride > 1 else columns)
-    return frame, _Hull(local[:, _extreme_sample(local, sample_grid)].T)
+    # The frame, the sample and its hull in one compiled call (:func:`_search_kernel`; a
+    # decomposition searches some ten hulls, and the steps' calls cost a quarter of them).
+    frame, sample, simplices, _, normals, volume, ends, facets, vertices, edges = (
+        _search_kernel(columns, max(1, columns.shape[1] // PRINCIPAL_POINTS), stride,
+                       sample_grid))
+    if len(simplices):
+        return frame, _Hull.of(sample, simplices, normals, volume, ends, facets, vertices,
+                               edges)
+    return frame, _Hull(sample)  # too few points, or flat: Qhull, or every pair an edge
 
 
 def fit_hull(columns: np.ndarray, frame: np.ndarray, hull: _Hull, *,
@@ -281,7 +288,11 @@ def upright_box(points, up, floor: float | None = None) -> Box:
     return _canonical(lower, upper, rotation, keep_third=True)
 
 
-def principal_axes(columns: np.ndarray, max_points: int = 8192) -> np.ndarray:
+#: The principal axes are those of an even stride of at most about this many points.
+PRINCIPAL_POINTS = 8192
+
+
+def principal_axes(columns: np.ndarray, max_points: int = PRINCIPAL_POINTS) -> np.ndarray:
     """Right-handed rotation ``(3, 3)`` whose columns are the principal axes of ``columns (3, N)``,
     largest variance first. Large clouds use an even stride of ``max_points`` points: the frame
     only seeds the search, it need not be exact. One compiled call (:func:`_principal_kernel`):
@@ -368,6 +379,17 @@ class _Hull:
         self.edges = np.ascontiguousarray(sample[j] - sample[i], dtype=float)
         self.facets = np.zeros((len(i), 2), dtype=np.int64)
         self.normals = np.zeros((0, 3))
+
+    @classmethod
+    def of(cls, sample: np.ndarray, simplices: np.ndarray, normals: np.ndarray, volume: float,
+           ends: np.ndarray, facets: np.ndarray, vertices: np.ndarray,
+           edges: np.ndarray) -> _Hull:
+        """The hull :func:`_search_kernel` found: what :meth:`_from_facets` sets, given."""
+        hull = cls.__new__(cls)
+        hull.sample, hull.simplices, hull.normals = sample, simplices, normals
+        hull.ends, hull.facets, hull.vertices, hull.edges = ends, facets, vertices, edges
+        hull.volume = float(volume) * (1 - 1e-9)  # as in _from_facets
+        return hull
 
     def _from_facets(self, sample: np.ndarray, simplices: np.ndarray, neighbours: np.ndarray,
                      normals: np.ndarray, volume: float) -> None:
@@ -582,6 +604,44 @@ def _edge_axes(edges):  # pragma: no cover - compiled; see _Hull.edge_axes
                 axes[k, 0], axes[k, 1], axes[k, 2] = x, y, z
                 k += 1
     return axes[:k].copy()
+
+
+@compiled("Tuple((f8[:, ::1], f8[:, ::1], i8[:, ::1], i8[:, ::1], f8[:, ::1], f8, i8[:, ::1], "
+          "i8[:, ::1], f8[:, ::1], f8[:, ::1]))(f8[:, ::1], i8, i8, i8)")
+def _search_kernel(columns, principal_stride, stride, cells):  # pragma: no cover - compiled
+    """:func:`search_hull` in one call: the principal frame of every ``principal_stride``-th
+    of ``columns (3, N)`` (:func:`principal_axes`), every ``stride``-th column in it, their
+    grid-extreme sample ``(S, 3)`` (:func:`_extreme_sample`, ``cells``) and its quickhull
+    (:func:`_quickhull`): facets, neighbours, normals, volume, then the edges' ends and facets,
+    the vertices and the edge vectors (:meth:`_Hull._from_facets`). No facets: too few points
+    or a flat sample, for the caller's fallback."""
+    frame = _principal_kernel(columns, principal_stride)
+    part = columns if stride == 1 else np.ascontiguousarray(columns[:, ::stride])
+    local = np.ascontiguousarray(frame.T) @ part  # numpy's (BLAS's) product, to the bit
+    n = local.shape[1]
+    chosen = np.arange(n) if n <= 8 else _extreme_kernel(local, cells)
+    sample = np.empty((len(chosen), 3))
+    for s in range(len(chosen)):
+        for k in range(3):
+            sample[s, k] = local[k, chosen[s]]
+    none_i = np.zeros((0, 3), dtype=np.int64)
+    none_e = np.zeros((0, 2), dtype=np.int64)
+    none_f = np.zeros((0, 3))
+    if len(chosen) < 5:
+        return frame, sample, none_i, none_i, none_f, 0.0, none_e, none_e, none_f, none_f
+    simplices, neighbours, normals, volume = _quickhull(sample)
+    if not len(simplices):
+        return frame, sample, none_i, none_i, none_f, 0.0, none_e, none_e, none_f, none_f
+    ends, facets, used = _hull_edges(simplices, neighbours, len(sample))
+    vertices = np.empty((len(used), 3))
+    for v in range(len(used)):
+        for k in range(3):
+            vertices[v, k] = sample[used[v], k]
+    edges = np.empty((len(ends), 3))
+    for e in range(len(ends)):
+        for k in range(3):
+            edges[e, k] = sample[ends[e, 1], k] - sample[ends[e, 0], k]
+    return frame, sample, simplices, neighbours, normals, volume, ends, facets, vertices, edges
 
 
 @compiled("Tuple((i8[:, ::1], i8[:, ::1], i8[::1]))(i8[:, ::1], i8[:, ::1], i8)")

@@ -289,6 +289,39 @@ def test_quickhull_of_points_on_a_grid_and_of_a_flat_sample():
     assert hull.volume == pytest.approx(0, abs=1e-12) and len(hull.vertices) >= 4
 
 
+def test_the_compiled_hull_search_is_its_steps_one_by_one():
+    # search_hull's one compiled call against its steps called one by one (the principal
+    # frame, the product with numpy, the extreme sample, _Hull): the same frame and the same
+    # hull to the bit, on clouds of 1 to 40,000 points (a stride over 32,768), a flat one and
+    # a handful of points (the fallbacks).
+    from boxgrasp.mvbb import (
+        SAMPLE_GRID,
+        SEARCH_POINTS,
+        _extreme_sample,
+        _Hull,
+        principal_axes,
+        search_hull,
+    )
+
+    rng = np.random.default_rng(5)
+    clouds = [rng.normal(size=(n, 3)) * rng.uniform(1e-3, 0.2, 3) + rng.normal(size=3)
+              for n in (1, 3, 4, 6, 9, 40, 700, 5000, 40_000)]
+    flat = rng.normal(size=(300, 3))
+    flat[:, 2] = 0.5
+    clouds.append(flat)
+    for points in clouds:
+        columns = np.ascontiguousarray(points.T)
+        frame, hull = search_hull(columns)
+        reference_frame = principal_axes(columns)
+        stride = max(1, columns.shape[1] // SEARCH_POINTS)
+        local = reference_frame.T @ (columns[:, ::stride] if stride > 1 else columns)
+        reference = _Hull(local[:, _extreme_sample(local, SAMPLE_GRID)].T)
+        np.testing.assert_array_equal(frame, reference_frame)
+        assert hull.volume == reference.volume
+        for name in ("sample", "vertices", "edges", "ends", "facets", "normals"):
+            np.testing.assert_array_equal(getattr(hull, name), getattr(reference, name), name)
+
+
 def test_the_hulls_axes_are_numpys_facet_areas_and_edge_crosses():
     # The compiled facet areas and edge axes against the numpy they replace, to the bit: the
     # largest facets in the same order, the same axes in the same order; on random hulls,
