@@ -90,6 +90,19 @@ class Face:
         return float(self.lengths[0] * self.lengths[1])
 
 
+def face_arrays(center: np.ndarray, rotation: np.ndarray, extents: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The six faces (:data:`FACE_NAMES` order) of a box, or of many at once (leading
+    dimensions on every argument): centres and outward normals ``(..., 6, 3)``, the unit
+    directions of their two sides ``(..., 6, 2, 3)`` and those sides' lengths ``(..., 6, 2)``,
+    as :attr:`Box.faces` holds them."""
+    axis, sign = _FACE_AXES[:2]
+    axes = np.swapaxes(rotation, -1, -2)  # the box axes as rows
+    normals = sign[:, None] * axes[..., axis, :]
+    centers = center[..., None, :] + normals * (extents / 2)[..., axis][..., None]
+    return centers, normals, axes[..., _FACE_SIDES, :], extents[..., _FACE_SIDES]
+
+
 @dataclass(frozen=True, eq=False)
 class Box:
     """An oriented box. Immutable; arrays are read-only copies."""
@@ -168,11 +181,8 @@ class Box:
     @cached_property
     def faces(self) -> tuple[Face, ...]:
         """The six faces, in the order of :data:`FACE_NAMES`."""
-        axis, sign = _FACE_AXES[:2]
-        normals = sign[:, None] * self.rotation.T[axis]  # (6, 3)
-        centers = self.center + normals * self.half_extents[axis][:, None]
-        edges = self.rotation.T[_FACE_SIDES]  # (6, 2, 3)
-        lengths = self.extents[_FACE_SIDES]  # (6, 2)
+        centers, normals, edges, lengths = face_arrays(self.center, self.rotation, self.extents)
+        axis = _FACE_AXES[0]
         for array in (normals, centers, edges, lengths):
             array.flags.writeable = False  # each face's arrays are read-only views of these
         depth = self.extents[axis].tolist()

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from boxgrasp.box import FACE_NAMES, Box
+from boxgrasp.box import FACE_NAMES, Box, face_arrays
 from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.hypotheses import Hypotheses
@@ -307,10 +307,12 @@ def _face_cover(ctx: Context) -> np.ndarray:
     # The sample points of every face of the boxes that have a neighbour, tested at once
     # against every box that is one's neighbour (only its own count), in chunks of boxes that
     # keep the test within COVER_PAIRS (sample point, box) pairs however many obstacles come.
-    faces = [f for b in which for f in boxes[b].faces]
-    origin = np.array([f.center for f in faces])  # (6 W, 3)
-    first = np.array([f.edges[0] * f.lengths[0] for f in faces])
-    second = np.array([f.edges[1] * f.lengths[1] for f in faces])
+    # Every face of those boxes at once, from their frames (not each box's Face objects).
+    origin, _, edges, lengths = face_arrays(*(np.array([getattr(boxes[b], name) for b in which])
+                                             for name in ("center", "rotation", "extents")))
+    origin = origin.reshape(-1, 3)  # (6 W, 3)
+    first = (edges[:, :, 0] * lengths[:, :, 0, None]).reshape(-1, 3)
+    second = (edges[:, :, 1] * lengths[:, :, 1, None]).reshape(-1, 3)
     samples = (origin[:, None] + u[None, :, None] * first[:, None]
                + v[None, :, None] * second[:, None]).reshape(len(which), -1, 3)  # (W, 6 n², 3)
     per_box = samples.shape[1]
