@@ -315,7 +315,7 @@ class _Splitter:
         box = part.box
         local = box.rotation.T @ np.take(self.columns, part.indices, axis=1)
         local -= (box.rotation.T @ box.center)[:, None]
-        cells = int(np.clip(math.isqrt(part.count) // 2, 8, self.grid_cells))
+        cells = min(max(math.isqrt(part.count) // 2, 8), self.grid_cells)
         grid = _VoxelGrid(local, box.half_extents, float(box.extents.max()) / cells)
         proposals = grid.proposals()
         if not proposals:
@@ -538,18 +538,19 @@ def _propose(counts: np.ndarray, cuts: _Cuts) -> list[_Proposal]:
     """Candidate cuts of a voxel block (point counts per voxel): per axis, the paper's
     minimum-area cut on each face grid that contains the axis, the cut at each grid's sharpest
     occupancy change, and the cut whose two parts have the smallest bounding volume."""
-    total = int(counts.sum())
     out: dict[tuple[int, int], _Proposal] = {}
-    below_layer = [np.cumsum(counts.sum(axis=tuple(a for a in range(3) if a != axis)))
-                   for axis in range(3)]  # points in layers [0, k] along each axis
+    # Points in layers [0, k] along each axis, the three axes end to end (one compiled pass).
+    layers = _layer_sums(np.ascontiguousarray(counts, dtype=np.int64)).tolist()
+    starts = np.cumsum([0, *counts.shape]).tolist()
+    total = layers[starts[1] - 1] if counts.shape[0] else 0
 
     def add(axis, k, face, ratio):
-        if (axis, k) in out or not np.isfinite(cuts.volumes[axis][k - 1]):
+        volume = float(cuts.volumes[axis][k - 1])
+        if (axis, k) in out or not math.isfinite(volume):
             return
-        below = int(below_layer[axis][k - 1])
+        below = layers[starts[axis] + k - 1]
         out[(axis, k)] = _Proposal(
-            axis, k, face, float(ratio), float(cuts.volumes[axis][k - 1] / cuts.whole),
-            min(below, total - below) / total,
+            axis, k, face, float(ratio), volume / cuts.whole, min(below, total - below) / total,
         )
 
     for axis in range(3):
@@ -657,6 +658,26 @@ class _Cuts:
 
 
 # --- Compiled loops (boxgrasp.compiled) -----------------------------------------------------
+
+
+@compiled("i8[::1](i8[:, :, ::1])")
+def _layer_sums(counts):  # pragma: no cover - compiled; see _propose
+    """The running sums of ``counts (n0, n1, n2)`` over the layers along each axis, the
+    three axes end to end ``(n0 + n1 + n2,)``: ``np.cumsum(counts.sum(axis=(1, 2)))``, then
+    those of axes 1 and 2."""
+    n0, n1, n2 = counts.shape
+    sums = np.zeros(n0 + n1 + n2, dtype=np.int64)
+    for i in range(n0):
+        for j in range(n1):
+            for k in range(n2):
+                c = counts[i, j, k]
+                sums[i] += c
+                sums[n0 + j] += c
+                sums[n0 + n1 + k] += c
+    for start, n in ((0, n0), (n0, n1), (n0 + n1, n2)):
+        for i in range(1, n):
+            sums[start + i] += sums[start + i - 1]
+    return sums
 
 
 @compiled("i8[:, :, ::1](f8[:, ::1], f8[::1], f8, i8[::1])")

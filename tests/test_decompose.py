@@ -318,3 +318,14 @@ def test_a_cloud_moved_by_a_tenth_of_a_nanometre_gives_the_same_boxes(seed):
         return sorted((*np.round(p.box.center, 6), *np.round(p.box.extents, 6)) for p in parts)
 
     assert boxes(moved) == boxes(points)
+
+
+def test_layer_sums_are_numpys_running_sums():
+    from boxgrasp.decompose import _layer_sums
+
+    rng = np.random.default_rng(4)
+    for shape in [(1, 1, 1), (3, 1, 7), (9, 4, 2), (12, 12, 12)]:
+        counts = rng.integers(0, 5, shape)
+        expected = np.concatenate([np.cumsum(counts.sum(axis=tuple(a for a in range(3) if a != k)))
+                                   for k in range(3)])
+        np.testing.assert_array_equal(_layer_sums(counts), expected)
