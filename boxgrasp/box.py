@@ -56,8 +56,10 @@ def _face_axes() -> tuple[np.ndarray, ...]:
 
 
 _FACE_AXES = _face_axes()
-#: Each face's two side axes ``(6, 2)``, and its name, axis and sign as Python values.
-_FACE_SIDES = np.stack(_FACE_AXES[2:], axis=1)
+#: Each face's axis ``(6,)`` (the box axis along its normal) and its two sides' axes
+#: ``(6, 2)``; its name, axis and sign as Python values.
+FACE_AXIS = _FACE_AXES[0]
+FACE_SIDES = np.stack(_FACE_AXES[2:], axis=1)
 _FACE_KEYS = tuple(zip(FACE_NAMES, _FACE_AXES[0].tolist(), _FACE_AXES[1].tolist(), strict=True))
 
 
@@ -100,7 +102,7 @@ def face_arrays(center: np.ndarray, rotation: np.ndarray, extents: np.ndarray
     axes = np.swapaxes(rotation, -1, -2)  # the box axes as rows
     normals = sign[:, None] * axes[..., axis, :]
     centers = center[..., None, :] + normals * (extents / 2)[..., axis][..., None]
-    return centers, normals, axes[..., _FACE_SIDES, :], extents[..., _FACE_SIDES]
+    return centers, normals, axes[..., FACE_SIDES, :], extents[..., FACE_SIDES]
 
 
 @dataclass(frozen=True, eq=False)

@@ -15,9 +15,11 @@ rotations of one grid (``np.rot90(grid, -k)`` for orientation ``k · 90°``), ne
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
-from boxgrasp.box import Box
+from boxgrasp.box import FACE_AXIS, FACE_SIDES, Box
 from boxgrasp.compiled import compiled
 from boxgrasp.hypotheses import Hypotheses
 
@@ -68,17 +70,33 @@ def features(
         return np.zeros((0, cells * cells + 3))
     which = np.asarray(which)
     # One row per (box, face, orientation): a hypothesis in both pre-shapes shares it, and
-    # its width is the face's extent along the closing, the same for both.
+    # its width is the face's extent along the closing, the same for both. All rows at once:
+    # each face's grid turned by a permutation of its cells (np.rot90's), the face's sides
+    # and depth from its box's extents (as Box.faces gives them).
     keys = (hypotheses.box[which] * 6 + hypotheses.face[which]) * 4 + hypotheses.orientation[which]
     unique, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-    made = []
-    for key, h in zip(unique.tolist(), which[first].tolist(), strict=True):
-        b, f, k = key // 24, key // 4 % 6, key % 4
-        face = boxes[b].faces[f]
-        length = face.lengths[1] if k % 2 == 0 else face.lengths[0]
-        dims = [hypotheses.width[h], length, face.depth]
-        made.append(np.concatenate([oriented(grids[b][f], k).ravel(), dims]))
-    return np.array(made)[inverse.ravel()]
+    b, f, k = unique // 24, unique // 4 % 6, unique % 4
+    listed = list(grids)
+    stacked = np.stack([grids[box] for box in listed])  # (G, 6, cells, cells)
+    cells = stacked.shape[-1]
+    at = np.zeros(max(listed) + 1, dtype=np.intp)
+    at[listed] = np.arange(len(listed))
+    flat = stacked[at[b], f].reshape(len(unique), cells * cells)
+    turned = np.take_along_axis(flat, _turns(cells)[k], axis=1)
+    extents = np.array([boxes[box].extents for box in range(max(b) + 1)])[b]  # (K, 3)
+    sides, axis = FACE_SIDES[f], FACE_AXIS[f]
+    rows = np.arange(len(unique))
+    length = np.where(k % 2 == 0, extents[rows, sides[:, 1]], extents[rows, sides[:, 0]])
+    dims = np.column_stack([hypotheses.width[which[first]], length, extents[rows, axis]])
+    return np.concatenate([turned, dims], axis=1)[inverse.ravel()]
+
+
+@functools.cache
+def _turns(cells: int) -> np.ndarray:
+    """``(4, cells²)``: for each orientation ``k``, the cells of a face's grid, flattened, in
+    the order :func:`oriented` turns them to."""
+    grid = np.arange(cells * cells).reshape(cells, cells)
+    return np.stack([oriented(grid, k).ravel() for k in range(4)])
 
 
 @compiled("Tuple((f8[::1], f8[::1]))(f8[:, ::1], f8[::1], f8[::1], i8)")

@@ -88,7 +88,7 @@ class QualityModel:
         low, high = self.domain
         return ((dims >= low * (1 - margin)) & (dims <= high * (1 + margin))).all(axis=1)
 
-    @property
+    @functools.cached_property
     def preshapes(self) -> tuple[str, ...]:
         """The pre-shapes with their own outputs (empty for the paper's network)."""
         return tuple(dict.fromkeys(o.split(".")[0] for o in self.outputs if "." in o))

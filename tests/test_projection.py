@@ -75,3 +75,25 @@ def test_orientations_match_a_direct_hand_frame_grid(rng):
         assert np.allclose(feature[:225].reshape(n, n), direct, atol=1e-9), (i, h.face_name(i))
         assert feature[225:] == pytest.approx([w, length, h.depth[i]])
         assert np.allclose(oriented(grids[0][h.face[i]], h.orientation[i]), direct)
+
+
+def test_feature_rows_are_each_faces_turned_grid_and_its_box_dimensions(rng):
+    # The rows built at once against each (box, face, orientation) written out one by one:
+    # its grid turned by np.rot90, then the width, the face's side across the closing and the
+    # box's depth along the approach; hypotheses of both pre-shapes, of some boxes only.
+    boxes = [Box([0, 0, 0.025], np.eye(3), [0.1, 0.06, 0.05]),
+             Box([0.2, 0, 0.02], Rotation.from_euler("z", 30, degrees=True).as_matrix(),
+                 [0.04, 0.03, 0.02]),
+             Box([0, 0.3, 0.01], Rotation.from_euler("xyz", [10, 20, 30], degrees=True)
+                 .as_matrix(), [0.07, 0.02, 0.01])]
+    h = generate(boxes, finger_length=0.05, preshape=("backup", "pincher"))
+    grids = {b: face_grids(boxes[b], boxes[b].to_world(rng.uniform(-0.5, 0.5, (400, 3))
+                                                       * boxes[b].extents)) for b in (0, 2)}
+    which = np.flatnonzero(np.isin(h.box, [0, 2]))[::3]
+    rows = features(h, which, grids, boxes)
+    for row, i in zip(rows, which, strict=True):
+        face = boxes[h.box[i]].faces[h.face[i]]
+        length = face.lengths[1] if h.orientation[i] % 2 == 0 else face.lengths[0]
+        expected = np.concatenate([oriented(grids[h.box[i]][h.face[i]], h.orientation[i]).ravel(),
+                                   [h.width[i], length, face.depth]])
+        np.testing.assert_array_equal(row, expected)
