@@ -243,26 +243,48 @@ def _canonical(lower: np.ndarray, upper: np.ndarray, rotation: np.ndarray,
     axis either way), and which of them the search keeps depends on the order of the hull's
     facets, which a change in the last bits of a point changes; the decomposition's cuts and
     the hypotheses' faces follow the frame."""
-    # In Python floats: a handful of numbers, where numpy's calls cost more than the sums.
-    lower, upper = [float(v) for v in lower], [float(v) for v in upper]
-    axes = rotation.T.tolist()  # the axes as rows
-    count = 2 if keep_third else 3
-    order = sorted(range(count), key=lambda k: lower[k] - upper[k]) + list(range(count, 3))
-    axes, lower, upper = [axes[k] for k in order], [lower[k] for k in order], \
-        [upper[k] for k in order]
-
-    def turn(k: int) -> None:
-        axes[k] = [-v for v in axes[k]]
-        lower[k], upper[k] = -upper[k], -lower[k]
-
-    for k in [0] if keep_third else [0, 1]:  # turned to _SIDE; the last free axis follows
-        if sum(a * s for a, s in zip(axes[k], _SIDE, strict=True)) < 0:
-            turn(k)
-    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = axes
-    if a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0) < 0:
-        turn(1 if keep_third else 2)  # right-handed
-    lower, upper, rotation = np.array(lower), np.array(upper), np.array(axes).T.copy()
+    lower, upper, rotation = _canonical_kernel(
+        np.ascontiguousarray(lower, dtype=float), np.ascontiguousarray(upper, dtype=float),
+        np.ascontiguousarray(rotation, dtype=float), keep_third, np.array(_SIDE))
     return Box.from_local_bounds(lower, upper, rotation)
+
+
+@compiled("Tuple((f8[::1], f8[::1], f8[:, ::1]))(f8[::1], f8[::1], f8[:, ::1], b1, f8[::1])")
+def _canonical_kernel(lower, upper, rotation, keep_third, side):  # pragma: no cover - compiled
+    """:func:`_canonical`'s bounds and frame: the free axes ordered by extent (a stable
+    order, longest first), turned to ``side``, the last one made right-handed; each sum in
+    the order the Python floats were summed before."""
+    count = 2 if keep_third else 3
+    order = np.arange(3)
+    for i in range(1, count):  # insertion sort: stable, as Python's sorted
+        j = i
+        while j > 0 and (lower[order[j]] - upper[order[j]]
+                         < lower[order[j - 1]] - upper[order[j - 1]]):
+            order[j], order[j - 1] = order[j - 1], order[j]
+            j -= 1
+    axes = np.empty((3, 3))  # the axes as rows
+    low = np.empty(3)
+    high = np.empty(3)
+    for r in range(3):
+        k = order[r]
+        low[r], high[r] = lower[k], upper[k]
+        for c in range(3):
+            axes[r, c] = rotation[c, k]
+    turned = 1 if keep_third else 2
+    for k in range(turned):  # turned to the side; the last free axis follows
+        if 0.0 + axes[k, 0] * side[0] + axes[k, 1] * side[1] + axes[k, 2] * side[2] < 0:
+            for c in range(3):
+                axes[k, c] = -axes[k, c]
+            low[k], high[k] = -high[k], -low[k]
+    a0, a1, a2 = axes[0, 0], axes[0, 1], axes[0, 2]
+    b0, b1, b2 = axes[1, 0], axes[1, 1], axes[1, 2]
+    c0, c1, c2 = axes[2, 0], axes[2, 1], axes[2, 2]
+    if a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0) < 0:
+        k = turned  # right-handed
+        for c in range(3):
+            axes[k, c] = -axes[k, c]
+        low[k], high[k] = -high[k], -low[k]
+    return low, high, np.ascontiguousarray(axes.T)
 
 
 def upright_box(points, up, floor: float | None = None) -> Box:

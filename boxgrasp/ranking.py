@@ -302,6 +302,10 @@ def geometric_scores(h: Hypotheses, which: np.ndarray, grids: dict[int, np.ndarr
     view = np.clip(np.einsum("ij,ij->i", normal, ray) / np.linalg.norm(ray, axis=1), 0, 1)
     need = h.width[which] + 2 * ctx.settings.size.min_clearance
     fit = np.clip(1 - need / ctx.hand.max_opening, 0, 1)
-    fill = np.array([(grids[int(h.box[i])][int(h.face[i])] < EMPTY).mean() for i in which])
+    # Each scored box's six shares once (exact: counts of cells over the cells), then each
+    # hypothesis's face's.
+    shares = {b: (grid < EMPTY).mean(axis=(1, 2)).tolist() for b, grid in grids.items()}
+    fill = np.array([shares[b][f] for b, f in zip(h.box[which].tolist(), h.face[which].tolist(),
+                                                  strict=True)])
     return {"geometric": fill * (0.5 + 0.5 * view) * (0.5 + 0.5 * fit), "view": view,
             "fit": fit, "fill": fill}

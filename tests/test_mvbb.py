@@ -450,3 +450,48 @@ def test_a_boxs_frame_of_its_own_is_the_same_box_in_one_frame_for_all_its_frames
         assert upright.extents[0] >= upright.extents[1]
         assert np.allclose(upright.center, first.center) and np.isclose(upright.volume,
                                                                           first.volume)
+
+
+def _canonical_in_python(lower, upper, rotation, keep_third):
+    """The canonical frame as it was written in Python floats (the compiled one's reference)."""
+    from boxgrasp.mvbb import _SIDE
+
+    lower, upper = [float(v) for v in lower], [float(v) for v in upper]
+    axes = rotation.T.tolist()
+    count = 2 if keep_third else 3
+    order = sorted(range(count), key=lambda k: lower[k] - upper[k]) + list(range(count, 3))
+    axes, lower, upper = ([axes[k] for k in order], [lower[k] for k in order],
+                          [upper[k] for k in order])
+
+    def turn(k):
+        axes[k] = [-v for v in axes[k]]
+        lower[k], upper[k] = -upper[k], -lower[k]
+
+    for k in [0] if keep_third else [0, 1]:
+        if sum(a * s for a, s in zip(axes[k], _SIDE, strict=True)) < 0:
+            turn(k)
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = axes
+    if a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0) < 0:
+        turn(1 if keep_third else 2)
+    return np.array(lower), np.array(upper), np.array(axes).T
+
+
+def test_the_compiled_canonical_frame_is_the_python_one():
+    # Random frames (either handedness) and bounds, with tied extents among them: the same
+    # bounds and axes to the bit, with and without keep_third.
+    from boxgrasp.mvbb import _SIDE, _canonical_kernel
+
+    rng = np.random.default_rng(6)
+    for trial in range(300):
+        rotation = Rotation.random(random_state=trial).as_matrix()
+        if trial % 2:
+            rotation[:, 2] *= -1
+        lower = rng.uniform(-0.1, 0, 3)
+        upper = lower + (rng.integers(1, 3, 3) * 0.01 if trial % 3 == 0
+                         else rng.uniform(0.001, 0.1, 3))
+        for keep in (False, True):
+            got = _canonical_kernel(lower, upper, np.ascontiguousarray(rotation), keep,
+                                    np.array(_SIDE))
+            for a, b in zip(got, _canonical_in_python(lower, upper, rotation, keep),
+                            strict=True):
+                np.testing.assert_array_equal(a, b)
