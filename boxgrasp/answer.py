@@ -108,18 +108,20 @@ def rejections(h: Hypotheses, verdicts: dict[str, Verdict], selection: Selection
     listed: dict[tuple[int, str], list[str]] = {}
     rejected = []
     names = selection.blame[blamed].tolist()
+    # Each filter's codes and reasons looked up once, not per rejection.
+    sources = {name: (verdicts[name].codes, verdicts[name].reasons.text)
+               for name in set(names) if name != "task"}
+    task_text = f" is not the task's box: {request.task} uses {what}, box {chosen}{order_text}"
     for i, pattern, name in zip(blamed.tolist(), bits, names, strict=True):
         also = listed.get((pattern, name))
         if also is None:
             also = listed[pattern, name] = [n for k, n in enumerate(later)
                                             if pattern >> k & 1 and n != name]
         if name == "task":
-            code = "not_task_box"
-            reason = (f"box {boxes[i]} is not the task's box: {request.task} uses {what}, "
-                      f"box {chosen}{order_text}")
+            code, reason = "not_task_box", f"box {boxes[i]}{task_text}"
         else:
-            verdict = verdicts[name]
-            code, reason = verdict.codes[i], verdict.reasons[i]
+            codes, text = sources[name]
+            code, reason = codes[i], text(i)
         rejected.append({"hypothesis": i, "box": boxes[i], "face": faces[i],
                          "orientation_deg": degrees[i], "preshape": preshapes[i],
                          "filter": name, "code": code, "reason": reason, "also": also})

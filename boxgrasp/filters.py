@@ -46,6 +46,8 @@ class Reasons(MutableMapping):
         entry = self._entries[i]
         return entry if isinstance(entry, str) else entry(i)
 
+    text = __getitem__  # hypothesis i's reason, as a bound method to call many times
+
     def __setitem__(self, i: int, reason: str) -> None:
         self._entries[i] = reason
 
