@@ -544,32 +544,41 @@ def _propose(counts: np.ndarray, cuts: _Cuts) -> list[_Proposal]:
     starts = np.cumsum([0, *counts.shape]).tolist()
     total = layers[starts[1] - 1] if counts.shape[0] else 0
 
+    # Each axis's least ratio and greatest jump on each face grid and its least volume (the
+    # first of equals, as np.argmin and np.argmax), in one compiled pass; the values as
+    # Python floats.
+    lows, highs, least = (a.tolist() for a in _cut_picks(cuts.ratios, cuts.jumps,
+                                                          cuts.cut_volumes, cuts.starts))
+    ratios, jumps, volumes = cuts.ratios.tolist(), cuts.jumps.tolist(), cuts.cut_volumes.tolist()
+    first = cuts.starts.tolist()
+
     def add(axis, k, face, ratio):
-        volume = float(cuts.volumes[axis][k - 1])
+        volume = volumes[first[axis] + k - 1]
         if (axis, k) in out or not math.isfinite(volume):
             return
         below = layers[starts[axis] + k - 1]
         out[(axis, k)] = _Proposal(
-            axis, k, face, float(ratio), volume / cuts.whole, min(below, total - below) / total,
+            axis, k, face, ratio, volume / cuts.whole, min(below, total - below) / total,
         )
 
     for axis in range(3):
-        if len(cuts.volumes[axis]) == 0:
+        at = first[axis]
+        if first[axis + 1] == at:
             continue
+        grids = [f for f in range(3) if f != axis]  # its two face grids, as in cuts.faces
         best_face = None
-        for face_axis, ratios, jumps in cuts.faces[axis]:
+        for j, face_axis in enumerate(grids):
             face = FACE_NAMES[2 * face_axis]
-            k = int(np.argmin(ratios))
-            if best_face is None or ratios[k] < best_face[2]:
-                best_face = (k + 1, face, ratios[k])
-            j = int(np.argmax(jumps))
-            if jumps[j] > 0:
-                add(axis, j + 1, face, ratios[j])
-        if best_face is not None and np.isfinite(best_face[2]):
+            k = lows[axis][j]
+            if best_face is None or ratios[j][at + k] < best_face[2]:
+                best_face = (k + 1, face, ratios[j][at + k])
+            top = highs[axis][j]
+            if jumps[j][at + top] > 0:
+                add(axis, top + 1, face, ratios[j][at + top])
+        if best_face is not None and math.isfinite(best_face[2]):
             add(axis, *best_face)
-        k = int(np.argmin(cuts.volumes[axis]))
-        ratio = min(r[k] for _, r, _ in cuts.faces[axis])
-        add(axis, k + 1, FACE_NAMES[2 * cuts.faces[axis][0][0]], ratio)
+        k = least[axis]
+        add(axis, k + 1, FACE_NAMES[2 * grids[0]], min(ratios[0][at + k], ratios[1][at + k]))
     return list(out.values())
 
 
@@ -636,10 +645,16 @@ class _Cuts:
         self.faces: list[list[tuple[int, np.ndarray, np.ndarray]]] = []
         # Every cut's area ratio on both of its face grids at once ((2, C): the parts' summed
         # areas over the whole's on that grid), then each axis's cuts.
-        axis_of = np.repeat(np.arange(3), np.maximum(np.array(occupied.shape) - 1, 0))
+        n0, n1, n2 = (max(n - 1, 0) for n in occupied.shape)  # each axis's cuts
+        axis_of = np.repeat(np.arange(3), [n0, n1, n2])
         area = parts[0, 0] * spans[:, 0, 0] + parts[1, 0] * spans[:, 1, 0]
         ratios = np.where((parts[0, 0] == 0) | (parts[1, 0] == 0), np.inf,
                           area / np.maximum(extent[0, axis_of] * across[:, 0, axis_of], 1))
+        #: Every cut's ratios and jumps on its two face grids ``(2, C)``, its volume ``(C,)``,
+        #: and where each axis's cuts start in them ``(4,)``; ``volumes`` and ``faces`` hold
+        #: each axis's.
+        self.ratios, self.jumps, self.cut_volumes = ratios, jumps[:, 0], volumes[0]
+        self.starts = np.array([0, n0, n0 + n1, n0 + n1 + n2])
         start = 0
         for axis, n in enumerate(occupied.shape):
             cuts = slice(start, start + max(n - 1, 0))
@@ -658,6 +673,33 @@ class _Cuts:
 
 
 # --- Compiled loops (boxgrasp.compiled) -----------------------------------------------------
+
+
+@compiled("Tuple((i8[:, ::1], i8[:, ::1], i8[::1]))(f8[:, ::1], f8[:, ::1], f8[::1], i8[::1])")
+def _cut_picks(ratios, jumps, volumes, starts):  # pragma: no cover - compiled; see _propose
+    """For each axis (its cuts ``starts[a]:starts[a + 1]`` of ``ratios, jumps (2, C)`` and
+    ``volumes (C,)``): the cut of the least ratio and of the greatest jump on each face grid
+    ``(3, 2)``, and of the least volume ``(3,)``, counted from the axis's first cut; the first
+    of equal values, as np.argmin and np.argmax (0 for an axis with no cut)."""
+    lows = np.zeros((3, 2), dtype=np.int64)
+    highs = np.zeros((3, 2), dtype=np.int64)
+    least = np.zeros(3, dtype=np.int64)
+    for a in range(3):
+        s0, s1 = starts[a], starts[a + 1]
+        for j in range(2):
+            lo, hi = s0, s0
+            for c in range(s0 + 1, s1):
+                if ratios[j, c] < ratios[j, lo]:
+                    lo = c
+                if jumps[j, c] > jumps[j, hi]:
+                    hi = c
+            lows[a, j], highs[a, j] = lo - s0, hi - s0
+        best = s0
+        for c in range(s0 + 1, s1):
+            if volumes[c] < volumes[best]:
+                best = c
+        least[a] = best - s0
+    return lows, highs, least
 
 
 @compiled("i8[::1](i8[:, :, ::1])")

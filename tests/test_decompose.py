@@ -329,3 +329,26 @@ def test_layer_sums_are_numpys_running_sums():
         expected = np.concatenate([np.cumsum(counts.sum(axis=tuple(a for a in range(3) if a != k)))
                                    for k in range(3)])
         np.testing.assert_array_equal(_layer_sums(counts), expected)
+
+
+def test_cut_picks_are_numpys_first_least_and_greatest():
+    from boxgrasp.decompose import _cut_picks
+
+    rng = np.random.default_rng(8)
+    for cuts in [(3, 0, 5), (1, 1, 1), (7, 4, 2), (0, 0, 3)]:
+        count = sum(cuts)
+        starts = np.cumsum([0, *cuts])
+        ratios = rng.integers(0, 3, (2, count)).astype(float)  # ties
+        ratios[ratios == 2] = np.inf
+        jumps = rng.integers(0, 3, (2, count)) / 4
+        volumes = np.where(rng.random(count) < 0.3, np.inf, rng.integers(1, 4, count))
+        lows, highs, least = _cut_picks(ratios, jumps, volumes.astype(float), starts)
+        for a in range(3):
+            part = slice(starts[a], starts[a + 1])
+            if not cuts[a]:
+                assert (lows[a] == 0).all() and (highs[a] == 0).all() and least[a] == 0
+                continue
+            assert least[a] == np.argmin(volumes[part])
+            for j in range(2):
+                assert lows[a, j] == np.argmin(ratios[j, part])
+                assert highs[a, j] == np.argmax(jumps[j, part])
