@@ -313,6 +313,7 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
         parts.append(root)
         whole = len(parts) - 1
     parents = [-1] * len(parts)
+    columns = None  # the points as (3, N), made for the first band: each band's box from them
     if request.edge_parts:
         usable = request.hand.max_opening - 2 * request.filters.size.min_clearance
         sources = sorted(range(len(parts)), key=lambda b: (b != whole, -parts[b].box.volume))
@@ -333,9 +334,13 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
                     inside = end * local[:, axis] >= box.half_extents[axis] - EDGE_BAND
                     if inside.sum() < MIN_POINTS:
                         continue
-                    for run in _runs(local[:, along][inside] if along is not None else None):
-                        band = indices[inside][run]
-                        fitted = Box.enclosing(pick(points, band), box.rotation)
+                    inner = pick(indices, inside)
+                    if columns is None:
+                        columns = np.ascontiguousarray(points.T)
+                    for run in _runs(pick(local[:, along], inside) if along is not None else None):
+                        band = inner[run]
+                        fitted = Box.enclosing_columns(np.take(columns, band, axis=1),
+                                                       box.rotation)
                         parts.append(Part(-1, fitted, band))
                         parents.append(b)
     return parts, whole, np.asarray(parents)

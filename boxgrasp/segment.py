@@ -557,7 +557,9 @@ def _objects(points: np.ndarray, keep: np.ndarray, tolerance: float, normal, lea
     sizes = np.bincount(labels) if len(labels) else np.zeros(0, dtype=np.int64)
     big = np.flatnonzero(sizes >= least)
     big = big[np.argsort(-sizes[big], kind="stable")]
-    return [index[labels == b] for b in big], np.setdiff1d(np.arange(len(sizes)), big), sizes
+    small = np.ones(len(sizes), dtype=bool)
+    small[big] = False  # the other labels, ascending (np.setdiff1d's, without its sort)
+    return [index[labels == b] for b in big], np.flatnonzero(small), sizes
 
 
 def choose(segmentation: Segmentation, points: np.ndarray, how: str = "largest",
