@@ -166,7 +166,8 @@ class Box:
 
     @cached_property
     def volume(self) -> float:
-        return float(np.prod(self.extents))
+        a, b, c = self.extents.tolist()  # np.prod's product, left to right, without its call
+        return a * b * c
 
     @cached_property
     def half_extents(self) -> np.ndarray:
