@@ -137,9 +137,12 @@ def pick(array: np.ndarray, which, axis: int = 0) -> np.ndarray:
     indexing copies several times slower than ``compress`` and ``take`` (a mask over 250k
     points: 1.3 ms against 0.2 ms; rows of three: 2 ms against 0.4 ms)."""
     which = np.asarray(which)
+    if not isinstance(array, np.ndarray):
+        array = np.asarray(array)
+    # The methods, not np.compress and np.take: their dispatch costs a microsecond a call.
     if which.dtype == bool:
-        return np.compress(which, array, axis=axis)
-    return np.take(array, which, axis=axis)
+        return array.compress(which, axis=axis)
+    return array.take(which, axis=axis)
 
 
 def row_norm(array: np.ndarray) -> np.ndarray:
