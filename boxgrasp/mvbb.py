@@ -128,7 +128,8 @@ def search_hull(columns: np.ndarray, *, sample_grid: int = SAMPLE_GRID,
     if len(simplices):
         return frame, _Hull.of(sample, simplices, normals, volume, ends, facets, vertices,
                                edges)
-    return frame, _Hull(sample)  # too few points, or flat: Qhull, or every pair an edge
+    # Too few points (every pair an edge), or the quickhull declined (Qhull answers).
+    return frame, _Hull(sample, declined=len(sample) >= 5)
 
 
 def fit_hull(columns: np.ndarray, frame: np.ndarray, hull: _Hull, *,
@@ -370,15 +371,17 @@ class _Hull:
     direction come from one hull, with no 2D hull per direction.
     """
 
-    def __init__(self, sample: np.ndarray) -> None:
+    def __init__(self, sample: np.ndarray, *, declined: bool = False) -> None:
         #: The hull's volume (m³; 0 for a flat or tiny sample).
         self.volume = 0.0
         sample = np.ascontiguousarray(sample, dtype=float)
         if len(sample) >= 5:
             # A compiled quickhull (a tenth of a millisecond on a few hundred points; Qhull
             # through scipy costs about 0.4 ms); Qhull where it declines (a flat sample, or a
-            # result that fails its checks).
-            simplices, neighbours, normals, volume = _quickhull(sample)
+            # result that fails its checks; ``declined``: it has, not tried again).
+            simplices, neighbours, normals, volume = (
+                (np.zeros((0, 3), dtype=np.int64),) * 2 + (np.zeros((0, 3)), 0.0) if declined
+                else _quickhull(sample))
             if len(simplices):
                 self._from_facets(sample, simplices, neighbours, normals, volume)
                 return
