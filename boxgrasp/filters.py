@@ -14,6 +14,7 @@ then ours; last the learned model's force-closure threshold (``quality``, in
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Iterator, MutableMapping, Sequence
 from dataclasses import dataclass, field
@@ -24,7 +25,17 @@ from boxgrasp.box import FACE_NAMES, Box, face_arrays
 from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.hypotheses import Hypotheses
-from boxgrasp.points import column_max, column_min, floor_cells, least_at
+from boxgrasp.points import (
+    column_max,
+    column_min,
+    floor_cells,
+    least_at,
+    row_all,
+    row_any,
+    row_max,
+    row_min,
+    row_norm,
+)
 from boxgrasp.schema import CollisionFilter, Filters, Hand, PlanRequest
 
 ORDER = ("task", "size", "occlusion", "blocking", "visibility", "support", "approach_cone",
@@ -242,10 +253,10 @@ def order_boxes(criterion: str | int, boxes: Sequence[Box], centroid: np.ndarray
         height = centers @ up
         key = -height if criterion == "top" else height
     elif criterion in ("outermost", "innermost"):
-        distance = np.linalg.norm(centers - centroid, axis=1)
+        distance = row_norm(centers - centroid)
         key = -distance if criterion == "outermost" else distance
     elif criterion == "nearest":
-        key = np.linalg.norm(centers - viewpoint, axis=1)
+        key = row_norm(centers - viewpoint)
     elif criterion in ("largest", "smallest"):
         key = -volume if criterion == "largest" else volume
     else:
@@ -283,7 +294,7 @@ def _inside_boxes(points: np.ndarray, boxes: list[Box], grow: float) -> np.ndarr
     offsets = np.concatenate([b.center @ b.rotation for b in boxes])  # (3K,)
     local = (points @ rotations - offsets).reshape(len(points), len(boxes), 3)
     limits = np.array([b.half_extents for b in boxes]) + grow
-    return (np.abs(local) <= limits).all(axis=2)
+    return row_all(np.abs(local) <= limits)
 
 
 def _face_cover(ctx: Context) -> np.ndarray:
@@ -294,13 +305,13 @@ def _face_cover(ctx: Context) -> np.ndarray:
     if len(others) < 2:
         return np.zeros((len(boxes), 6))
     n = FACE_SAMPLES
-    s = (np.arange(n) + 0.5) / n - 0.5
-    u, v = (a.ravel() for a in np.meshgrid(s, s, indexing="ij"))
+    u, v = _face_grid(n)
     # Only pairs of boxes whose bounding spheres meet can cover each other.
     tolerance = ctx.settings.occlusion.tolerance
     centers = np.array([b.center for b in others])
     radius = np.array([np.linalg.norm(b.half_extents) for b in others]) + tolerance
-    near = np.linalg.norm(centers[:, None] - centers[None], axis=2) <= radius[:, None] + radius
+    gaps = row_norm((centers[:, None] - centers[None]).reshape(-1, 3)).reshape(len(others), -1)
+    near = gaps <= radius[:, None] + radius
     near = near[: len(boxes)] & ~ctx.ignored()
     cover = np.zeros((len(boxes), 6))
     which = np.flatnonzero(near.any(axis=1))
@@ -325,8 +336,18 @@ def _face_cover(ctx: Context) -> np.ndarray:
         inside = _inside_boxes(samples[start:start + chunk].reshape(-1, 3),
                                [others[k] for k in columns], tolerance)
         inside = (inside.reshape(len(rows), per_box, -1) & near[rows][:, None, columns])
-        cover[rows] = inside.any(axis=2).reshape(len(rows), 6, n * n).mean(axis=2)
+        cover[rows] = row_any(inside).reshape(len(rows), 6, n * n).mean(axis=2)
     return cover
+
+
+@functools.cache
+def _face_grid(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``n x n`` sample grid of a face, as coordinates ``(n²,)`` each along its two sides
+    (fractions of them, from the face's centre), read-only."""
+    s = (np.arange(n) + 0.5) / n - 0.5
+    u, v = (a.ravel() for a in np.meshgrid(s, s, indexing="ij"))
+    u.flags.writeable = v.flags.writeable = False
+    return u, v
 
 
 #: At most about this many (sample point, box) pairs :func:`_face_cover` tests at once.
@@ -373,7 +394,7 @@ def view_cos(h: Hypotheses, ctx: Context) -> dict[str, np.ndarray]:
     for name, point in views.items():
         ray = point - h.target
         cos[name] = (np.einsum("ij,ij->i", -h.approach, ray)
-                     / np.maximum(np.linalg.norm(ray, axis=1), 1e-12))
+                     / np.maximum(row_norm(ray), 1e-12))
     return cos
 
 
@@ -448,7 +469,7 @@ def lowest_point(centers, half, rotations, up: np.ndarray) -> np.ndarray:
     """The lowest point along ``up`` ``(P,)`` of each hand pose's palm and fingers (parts as
     from :func:`_finger_boxes`)."""
     radius = np.einsum("hpj,hpj->hp", np.abs(np.einsum("hpij,i->hpj", rotations, up)), half)
-    return (np.einsum("hpi,i->hp", centers, up) - radius).min(axis=1)
+    return row_min(np.einsum("hpi,i->hp", centers, up) - radius)
 
 
 #: Lifts (side grasps, along ``up``) and withdrawals (clear of an obstacle) tried per
@@ -627,7 +648,7 @@ def _lowest(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, half: np.
     ``origin (R, 3)``, its parts ``local``, ``half (R, parts, 3)`` in the hand's frame."""
     world = origin[:, None] + np.einsum("rij,rpj->rpi", frames, local)
     radius = np.einsum("rpj,rpj->rp", np.abs(np.einsum("rij,i->rj", frames, up))[:, None], half)
-    return (world @ up - radius).min(axis=1)
+    return row_min(world @ up - radius)
 
 
 def _swept_bounds(frames, origin, local, half, opening, advance, hand):
@@ -639,13 +660,13 @@ def _swept_bounds(frames, origin, local, half, opening, advance, hand):
     deep). A point outside changes neither the advance nor the grip. A hand that cannot
     come in (``advance`` -inf) sees nothing: its bounds are empty."""
     reach = np.abs(local) + half  # (R, parts, 3)
-    across = np.maximum(reach[:, :, 0].max(axis=1), hand.finger_width / 2)
-    closing = np.maximum(reach[:, :, 1].max(axis=1), opening / 2)
+    across = np.maximum(row_max(reach[:, :, 0]), hand.finger_width / 2)
+    closing = np.maximum(row_max(reach[:, :, 1]), opening / 2)
     finite = np.isfinite(advance)
     depth = np.where(finite, advance, 0.0)
-    tip = np.minimum(depth, -2 * half[:, :, 2].max(axis=1) - STOP_SHORT)
-    back = np.minimum((local[:, :, 2] - half[:, :, 2]).min(axis=1), tip - hand.finger_length)
-    front = depth + (local[:, :, 2] + half[:, :, 2]).max(axis=1) + STOP_SHORT
+    tip = np.minimum(depth, -2 * row_max(half[:, :, 2]) - STOP_SHORT)
+    back = np.minimum(row_min(local[:, :, 2] - half[:, :, 2]), tip - hand.finger_length)
+    front = depth + row_max(local[:, :, 2] + half[:, :, 2]) + STOP_SHORT
     zeros = np.zeros(len(advance))
     centre = np.stack([zeros, zeros, (back + front) / 2], axis=1)
     extent = np.stack([across, closing, (front - back) / 2], axis=1) + SWEPT_PAD
@@ -692,7 +713,7 @@ def _lifted(h: Hypotheses, rows: np.ndarray, local: np.ndarray, half: np.ndarray
     the most that leaves the fingers on the face: which grip (the least lift), their offset,
     advance and grip ``(R,)`` each. (``local``, ``half``: every hypothesis's hand parts.)"""
     lift_dir = ctx.up - (h.approach[rows] @ ctx.up)[:, None] * h.approach[rows]
-    norm = np.linalg.norm(lift_dir, axis=1)
+    norm = row_norm(lift_dir)
     side = norm > 0.7  # approach within 45° of horizontal
     lift_dir = lift_dir / np.maximum(norm, 1e-12)[:, None]
     face_half = _box_half_along(h, rows, lift_dir, ctx)

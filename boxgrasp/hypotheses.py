@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from boxgrasp.box import FACE_NAMES, Box
 from boxgrasp.mvbb import cross
+from boxgrasp.points import row_norm
 
 ORIENTATIONS_DEG = (0, 90, 180, 270)
 #: The backup (power) pre-shape approaches until the palm touches the face, then retreats this
@@ -145,7 +146,7 @@ def generate(
     if viewpoint is not None and unseen > 0:
         # The contact faces' centres and outward normals are ±closing from the box centre.
         to_eye = np.asarray(viewpoint, float) - centers[box]
-        to_eye /= np.maximum(np.linalg.norm(to_eye, axis=1, keepdims=True), 1e-12)
+        to_eye /= np.maximum(row_norm(to_eye)[:, None], 1e-12)
         along = np.abs(np.einsum("ij,ij->i", closing, to_eye))
         margin = np.where(along > 0.5, unseen, 0.0)
     common = dict(

@@ -523,6 +523,9 @@ def _rectangles(axes, normals, facets, edges, ends, sample, vertices,
     outline = np.empty(total, dtype=np.int64)
     px = np.empty(2 * total)
     py = np.empty(2 * total)
+    # Each silhouette vertex is projected once (it ends two silhouette edges): the same
+    # values, half the points for every rectangle's extremes.
+    stamp = np.full(sample.shape[0], -1, dtype=np.int64)
     for k in range(count):
         d0, d1, d2 = axes[k, 0], axes[k, 1], axes[k, 2]
         norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
@@ -544,14 +547,17 @@ def _rectangles(axes, normals, facets, edges, ends, sample, vertices,
         y0, y1, y2 = d1 * x2 - d2 * x1, d2 * x0 - d0 * x2, d0 * x1 - d1 * x0
         for f in range(faces):
             facing[f] = normals[f, 0] * d0 + normals[f, 1] * d1 + normals[f, 2] * d2 > 0
-        m = 0
+        m, q = 0, 0
         for e in range(total):
             if every or facing[facets[e, 0]] != facing[facets[e, 1]]:
                 outline[m] = e
                 for s in range(2):
                     i = ends[e, s]
-                    px[2 * m + s] = sample[i, 0] * x0 + sample[i, 1] * x1 + sample[i, 2] * x2
-                    py[2 * m + s] = sample[i, 0] * y0 + sample[i, 1] * y1 + sample[i, 2] * y2
+                    if stamp[i] != k:
+                        stamp[i] = k
+                        px[q] = sample[i, 0] * x0 + sample[i, 1] * x1 + sample[i, 2] * x2
+                        py[q] = sample[i, 0] * y0 + sample[i, 1] * y1 + sample[i, 2] * y2
+                        q += 1
                 m += 1
         best, u0, u1 = np.inf, 1.0, 0.0
         for j in range(m):
@@ -563,9 +569,9 @@ def _rectangles(axes, normals, facets, edges, ends, sample, vertices,
                 continue
             c, s = f0 / length, f1 / length
             lo_a, hi_a, lo_c, hi_c = np.inf, -np.inf, np.inf, -np.inf
-            for q in range(2 * m):
-                along = c * px[q] + s * py[q]
-                across = -s * px[q] + c * py[q]
+            for v in range(q):
+                along = c * px[v] + s * py[v]
+                across = -s * px[v] + c * py[v]
                 lo_a, hi_a = min(lo_a, along), max(hi_a, along)
                 lo_c, hi_c = min(lo_c, across), max(hi_c, across)
             area = max(hi_a - lo_a, min_extent) * max(hi_c - lo_c, min_extent)
@@ -746,13 +752,15 @@ def _quickhull(sample):  # pragma: no cover - compiled; see _Hull
                 d += (p[ext[a], k] - p[ext[b], k]) ** 2
             if d > best:
                 best, i0, i1 = d, ext[a], ext[b]
-    u = p[i1] - p[i0]
-    u /= np.sqrt(best)
+    # Scalars, not small arrays: numba allocates each of those (the same arithmetic).
+    root = np.sqrt(best)
+    u0, u1, u2 = ((p[i1, 0] - p[i0, 0]) / root, (p[i1, 1] - p[i0, 1]) / root,
+                  (p[i1, 2] - p[i0, 2]) / root)
     i2, best = -1, -1.0
     for i in range(n):
-        w = p[i] - p[i0]
-        t = w[0] * u[0] + w[1] * u[1] + w[2] * u[2]
-        d = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - t * t
+        w0, w1, w2 = p[i, 0] - p[i0, 0], p[i, 1] - p[i0, 1], p[i, 2] - p[i0, 2]
+        t = w0 * u0 + w1 * u1 + w2 * u2
+        d = w0 * w0 + w1 * w1 + w2 * w2 - t * t
         if d > best:
             best, i2 = d, i
     if not np.sqrt(max(best, 0.0)) > 1e3 * eps:
@@ -786,11 +794,11 @@ def _quickhull(sample):  # pragma: no cover - compiled; see _Hull
         return normal[f, 0] * p[i, 0] + normal[f, 1] * p[i, 1] + normal[f, 2] * p[i, 2] + offset[f]
 
     def plane(g, a, b, c):  # facet g on corners a, b, c (counter-clockwise from outside)
-        e1 = p[b] - p[a]
-        e2 = p[c] - p[a]
-        x = e1[1] * e2[2] - e1[2] * e2[1]
-        y = e1[2] * e2[0] - e1[0] * e2[2]
-        z = e1[0] * e2[1] - e1[1] * e2[0]
+        e10, e11, e12 = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1], p[b, 2] - p[a, 2]
+        e20, e21, e22 = p[c, 0] - p[a, 0], p[c, 1] - p[a, 1], p[c, 2] - p[a, 2]
+        x = e11 * e22 - e12 * e21
+        y = e12 * e20 - e10 * e22
+        z = e10 * e21 - e11 * e20
         length = np.sqrt(x * x + y * y + z * z)
         fv[g, 0], fv[g, 1], fv[g, 2] = a, b, c
         normal[g, 0], normal[g, 1], normal[g, 2] = x / length, y / length, z / length

@@ -99,6 +99,13 @@ def column_mean(array: np.ndarray) -> np.ndarray:
     return np.array([np.cumsum(array[:, k])[-1] for k in range(array.shape[1])]) / len(array)
 
 
+def column_sum(array: np.ndarray) -> np.ndarray:
+    """``array.sum(axis=0)`` of an ``(N, k)`` array (N >= 1; see :func:`column_mean`)."""
+    if array.dtype == np.float64 and array.ndim == 2 and array.flags.c_contiguous:
+        return _running_sums(array)
+    return array.sum(axis=0)
+
+
 @compiled("f8[::1](f8[:, ::1])")
 def _running_sums(array):  # pragma: no cover - compiled; see column_mean
     """Each column's sum, row after row from the first (``np.cumsum``'s last value)."""
@@ -152,19 +159,40 @@ def row_norm(array: np.ndarray) -> np.ndarray:
     return np.sqrt((x * x + y * y) + z * z)
 
 
+# Reductions over a short last axis (a point's three coordinates, a hand's three parts, a
+# few boxes): numpy's loop over an axis of three costs some 5x an operation on each of its
+# slices. These give the same values (the logical ones, and the least and greatest, taken
+# left to right as numpy's reduction takes them).
+
 def row_all(array: np.ndarray) -> np.ndarray:
-    """``array.all(axis=1)`` of a boolean ``(N, k)`` array."""
-    out = array[:, 0].copy()
-    for k in range(1, array.shape[1]):
-        out &= array[:, k]
+    """``array.all(axis=-1)`` of a boolean ``(..., k)`` array (k >= 1)."""
+    out = array[..., 0].copy()
+    for k in range(1, array.shape[-1]):
+        out &= array[..., k]
+    return out
+
+
+def row_any(array: np.ndarray) -> np.ndarray:
+    """``array.any(axis=-1)`` of a boolean ``(..., k)`` array (k >= 1)."""
+    out = array[..., 0].copy()
+    for k in range(1, array.shape[-1]):
+        out |= array[..., k]
     return out
 
 
 def row_min(array: np.ndarray) -> np.ndarray:
-    """``array.min(axis=1)`` of an ``(N, k)`` array without NaNs."""
-    out = array[:, 0].copy()
-    for k in range(1, array.shape[1]):
-        np.minimum(out, array[:, k], out=out)
+    """``array.min(axis=-1)`` of a ``(..., k)`` array (k >= 1)."""
+    out = array[..., 0].copy()
+    for k in range(1, array.shape[-1]):
+        np.minimum(out, array[..., k], out=out)
+    return out
+
+
+def row_max(array: np.ndarray) -> np.ndarray:
+    """``array.max(axis=-1)`` of a ``(..., k)`` array (k >= 1)."""
+    out = array[..., 0].copy()
+    for k in range(1, array.shape[-1]):
+        np.maximum(out, array[..., k], out=out)
     return out
 
 

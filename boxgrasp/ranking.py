@@ -30,7 +30,7 @@ from boxgrasp.decompose import Part
 from boxgrasp.errors import InputError
 from boxgrasp.filters import Context, Verdict
 from boxgrasp.hypotheses import Hypotheses
-from boxgrasp.points import column_max, column_min, pick
+from boxgrasp.points import column_max, column_mean, column_min, pick, row_norm
 from boxgrasp.projection import CELLS, EMPTY, face_grids, features
 from boxgrasp.quality import QualityModel, shipped, taught_with
 from boxgrasp.schema import HandType, PlanRequest
@@ -73,7 +73,7 @@ def context_features(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarr
     which = np.asarray(which, int)
     points = ctx.points if ctx.points is not None and len(ctx.points) else np.array(
         [b.center for b in ctx.boxes])
-    centroid = points.mean(axis=0)
+    centroid = column_mean(points)
     offset = centroid - h.position[which]
     approach, closing = h.approach[which], h.closing[which]
     side = np.cross(approach, closing)
@@ -299,7 +299,7 @@ def geometric_scores(h: Hypotheses, which: np.ndarray, grids: dict[int, np.ndarr
         return {k: np.zeros(0) for k in ("geometric", "view", "fit", "fill")}
     normal = -h.approach[which]
     ray = ctx.viewpoint - h.target[which]
-    view = np.clip(np.einsum("ij,ij->i", normal, ray) / np.linalg.norm(ray, axis=1), 0, 1)
+    view = np.clip(np.einsum("ij,ij->i", normal, ray) / row_norm(ray), 0, 1)
     need = h.width[which] + 2 * ctx.settings.size.min_clearance
     fit = np.clip(1 - need / ctx.hand.max_opening, 0, 1)
     # Each scored box's six shares once (exact: counts of cells over the cells), then each

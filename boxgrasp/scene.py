@@ -38,6 +38,7 @@ from boxgrasp.points import (
     column_max,
     column_mean,
     column_min,
+    column_sum,
     greatest_at,
     least_at,
     minus,
@@ -329,7 +330,7 @@ def hidden_share(points: np.ndarray, viewpoint, tolerance: float = 0.015,
     all over an object."""
     points = points[:: max(1, len(points) // sample)]
     rays = minus(points, np.asarray(viewpoint, float))
-    forward = rays.sum(axis=0)
+    forward = column_sum(rays)
     if not np.linalg.norm(forward) > 0:
         return 1.0
     forward /= np.linalg.norm(forward)

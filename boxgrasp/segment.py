@@ -28,9 +28,11 @@ from boxgrasp.errors import InputError
 from boxgrasp.points import (
     MIN_POINTS,
     column_max,
+    column_mean,
     column_min,
     least_at,
     pick,
+    row_norm,
     scaled_cells,
 )
 
@@ -104,7 +106,7 @@ def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float =
     scoring = points[rng.integers(0, len(points), min(sample, len(points)))].astype(np.float64)
     triples = points[rng.integers(0, len(points), (iterations, 3))].astype(np.float64)
     normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
-    length = np.linalg.norm(normals, axis=1)
+    length = row_norm(normals)
     ok = length > 1e-12
     normals = normals[ok] / length[ok, None]
     anchors = triples[ok, 0]
@@ -332,7 +334,7 @@ def _refine(points, height, normal, offset, threshold) -> Plane:
     """Least-squares refinement on the inliers (the normal of their scatter)."""
     inliers = points[np.abs(height) < threshold]
     if len(inliers) >= 3:
-        center = inliers.mean(axis=0)
+        center = column_mean(inliers)
         centred = inliers - center
         _, vectors = np.linalg.eigh(centred.T @ centred)
         normal = vectors[:, 0] * (np.sign(vectors[:, 0] @ normal) or 1.0)

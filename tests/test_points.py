@@ -7,11 +7,14 @@ from boxgrasp.points import (
     column_max,
     column_mean,
     column_min,
+    column_sum,
     floor_cells,
     minus,
     pick,
     plus,
     row_all,
+    row_any,
+    row_max,
     row_min,
     row_norm,
     scaled_cells,
@@ -166,6 +169,19 @@ def test_column_and_row_reductions_give_numpys_values_bit_for_bit(count):
     flags = finite > 0
     assert np.array_equal(row_all(flags), flags.all(axis=1))
     assert np.array_equal(row_all(flags[:, :2]), flags[:, :2].all(axis=1))
+    assert np.array_equal(row_any(flags), flags.any(axis=1))
+    assert np.array_equal(column_sum(finite), finite.sum(axis=0))
+    assert np.array_equal(column_sum(finite[::2]), finite[::2].sum(axis=0))
+    # Over the last axis of more dimensions (hands by parts, sample points by boxes), with
+    # signed zeros and infinities (the least and greatest taken left to right, as numpy's).
+    stacked = points[:, None] * np.array([[1.0, -1.0, 0.0], [-0.0, 2.0, np.inf]])
+    stacked[0] = [[0.0, -0.0, 0.0], [-0.0, 0.0, 5.0]]  # ties of zeros of either sign
+    assert np.array_equal(row_min(stacked), stacked.min(axis=-1), equal_nan=True)
+    assert np.array_equal(row_max(stacked), stacked.max(axis=-1), equal_nan=True)
+    assert np.array_equal(np.signbit(row_min(stacked)), np.signbit(stacked.min(axis=-1)))
+    assert np.array_equal(np.signbit(row_max(stacked)), np.signbit(stacked.max(axis=-1)))
+    assert np.array_equal(row_all(stacked > 0), (stacked > 0).all(axis=-1))
+    assert np.array_equal(row_any(stacked > 0), (stacked > 0).any(axis=-1))
 
 
 @pytest.mark.parametrize("count", [1, 5, 1000, 65_537])
