@@ -128,7 +128,8 @@ def search_hull(columns: np.ndarray, *, sample_grid: int = SAMPLE_GRID,
     if len(simplices):
         return frame, _Hull.of(sample, simplices, normals, volume, ends, facets, vertices,
                                edges)
-    # Too few points (every pair an edge), or the quickhull declined (Qhull answers).
+    # Too few points (every pair an edge), or a flat sample the quickhull declined (Qhull
+    # answers).
     return frame, _Hull(sample, declined=len(sample) >= 5)
 
 
@@ -377,11 +378,11 @@ class _Hull:
         sample = np.ascontiguousarray(sample, dtype=float)
         if len(sample) >= 5:
             # A compiled quickhull (a tenth of a millisecond on a few hundred points; Qhull
-            # through scipy costs about 0.4 ms); Qhull where it declines (a flat sample, or a
-            # result that fails its checks; ``declined``: it has, not tried again).
+            # through scipy costs about 0.4 ms); Qhull where it declines (a flat sample;
+            # ``declined``: it has, not tried again).
             simplices, neighbours, normals, volume = (
                 (np.zeros((0, 3), dtype=np.int64),) * 2 + (np.zeros((0, 3)), 0.0) if declined
-                else _quickhull(sample))
+                else _hull_facets(sample))
             if len(simplices):
                 self._from_facets(sample, simplices, neighbours, normals, volume)
                 return
@@ -660,7 +661,7 @@ def _search_kernel(columns, principal_stride, stride, cells):  # pragma: no cove
     none_f = np.zeros((0, 3))
     if len(chosen) < 5:
         return frame, sample, none_i, none_i, none_f, 0.0, none_e, none_e, none_f, none_f
-    simplices, neighbours, normals, volume = _quickhull(sample)
+    simplices, neighbours, normals, volume = _hull_facets(sample)
     if not len(simplices):
         return frame, sample, none_i, none_i, none_f, 0.0, none_e, none_e, none_f, none_f
     ends, facets, used = _hull_edges(simplices, neighbours, len(sample))
@@ -701,15 +702,30 @@ def _hull_edges(simplices, neighbours, count):  # pragma: no cover - compiled; s
 
 
 @compiled("Tuple((i8[:, ::1], i8[:, ::1], f8[:, ::1], f8))(f8[:, ::1])")
-def _quickhull(sample):  # pragma: no cover - compiled; see _Hull
+def _hull_facets(sample):  # pragma: no cover - compiled; see _Hull
+    """:func:`_quickhull` of ``sample``, and where that declines, with ``merge``."""
+    simplices, neighbours, normals, volume = _quickhull(sample, False)
+    if len(simplices):
+        return simplices, neighbours, normals, volume
+    return _quickhull(sample, True)
+
+
+@compiled("Tuple((i8[:, ::1], i8[:, ::1], f8[:, ::1], f8))(f8[:, ::1], b1)")
+def _quickhull(sample, merge):  # pragma: no cover - compiled; see _Hull
     """The convex hull of ``sample (n, 3)`` by quickhull: its facets as outward-oriented
     corner triples ``(F, 3)``, the facet opposite each corner ``(F, 3)`` (scipy's
     ``neighbors``), the outward unit normals ``(F, 3)`` and the volume. Points closer than a
     tolerance (1e-10 of the sample's size) to a facet's plane count as inside it. ``F = 0``
     when the sample is flat or the result fails its checks (one simple horizon per point
-    added; closed, convex, Euler's count): the caller falls back to Qhull then. (A point
-    the tolerance leaves out is within 1e-10 of the size of a facet: the box fitted around
-    the hull is grown over every point anyway, and the hull's volume stays a lower bound.)"""
+    added; closed, convex, Euler's count). (A point the tolerance leaves out is within 1e-10
+    of the size of a facet: the box fitted around the hull is grown over every point anyway,
+    and the hull's volume stays a lower bound.)
+
+    With ``merge``, a facet the point being added lies within the tolerance of counts as
+    seen from it, and is replaced: a point on a hull edge (within 1e-9 m of it, in a depth
+    camera's view) would otherwise make a sliver facet with no usable normal, and the result
+    fail the convexity check. The callers try without, then with it (:func:`_hull_facets`):
+    the hulls that pass without are as they were, and Qhull is left only to flat samples."""
     n = sample.shape[0]
     none_i = np.zeros((0, 3), dtype=np.int64)
     none_f = np.zeros((0, 3))
@@ -871,7 +887,7 @@ def _quickhull(sample):  # pragma: no cover - compiled; see _Hull
                 h = fn[g, k]
                 if seen[h] == rnd:
                     continue
-                if above(h, eye) > eps:
+                if above(h, eye) > (-eps if merge else eps):
                     seen[h] = rnd
                     stack[top] = h
                     top += 1

@@ -262,12 +262,51 @@ def test_quickhull_is_qhulls_hull(seed):
     for _ in range(10):
         points = (rng.normal(size=(int(rng.integers(5, 600)), 3)) * rng.uniform(1e-3, 0.2, 3)
                   + rng.normal(size=3))
-        simplices, neighbours, normals, volume = _quickhull(points)
         reference = ConvexHull(points)
-        assert len(simplices) == len(reference.simplices)
+        for merge in (False, True):  # no point within the tolerance of a facet: the same
+            simplices, neighbours, normals, volume = _quickhull(points, merge)
+            assert len(simplices) == len(reference.simplices)
+            assert set(simplices.ravel()) == set(reference.vertices)
+            assert volume == pytest.approx(reference.volume, rel=1e-9)
+            _hull_checks(points, simplices, neighbours, normals, 1e-12)
+
+
+def _point_on_an_edge(seed: int) -> np.ndarray:
+    """A random cloud and one point more, within 1e-9 m of one of its hull's edges (off it
+    in the plane of one facet beside it, towards the other) and 2e-12 m above that facet: a
+    depth camera's points lie on rows, and its views give such points."""
+    rng = np.random.default_rng(seed)
+    points = rng.normal(size=(300, 3)) * [0.06, 0.015, 0.015]
+    hull = ConvexHull(points)
+    f, k = rng.integers(len(hull.simplices)), rng.integers(3)
+    a, b = hull.simplices[f][(k + 1) % 3], hull.simplices[f][(k + 2) % 3]
+    beside, other = hull.equations[f, :3], hull.equations[hull.neighbors[f][k], :3]
+    line = points[b] - points[a]
+    off = np.cross(beside, line)
+    off *= np.sign(off @ other) / np.linalg.norm(off)
+    point = points[a] + rng.uniform(0.2, 0.8) * line + 1e-9 * off + 2e-12 * beside
+    return np.vstack([points, point])
+
+
+def test_quickhull_takes_a_point_on_a_hull_edge():
+    # Without merge, the facet such a point makes on the edge is a sliver with no usable
+    # normal and the hull fails its convexity check (the decomposition's hulls of 2 of 18
+    # household views went to Qhull for it); _hull_facets tries again with merge, and its
+    # hull is Qhull's: the same vertices and volume, closed, every point inside.
+    from boxgrasp.mvbb import _hull_facets, _quickhull
+
+    declined = 0
+    for seed in range(24):
+        points = _point_on_an_edge(seed)
+        simplices, neighbours, normals, volume = _hull_facets(points)
+        _hull_checks(points, simplices, neighbours, normals, 1e-10)
+        if len(_quickhull(points, False)[0]):
+            continue  # it passed without merge: that hull is kept, bit for bit
+        declined += 1
+        reference = ConvexHull(points)
         assert set(simplices.ravel()) == set(reference.vertices)
         assert volume == pytest.approx(reference.volume, rel=1e-9)
-        _hull_checks(points, simplices, neighbours, normals, 1e-12)
+    assert declined >= 12  # the case is made, not missed
 
 
 def test_quickhull_of_points_on_a_grid_and_of_a_flat_sample():
@@ -277,14 +316,14 @@ def test_quickhull_of_points_on_a_grid_and_of_a_flat_sample():
     from boxgrasp.mvbb import _Hull, _quickhull
 
     lattice = np.stack(np.meshgrid(*[np.linspace(0, 0.1, 5)] * 3), axis=-1).reshape(-1, 3)
-    simplices, neighbours, normals, volume = _quickhull(lattice)
+    simplices, neighbours, normals, volume = _quickhull(lattice, False)
     assert volume == pytest.approx(1e-3, rel=1e-12)
     corners = lattice[np.unique(simplices)]
     assert len(corners) == 8 and set(np.round(corners.ravel(), 12)) == {0.0, 0.1}
     _hull_checks(lattice, simplices, neighbours, normals, 1e-12)
     flat = lattice.copy()
     flat[:, 2] = 0.02
-    assert len(_quickhull(flat)[0]) == 0
+    assert len(_quickhull(flat, False)[0]) == 0 and len(_quickhull(flat, True)[0]) == 0
     hull = _Hull(flat)
     assert hull.volume == pytest.approx(0, abs=1e-12) and len(hull.vertices) >= 4
 
