@@ -475,6 +475,9 @@ def lowest_point(centers, half, rotations, up: np.ndarray) -> np.ndarray:
 #: Lifts (side grasps, along ``up``) and withdrawals (clear of an obstacle) tried per
 #: hypothesis, as fractions (0, 1] of the most that keeps its grip (see :func:`clear_hand`).
 SHIFT_STEPS = 6
+#: Its fractions (0, 1] of the most, as an array (read-only), the least first.
+_STEPS = np.linspace(0, 1, SHIFT_STEPS)[1:]
+_STEPS.flags.writeable = False
 #: How far (m) the hand stops short of the first point of the object in its way.
 STOP_SHORT = 0.002
 
@@ -725,7 +728,7 @@ def _lifted(h: Hypotheses, rows: np.ndarray, local: np.ndarray, half: np.ndarray
         # grasp) do not grip at any lift: not tried (a need of nothing would be met anyway).
         tried &= ~(_under_the_plane(h, rows, lift_dir * most[:, None], local, half, floor,
                                     ctx.up) & (need[rows] > 1e-9))
-    steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
+    steps = _STEPS
     shift = lift_dir[:, None] * (most[:, None] * steps)[:, :, None]  # (R, S, 3)
     opening = np.repeat(h.opening[rows][:, None], len(steps), axis=1)  # as they are
     ok, pick, advance, grip = _first_grip(h, rows, tried, opening, shift, planned, need,
@@ -775,7 +778,7 @@ def _widened(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx:
     hand has left up to its ``max_opening`` (``h`` is not changed): which grip (the least
     widening), their opening, advance and grip ``(R,)`` each."""
     spare = np.clip(ctx.hand.max_opening - h.opening[rows], 0, None)
-    steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
+    steps = _STEPS
     wider = h.opening[rows][:, None] + spare[:, None] * steps  # (R, S)
     ok, pick, advance, grip = _first_grip(h, rows, spare > 1e-6, wider, None, planned, need,
                                           points, floor, ctx)
@@ -791,7 +794,7 @@ def _slid(h: Hypotheses, rows: np.ndarray, planned, need, points, floor, ctx: Co
     one), their stand-off offset, opening, advance and grip ``(R,)`` each."""
     across = h.rotation[rows][:, :, 0]  # the hand's x: along the face, square to the closing
     most = np.clip(_box_half_along(h, rows, across, ctx) - ctx.hand.finger_width / 2, 0, None)
-    steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
+    steps = _STEPS
     # The tries of a row in order of preference: each step out, both ways, fitted then wide.
     fraction = np.repeat(steps, 4) * np.tile([1, -1, 1, -1], len(steps))
     wide = np.tile([False, False, True, True], len(steps))
@@ -843,7 +846,7 @@ def _withdraw_from_obstacles(h: Hypotheses, rows: np.ndarray, need: np.ndarray,
     if not len(stuck):
         return moved
     spare = np.clip(ctx.grip[stuck] - need[stuck], 0, None)
-    steps = np.linspace(0, 1, SHIFT_STEPS)[1:]
+    steps = _STEPS
     back = -h.approach[stuck][:, None] * (spare[:, None] * steps)[:, :, None]  # (C, S, 3)
     repeated = np.repeat(stuck, len(steps))
     clear = ~_collides(centers[repeated] + back.reshape(-1, 1, 3), half[repeated],

@@ -30,6 +30,7 @@ from boxgrasp.decompose import Part
 from boxgrasp.errors import InputError
 from boxgrasp.filters import Context, Verdict
 from boxgrasp.hypotheses import Hypotheses
+from boxgrasp.mvbb import cross
 from boxgrasp.points import column_max, column_mean, column_min, pick, row_norm
 from boxgrasp.projection import CELLS, EMPTY, face_grids, features
 from boxgrasp.quality import QualityModel, shipped, taught_with
@@ -76,7 +77,7 @@ def context_features(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarr
     centroid = column_mean(points)
     offset = centroid - h.position[which]
     approach, closing = h.approach[which], h.closing[which]
-    side = np.cross(approach, closing)
+    side = cross(approach, closing)  # np.cross's arithmetic, without its overhead
     up = ctx.up if ctx.up is not None else np.array([0.0, 0.0, 1.0])
     support = ctx.support_height if ctx.support_height is not None else float(
         (points @ up).min())

@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 from boxgrasp.box import plane_basis
 from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
+from boxgrasp.mvbb import cross
 from boxgrasp.points import (
     MIN_POINTS,
     column_max,
@@ -105,7 +106,7 @@ def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float =
     # A draw with repeats: without, numpy would shuffle all N to pick a few thousand.
     scoring = points[rng.integers(0, len(points), min(sample, len(points)))].astype(np.float64)
     triples = points[rng.integers(0, len(points), (iterations, 3))].astype(np.float64)
-    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+    normals = cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
     length = row_norm(normals)
     ok = length > 1e-12
     normals = normals[ok] / length[ok, None]
