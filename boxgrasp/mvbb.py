@@ -143,15 +143,15 @@ def fit_hull(columns: np.ndarray, frame: np.ndarray, hull: _Hull, *,
     lower, upper, rotation = _fit_kernel(
         np.ascontiguousarray(columns, dtype=float), np.ascontiguousarray(frame, dtype=float),
         np.ascontiguousarray(axes, dtype=float), hull.normals, hull.facets, hull.edges,
-        hull.ends, hull.sample, hull.vertices, MIN_EXTENT, refine_rounds, refine_starts,
-        REFINE_GAIN)
+        hull.ends, hull.sample, hull.vertices, hull.facet_areas, MIN_EXTENT, refine_rounds,
+        refine_starts, REFINE_GAIN)
     return _canonical(lower, upper, rotation)
 
 
 @compiled("Tuple((f8[::1], f8[::1], f8[:, ::1]))(f8[:, ::1], f8[:, ::1], f8[:, ::1], "
-          "f8[:, ::1], i8[:, ::1], f8[:, ::1], i8[:, ::1], f8[:, ::1], f8[:, ::1], f8, i8, "
-          "i8, f8)")
-def _fit_kernel(columns, frame, axes, normals, facets, edges, ends, sample, vertices,
+          "f8[:, ::1], i8[:, ::1], f8[:, ::1], i8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], "
+          "f8, i8, i8, f8)")
+def _fit_kernel(columns, frame, axes, normals, facets, edges, ends, sample, vertices, areas,
                 min_extent, refine_rounds, refine_starts,
                 refine_gain):  # pragma: no cover - compiled; see fit_hull
     """Steps 3–5 of the module's algorithm: the rectangle around the hull for every axis of
@@ -160,16 +160,17 @@ def _fit_kernel(columns, frame, axes, normals, facets, edges, ends, sample, vert
     rectangle refitted, a start keeping a refit that lowers its volume by ``refine_gain``;
     the best box and the PCA box grown over every point of ``columns (3, N)`` (world
     coordinates; ``frame`` the PCA frame), the smaller kept (the fit on a tie). Returns its
-    bounds ``(3,)`` each and its frame ``(3, 3)``."""
-    volumes, rotations = _rectangles(axes, normals, facets, edges, ends, sample, vertices,
-                                     min_extent)
-    count = volumes.shape[0]
+    bounds ``(3,)`` each and its frame ``(3, 3)``. (``areas``: twice the hull's facet areas,
+    for :func:`_rectangles` to pass over the axes that cannot be among the best.)"""
     aligned = 1.0
     for k in range(3):
         lo, hi = vertices[0, k], vertices[0, k]
         for v in range(1, vertices.shape[0]):
             lo, hi = min(lo, vertices[v, k]), max(hi, vertices[v, k])
         aligned *= max(hi - lo, min_extent)
+    volumes, rotations = _rectangles(axes, normals, facets, edges, ends, sample, vertices,
+                                     min_extent, areas, aligned, refine_starts)
+    count = volumes.shape[0]
     every = np.empty(count + 1)
     every[:count] = volumes
     every[count] = aligned
@@ -191,7 +192,7 @@ def _fit_kernel(columns, frame, axes, normals, facets, edges, ends, sample, vert
                 for k in range(3):
                     held[3 * j + a, k] = rotation[j, k, a]
         refits, frames = _rectangles(held, normals, facets, edges, ends, sample, vertices,
-                                     min_extent)
+                                     min_extent, areas, np.inf, 0)
         better = False
         for j in range(s):
             k = 3 * j
@@ -433,12 +434,18 @@ class _Hull:
         # their span), the quickhull's leaves out points within its tolerance of a facet.
         self.volume = float(volume) * (1 - 1e-9)
 
+    @functools.cached_property
+    def facet_areas(self) -> np.ndarray:
+        """Twice each facet's area ``(F,)`` (none without facets)."""
+        if len(self.normals) == 0:
+            return np.zeros(0)
+        return _facet_areas(self.sample, self.simplices)
+
     def large_facet_normals(self, count: int) -> np.ndarray:
         """Unit normals ``(<=count, 3)`` of the largest hull facets."""
         if len(self.normals) == 0 or count <= 0:
             return np.zeros((0, 3))
-        area = _facet_areas(self.sample, self.simplices)  # twice each facet's area
-        return self.normals[np.argsort(area)[::-1][:count]]
+        return self.normals[np.argsort(self.facet_areas)[::-1][:count]]
 
     def edge_axes(self, max_vertices: int = SMALL_HULL) -> np.ndarray:
         """For a small hull, every edge direction and every cross product of two edges: the
@@ -456,7 +463,7 @@ class _Hull:
         """
         return _rectangles(np.ascontiguousarray(axes, dtype=float), self.normals,
                            self.facets, self.edges, self.ends, self.sample, self.vertices,
-                           MIN_EXTENT)
+                           MIN_EXTENT, self.facet_areas, np.inf, 0)
 
 
 # --- Compiled loops (boxgrasp.compiled) -----------------------------------------------------
@@ -507,14 +514,21 @@ def _extreme_kernel(local, cells):  # pragma: no cover - compiled; see _extreme_
 
 
 @compiled("Tuple((f8[::1], f8[:, :, ::1]))(f8[:, ::1], f8[:, ::1], i8[:, ::1], f8[:, ::1], "
-           "i8[:, ::1], f8[:, ::1], f8[:, ::1], f8)")
-def _rectangles(axes, normals, facets, edges, ends, sample, vertices,
-                min_extent):  # pragma: no cover - compiled; see _Hull.fit_around
+           "i8[:, ::1], f8[:, ::1], f8[:, ::1], f8, f8[::1], f8, i8)")
+def _rectangles(axes, normals, facets, edges, ends, sample, vertices, min_extent, areas,
+                known, keep):  # pragma: no cover - compiled; see _Hull.fit_around
     """For each axis ``d``: the plane basis ``e1 = d x (the unit vector least along d)``,
     ``e2 = d x e1``; the silhouette edges of the hull seen along ``d`` (between a facet facing
     it and one facing away; every edge when there are no facets); for each of them in turn,
     the rectangle with a side along its projection around the projected ends of all of them;
-    the first smallest. No usable edge (all points on the axis): any frame around the axis."""
+    the first smallest. No usable edge (all points on the axis): any frame around the axis.
+
+    With ``keep`` > 0, only the ``keep`` smallest volumes (of these and of ``known``, a
+    volume found before) are needed: an axis whose volume cannot be among them is passed over
+    (volume inf, its frame not set). A rectangle holds the hull's outline, so its area is at
+    least the outline's, the facets facing ``d`` projected (``areas``: twice each facet's
+    area, times its normal's part along ``d``, halved); when that times the height exceeds
+    the ``keep``-th smallest volume so far, the axis is not among the smallest, ties too."""
     count = axes.shape[0]
     volumes = np.empty(count)
     rotations = np.empty((count, 3, 3))
@@ -527,6 +541,10 @@ def _rectangles(axes, normals, facets, edges, ends, sample, vertices,
     # Each silhouette vertex is projected once (it ends two silhouette edges): the same
     # values, half the points for every rectangle's extremes.
     stamp = np.full(sample.shape[0], -1, dtype=np.int64)
+    prune = keep > 0 and areas.shape[0] == faces and faces > 0
+    smallest = np.full(max(keep, 1), np.inf)  # the keep smallest volumes so far, ascending
+    if keep > 0:
+        smallest[0] = known
     for k in range(count):
         d0, d1, d2 = axes[k, 0], axes[k, 1], axes[k, 2]
         norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
@@ -546,8 +564,21 @@ def _rectangles(axes, normals, facets, edges, ends, sample, vertices,
         norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
         x0, x1, x2 = x0 / norm, x1 / norm, x2 / norm
         y0, y1, y2 = d1 * x2 - d2 * x1, d2 * x0 - d0 * x2, d0 * x1 - d1 * x0
+        outline_area = 0.0
         for f in range(faces):
-            facing[f] = normals[f, 0] * d0 + normals[f, 1] * d1 + normals[f, 2] * d2 > 0
+            along = normals[f, 0] * d0 + normals[f, 1] * d1 + normals[f, 2] * d2
+            facing[f] = along > 0
+            if prune and along > 0:
+                outline_area += areas[f] * along
+        lo, hi = np.inf, -np.inf
+        for v in range(vertices.shape[0]):
+            t = d0 * vertices[v, 0] + d1 * vertices[v, 1] + d2 * vertices[v, 2]
+            lo, hi = min(lo, t), max(hi, t)
+        height = max(hi - lo, min_extent)
+        # A margin far beyond the rounding of either sum: only an axis well past is skipped.
+        if prune and outline_area * 0.5 * (1 - 1e-9) * height > smallest[keep - 1]:
+            volumes[k] = np.inf
+            continue
         m, q = 0, 0
         for e in range(total):
             if every or facing[facets[e, 0]] != facing[facets[e, 1]]:
@@ -578,16 +609,16 @@ def _rectangles(axes, normals, facets, edges, ends, sample, vertices,
             area = max(hi_a - lo_a, min_extent) * max(hi_c - lo_c, min_extent)
             if area < best:
                 best, u0, u1 = area, c, s
-        lo, hi = np.inf, -np.inf
-        for v in range(vertices.shape[0]):
-            t = d0 * vertices[v, 0] + d1 * vertices[v, 1] + d2 * vertices[v, 2]
-            lo, hi = min(lo, t), max(hi, t)
-        height = max(hi - lo, min_extent)
         if best < np.inf:
             volumes[k] = best * height
         else:
             u0, u1 = 1.0, 0.0
             volumes[k] = min_extent * min_extent * height
+        if keep > 0:  # into the smallest so far, in order
+            value = volumes[k]
+            for j in range(keep):
+                if value < smallest[j]:
+                    value, smallest[j] = smallest[j], value
         s0, s1, s2 = u0 * x0 + u1 * y0, u0 * x1 + u1 * y1, u0 * x2 + u1 * y2
         rotations[k, 0, 0], rotations[k, 1, 0], rotations[k, 2, 0] = s0, s1, s2
         rotations[k, 0, 1] = d1 * s2 - d2 * s1

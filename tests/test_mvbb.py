@@ -201,6 +201,35 @@ def test_rectangles_around_the_hull_are_the_smallest_for_every_axis(seed):
         assert np.isclose(np.prod(np.ptp(points @ rotation, axis=0)), volume, rtol=1e-9)
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_rectangles_passed_over_could_not_be_among_the_smallest(seed):
+    # With keep, the search passes over an axis whose outline area times height already
+    # exceeds the keep-th smallest volume so far: every other axis gets the volume and frame
+    # of the full search, bit for bit, each one passed over a volume above the keep smallest,
+    # and the keep smallest (of these and the volume known before) are the same, in order.
+    from boxgrasp.mvbb import MIN_EXTENT, _edge_axes, _Hull, _rectangles
+
+    rng = np.random.default_rng(seed)
+    count = int(rng.choice([12, 40, 400]))
+    points = rng.normal(size=(count, 3)) * rng.uniform(0.005, 0.2, 3)
+    hull = _Hull(points)
+    axes = np.concatenate([rng.normal(size=(30, 3)), _edge_axes(hull.edges)])
+    arrays = (hull.normals, hull.facets, hull.edges, hull.ends, hull.sample, hull.vertices)
+    full, frames = _rectangles(axes, *arrays, MIN_EXTENT, hull.facet_areas, np.inf, 0)
+    known = float(np.quantile(full, 0.3))
+    for keep in (1, 2, 3):
+        volumes, rotations = _rectangles(axes, *arrays, MIN_EXTENT, hull.facet_areas, known,
+                                         keep)
+        searched = np.isfinite(volumes)
+        assert np.array_equal(volumes[searched], full[searched])
+        assert np.array_equal(rotations[searched], frames[searched])
+        every = np.sort(np.append(full, known))
+        assert (full[~searched] > every[keep - 1]).all()
+        assert np.array_equal(np.sort(np.append(volumes, known))[:keep], every[:keep])
+        if keep == 1:
+            assert (~searched).any()  # the search is cut short, not only kept
+
+
 def test_rectangles_of_a_sample_too_small_for_a_hull():
     # Four points (no 3D hull): every pair is an edge; one point: a frame of any side.
     from boxgrasp.mvbb import _Hull
