@@ -133,12 +133,20 @@ def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float =
     order = np.argsort(-inliers, kind="stable")[:candidates]
     order = order[inliers[order] >= 3]
     distance = scoring @ normals[order].T - offsets[order]  # (sample, candidates), signed
-    # Most candidates of an object's own cloud are its top faces, with its sides under them:
-    # their extents and that first test of :func:`_carries` are made for all at once.
-    extents = _extents(scoring, distance, normals[order], threshold)
-    for c, best in enumerate(order):
-        if _carried(extents, c, distance[:, c], threshold):
-            return _refine(scoring, distance[:, c], normals[best], offsets[best], threshold)
+    # The first candidate is a scene's table, most often: it is tested alone. Most of the
+    # others of an object's own cloud are its top faces, with its sides under them: their
+    # extents and that first test of :func:`_carries` are made for all of them at once (each
+    # plane's extents are its own: the same numbers either way).
+    if not len(order):
+        return None
+    first = _extents(scoring, distance[:, :1], normals[order[:1]], threshold)
+    if _carried(first, 0, distance[:, 0], threshold):
+        return _refine(scoring, distance[:, 0], normals[order[0]], offsets[order[0]], threshold)
+    extents = _extents(scoring, distance[:, 1:], normals[order[1:]], threshold)
+    for c, best in enumerate(order[1:]):
+        if _carried(extents, c, distance[:, c + 1], threshold):
+            return _refine(scoring, distance[:, c + 1], normals[best], offsets[best],
+                           threshold)
     return None
 
 
