@@ -60,7 +60,7 @@ _FACE_AXES = _face_axes()
 #: ``(6, 2)``; its name, axis and sign as Python values.
 FACE_AXIS = _FACE_AXES[0]
 FACE_SIDES = np.stack(_FACE_AXES[2:], axis=1)
-_FACE_KEYS = tuple(zip(FACE_NAMES, _FACE_AXES[0].tolist(), _FACE_AXES[1].tolist(), strict=True))
+_FACE_KEYS = tuple(zip(FACE_NAMES, FACE_AXIS.tolist(), _FACE_AXES[1].tolist(), strict=True))
 
 
 def _frozen(array) -> np.ndarray:
@@ -185,10 +185,9 @@ class Box:
     def faces(self) -> tuple[Face, ...]:
         """The six faces, in the order of :data:`FACE_NAMES`."""
         centers, normals, edges, lengths = face_arrays(self.center, self.rotation, self.extents)
-        axis = _FACE_AXES[0]
         for array in (normals, centers, edges, lengths):
             array.flags.writeable = False  # each face's arrays are read-only views of these
-        depth = self.extents[axis].tolist()
+        depth = self.extents[FACE_AXIS].tolist()
         # A box's faces are made for most boxes of a plan: the frozen dataclass's fields are
         # set at once (its __init__ sets each through object.__setattr__, 2.5 against 1.2 µs).
         faces = []

@@ -641,8 +641,6 @@ class _Cuts:
         whole, extent, parts, spans, across, jumps, volumes = _cut_tables(
             np.ascontiguousarray(occupied[None]))
         self.whole = int(whole[0])
-        self.volumes: list[np.ndarray] = []
-        self.faces: list[list[tuple[int, np.ndarray, np.ndarray]]] = []
         # Every cut's area ratio on both of its face grids at once ((2, C): the parts' summed
         # areas over the whole's on that grid), then each axis's cuts.
         n0, n1, n2 = (max(n - 1, 0) for n in occupied.shape)  # each axis's cuts
@@ -651,24 +649,30 @@ class _Cuts:
         ratios = np.where((parts[0, 0] == 0) | (parts[1, 0] == 0), np.inf,
                           area / np.maximum(extent[0, axis_of] * across[:, 0, axis_of], 1))
         #: Every cut's ratios and jumps on its two face grids ``(2, C)``, its volume ``(C,)``,
-        #: and where each axis's cuts start in them ``(4,)``; ``volumes`` and ``faces`` hold
-        #: each axis's.
+        #: and where each axis's cuts start in them ``(4,)``.
         self.ratios, self.jumps, self.cut_volumes = ratios, jumps[:, 0], volumes[0]
         self.starts = np.array([0, n0, n0 + n1, n0 + n1 + n2])
-        start = 0
-        for axis, n in enumerate(occupied.shape):
-            cuts = slice(start, start + max(n - 1, 0))
-            start = cuts.stop
-            self.volumes.append(volumes[0, cuts])
-            self.faces.append([(face_axis, ratios[j, cuts], jumps[j, 0, cuts]) for j, face_axis
-                               in enumerate(f for f in range(3) if f != axis)])
+
+    def _axis(self, axis: int) -> slice:
+        return slice(int(self.starts[axis]), int(self.starts[axis + 1]))
+
+    @property
+    def volumes(self) -> list[np.ndarray]:
+        """Each axis's cuts' volumes."""
+        return [self.cut_volumes[self._axis(axis)] for axis in range(3)]
+
+    @property
+    def faces(self) -> list[list[tuple[int, np.ndarray, np.ndarray]]]:
+        """Each axis's two face grids: the grid's other axis, its cuts' ratios and jumps."""
+        return [[(face_axis, self.ratios[j, self._axis(axis)], self.jumps[j, self._axis(axis)])
+                 for j, face_axis in enumerate(f for f in range(3) if f != axis)]
+                for axis in range(3)]
 
     def best_volume(self) -> int:
         """The smaller of the block's bounding volume and the best single cut's."""
         best = float(self.whole)
-        for volumes in self.volumes:
-            if len(volumes):
-                best = min(best, float(volumes.min()))
+        if len(self.cut_volumes):
+            best = min(best, float(self.cut_volumes.min()))
         return best
 
 

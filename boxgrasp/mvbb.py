@@ -232,6 +232,8 @@ def _fit_kernel(columns, frame, axes, normals, facets, edges, ends, sample, vert
 #: to (see :func:`_canonical`); its largest part is along z, so a vertical axis points up.
 _SIDE = tuple((np.array([1.0, 1.6180339887498949, 2.6180339887498949])
                / 3.2360679774997898).tolist())
+_SIDE_ARRAY = np.array(_SIDE)
+_SIDE_ARRAY.flags.writeable = False
 
 
 def _canonical(lower: np.ndarray, upper: np.ndarray, rotation: np.ndarray,
@@ -248,7 +250,7 @@ def _canonical(lower: np.ndarray, upper: np.ndarray, rotation: np.ndarray,
     the hypotheses' faces follow the frame."""
     lower, upper, rotation = _canonical_kernel(
         np.ascontiguousarray(lower, dtype=float), np.ascontiguousarray(upper, dtype=float),
-        np.ascontiguousarray(rotation, dtype=float), keep_third, np.array(_SIDE))
+        np.ascontiguousarray(rotation, dtype=float), keep_third, _SIDE_ARRAY)
     return Box.from_local_bounds(lower, upper, rotation)
 
 
@@ -381,12 +383,11 @@ class _Hull:
             # A compiled quickhull (a tenth of a millisecond on a few hundred points; Qhull
             # through scipy costs about 0.4 ms); Qhull where it declines (a flat sample;
             # ``declined``: it has, not tried again).
-            simplices, neighbours, normals, volume = (
-                (np.zeros((0, 3), dtype=np.int64),) * 2 + (np.zeros((0, 3)), 0.0) if declined
-                else _hull_facets(sample))
-            if len(simplices):
-                self._from_facets(sample, simplices, neighbours, normals, volume)
-                return
+            if not declined:
+                simplices, neighbours, normals, volume = _hull_facets(sample)
+                if len(simplices):
+                    self._from_facets(sample, simplices, neighbours, normals, volume)
+                    return
             try:
                 # QJ joggles the input so flat or collinear samples still give a simplicial hull;
                 # the joggled coordinates are never used, only which points and facets.
@@ -413,23 +414,22 @@ class _Hull:
            edges: np.ndarray) -> _Hull:
         """The hull :func:`_search_kernel` found: what :meth:`_from_facets` sets, given."""
         hull = cls.__new__(cls)
-        hull.sample, hull.simplices, hull.normals = sample, simplices, normals
-        hull.ends, hull.facets, hull.vertices, hull.edges = ends, facets, vertices, edges
-        hull.volume = float(volume) * (1 - 1e-9)  # as in _from_facets
+        hull._set(sample, simplices, normals, volume, ends, facets, vertices, edges)
         return hull
 
     def _from_facets(self, sample: np.ndarray, simplices: np.ndarray, neighbours: np.ndarray,
                      normals: np.ndarray, volume: float) -> None:
         """From a simplicial hull: corner triples ``(F, 3)``, the facet opposite each corner
         ``(F, 3)``, outward unit normals ``(F, 3)``, the volume."""
-        self.sample = sample
-        self.simplices = simplices
         # Each edge once (of the two facets it joins, from the lower-numbered one), as sample
         # rows (E, 2) and the facets (E, 2); the vertices, ascending.
-        self.ends, self.facets, vertices = _hull_edges(simplices, neighbours, len(sample))
-        self.vertices = sample[vertices]
-        self.edges = sample[self.ends[:, 1]] - sample[self.ends[:, 0]]  # (E, 3)
-        self.normals = normals
+        ends, facets, vertices = _hull_edges(simplices, neighbours, len(sample))
+        self._set(sample, simplices, normals, volume, ends, facets, sample[vertices],
+                  sample[ends[:, 1]] - sample[ends[:, 0]])
+
+    def _set(self, sample, simplices, normals, volume, ends, facets, vertices, edges) -> None:
+        self.sample, self.simplices, self.normals = sample, simplices, normals
+        self.ends, self.facets, self.vertices, self.edges = ends, facets, vertices, edges
         # A bound, not a fit: Qhull's is of the joggled hull (QJ moves points by ~1e-11 of
         # their span), the quickhull's leaves out points within its tolerance of a facet.
         self.volume = float(volume) * (1 - 1e-9)

@@ -19,7 +19,7 @@ import functools
 
 import numpy as np
 
-from boxgrasp.box import FACE_AXIS, FACE_SIDES, Box
+from boxgrasp.box import FACE_SIDES, Box
 from boxgrasp.compiled import compiled
 from boxgrasp.hypotheses import Hypotheses
 
@@ -71,8 +71,8 @@ def features(
     which = np.asarray(which)
     # One row per (box, face, orientation): a hypothesis in both pre-shapes shares it, and
     # its width is the face's extent along the closing, the same for both. All rows at once:
-    # each face's grid turned by a permutation of its cells (np.rot90's), the face's sides
-    # and depth from its box's extents (as Box.faces gives them).
+    # each face's grid turned by a permutation of its cells (np.rot90's), the face's length
+    # from its box's extents (as Box.faces gives them).
     keys = (hypotheses.box[which] * 6 + hypotheses.face[which]) * 4 + hypotheses.orientation[which]
     unique, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
     b, f, k = unique // 24, unique // 4 % 6, unique % 4
@@ -84,10 +84,11 @@ def features(
     flat = stacked[at[b], f].reshape(len(unique), cells * cells)
     turned = np.take_along_axis(flat, _turns(cells)[k], axis=1)
     extents = np.array([boxes[box].extents for box in range(max(b) + 1)])[b]  # (K, 3)
-    sides, axis = FACE_SIDES[f], FACE_AXIS[f]
+    sides = FACE_SIDES[f]
     rows = np.arange(len(unique))
     length = np.where(k % 2 == 0, extents[rows, sides[:, 1]], extents[rows, sides[:, 0]])
-    dims = np.column_stack([hypotheses.width[which[first]], length, extents[rows, axis]])
+    one = which[first]  # a hypothesis of each row: its width and depth are the face's
+    dims = np.column_stack([hypotheses.width[one], length, hypotheses.depth[one]])
     return np.concatenate([turned, dims], axis=1)[inverse.ravel()]
 
 

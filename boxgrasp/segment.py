@@ -137,16 +137,12 @@ def fit_plane(points: np.ndarray, *, up=None, viewpoint=None, threshold: float =
     # others of an object's own cloud are its top faces, with its sides under them: their
     # extents and that first test of :func:`_carries` are made for all of them at once (each
     # plane's extents are its own: the same numbers either way).
-    if not len(order):
-        return None
-    first = _extents(scoring, distance[:, :1], normals[order[:1]], threshold)
-    if _carried(first, 0, distance[:, 0], threshold):
-        return _refine(scoring, distance[:, 0], normals[order[0]], offsets[order[0]], threshold)
-    extents = _extents(scoring, distance[:, 1:], normals[order[1:]], threshold)
-    for c, best in enumerate(order[1:]):
-        if _carried(extents, c, distance[:, c + 1], threshold):
-            return _refine(scoring, distance[:, c + 1], normals[best], offsets[best],
-                           threshold)
+    for group in (slice(0, 1), slice(1, len(order))):
+        extents = _extents(scoring, distance[:, group], normals[order[group]], threshold)
+        for c, best in enumerate(range(len(order))[group]):
+            if _carried(extents, c, distance[:, best], threshold):
+                return _refine(scoring, distance[:, best], normals[order[best]],
+                               offsets[order[best]], threshold)
     return None
 
 
