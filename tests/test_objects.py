@@ -48,6 +48,9 @@ def test_objects_by_name_group_and_folder(tmp_path):
     (folder / "a" / "x.urdf").write_text("<robot/>")
     assert resolve(str(folder)) == [str(folder / "a" / "x.urdf")]
     assert urdf_path("household/mug").name == "model.urdf" and urdf_path("block") is None
+    more = resolve("random-more")  # training shapes: none held out, none of the catalogue's
+    assert len(more) == 360 and not any(is_validation(n) for n in more)
+    assert not set(more) & set(resolve("all")) and all(urdf_path(n).exists() for n in more)
 
 
 @pytest.mark.parametrize("half", [0, 1])

@@ -19,7 +19,8 @@ whole families go to ``training``, ``validation`` or ``confirmation`` by a seede
 that no mesh is on both sides and every split holds every kind it can. No training, stopping
 or tuning decision looks at the confirmation split; it is for a test written down in advance
 (issue 4's recipe). The catalogue keeps its own split: ``random_urdfs`` whose number ends in 0
-are held out (up to 200: ``validation``; 210–990: ``confirmation``).
+are held out (up to 200: ``validation``; 210–990: ``confirmation``); those numbered 101–499
+that do not end in 0 (``random-more``) are more training shapes.
 """
 
 from __future__ import annotations
@@ -157,6 +158,12 @@ def catalogue(random_objects: int = 100, validation_to: int = 200) -> list[str]:
     return [*PRIMITIVES, *randoms, *more, "duck", "mug", "teddy"]
 
 
+def more_random(first: int = 101, last: int = 499) -> list[str]:
+    """Training shapes beyond the catalogue's: the random_urdfs numbered ``first`` to
+    ``last`` that are in no held-out split (not ending in 0; 360 objects by default)."""
+    return [f"random/{i:03d}" for i in range(first, last + 1) if i % 10]
+
+
 def confirmation() -> list[str]:
     """The held-out random_urdfs objects beyond the catalogue's (210, 220, …, 990: 79
     objects): no model was trained, stopped or chosen on them."""
@@ -184,6 +191,7 @@ def groups() -> dict[str, list[str]]:
         "training": [o for o in everything if not is_validation(o)],
         "validation": [o for o in everything if is_validation(o)],
         "confirmation": confirmation(),
+        "random-more": more_random(),
         "sim-validation": SIM_VALIDATION,
         "household": household(),
         **{f"household-{name}": split[name] for name in SPLITS},
