@@ -31,7 +31,7 @@ from boxgrasp.filters import Context, grip_needed, order_boxes, run_all, task, v
 from boxgrasp.hypotheses import generate
 from boxgrasp.points import MIN_POINTS, column_mean, pick
 from boxgrasp.ranking import model_version
-from boxgrasp.schema import Calibration, Plan, PlanRequest
+from boxgrasp.schema import MIN_EDGE_BAND, Calibration, Plan, PlanRequest
 
 __all__ = ["Prepared", "model_version", "parse_request", "plan", "plan_images", "prepare"]
 
@@ -148,12 +148,14 @@ def prepare(points=None, request: PlanRequest | Mapping | None = None, *,
 def select(points: np.ndarray, decomposition: Decomposition, request: PlanRequest, *,
            counts: dict[str, int] | None = None, timings: dict[str, float] | None = None,
            whole_box: Box | None = None, scene: dict | None = None,
-           nudged: tuple | None = None) -> Plan:
+           nudged: tuple | None = None, narrow: bool = True) -> Plan:
     """Steps 3–7 on a finished decomposition of the object's ``points (N, 3)``: hypotheses,
     filters, projection grids, ranking, the answer. ``timings`` (ms per stage so far) is
     extended and returned in the plan. ``whole_box``: the whole object's box (default: the
     decomposition's root box). ``nudged``: a first selection's :attr:`Context.nudged`, for
-    the selection made again with ``widen: always``."""
+    the selection made again with ``widen: always``. ``narrow``: whether a plan that would be
+    empty is made again with narrower edge bands (not in the selections made again here
+    before that, which it follows)."""
     lap = _Stopwatch(timings)
     parts, whole, parents = candidates(decomposition, points, request, whole_box)
     boxes = [part.box for part in parts]
@@ -195,18 +197,19 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     if result.pregrasps:
         return result
 
-    def again(stage: str, settings: list[tuple[str, str, object]], cause: str, remedy: str,
-              *, nudged: tuple | None = None):
-        """The selection made again with filter ``settings`` (filter, field, value) changed:
-        its plan when that keeps a pre-grasp — its stages the second selection's, the total
-        both (``stage``: the second's time), the explanation saying why — else None.
-        ``nudged``: this selection's widened hands, when the second needs the same grip."""
+    def again(stage: str, settings: list[tuple[str | None, str, object]], cause: str,
+              remedy: str, *, nudged: tuple | None = None, narrow: bool = False):
+        """The selection made again with ``settings`` (filter, field, value; filter None: the
+        request's own field) changed: its plan when that keeps a pre-grasp — its stages the
+        second selection's, the total both (``stage``: the second's time), the explanation
+        saying why — else None. ``nudged``: this selection's widened hands, when the second
+        needs the same grip; ``narrow``: the second's own (see :func:`select`)."""
         changed = request.model_copy(deep=True)
         for section, name, value in settings:
-            setattr(getattr(changed.filters, section), name, value)
+            setattr(getattr(changed.filters, section) if section else changed, name, value)
         start = time.perf_counter()
         second = select(points, decomposition, changed, counts=counts, timings=dict(timings),
-                        whole_box=whole_box, scene=scene, nudged=nudged)
+                        whole_box=whole_box, scene=scene, nudged=nudged, narrow=narrow)
         if not second.pregrasps:
             return None
         second.timings[stage] = (time.perf_counter() - start) * 1e3
@@ -228,38 +231,54 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
         return again("edge_on_selection", [("visibility", "min_cos", visible.edge_on_cos)],
                      "no face turned towards the camera leaves a grasp",
                      f"faces seen edge-on, up to {limit:.1f}° from the view ray, are allowed",
-                     nudged=context.nudged) or result
+                     nudged=context.nudged, narrow=narrow) or result
     collision = request.filters.collision
-    if not (collision.enabled and collision.widen == "fallback"):
-        return result
-    wider = (f"opened wider, up to max_opening {request.hand.max_opening:.3f} m, or moved "
-             "along the face beside what stopped it")
-    if context.would_widen():
-        # Nothing grips at the opening each box needs, at the middle of its face: the hand
-        # opened wider, a finger goes down beside a rim's wall instead of onto the slope next
-        # to it; or moved along the face, beside a part that joins its middle. Only here: a
-        # wider hand ranked among the others was chosen over ones that hold.
-        widened = again("widened_selection", [("collision", "widen", "always")],
-                        "no hand opened as wide as its box needs keeps a grasp", wider,
-                        nudged=context.nudged)
-        if widened is not None:
-            return widened
-    shallow = collision.min_grip * SHALLOW_GRIP
-    if context.short_of_a_grip(grip_needed(hypotheses, collision.min_grip),
-                               grip_needed(hypotheses, shallow)):
-        # Nothing grips with min_grip of the object between the fingers, even opened wider
-        # or moved: the fingers on half as much (the near bar of a lying I, seen deeper than
-        # it is: a hand that gets down beside its stem closes on 7 mm of it).
-        return again("shallow_selection", [("collision", "widen", "always"),
-                                           ("collision", "min_grip", shallow)],
-                     f"no hand keeps a grasp with {collision.min_grip:.3f} m of the object "
-                     "between its fingers",
-                     f"a grip on {shallow:.3f} m is allowed, the hand {wider}") or result
+    if collision.enabled and collision.widen == "fallback":
+        wider = (f"opened wider, up to max_opening {request.hand.max_opening:.3f} m, or "
+                 "moved along the face beside what stopped it")
+        if context.would_widen():
+            # Nothing grips at the opening each box needs, at the middle of its face: the
+            # hand opened wider, a finger goes down beside a rim's wall instead of onto the
+            # slope next to it; or moved along the face, beside a part that joins its middle.
+            # Only here: a wider hand ranked among the others was chosen over ones that hold.
+            widened = again("widened_selection", [("collision", "widen", "always")],
+                            "no hand opened as wide as its box needs keeps a grasp", wider,
+                            nudged=context.nudged)
+            if widened is not None:
+                return widened
+        shallow = collision.min_grip * SHALLOW_GRIP
+        if context.short_of_a_grip(grip_needed(hypotheses, collision.min_grip),
+                                   grip_needed(hypotheses, shallow)):
+            # Nothing grips with min_grip of the object between the fingers, even opened
+            # wider or moved: the fingers on half as much (the near bar of a lying I, seen
+            # deeper than it is: a hand that gets down beside its stem closes on 7 mm of it).
+            shallowed = again("shallow_selection", [("collision", "widen", "always"),
+                                                    ("collision", "min_grip", shallow)],
+                              f"no hand keeps a grasp with {collision.min_grip:.3f} m of the "
+                              "object between its fingers",
+                              f"a grip on {shallow:.3f} m is allowed, the hand {wider}")
+            if shallowed is not None:
+                return shallowed
+    band = request.edge_band * NARROW_BAND
+    if narrow and request.edge_parts and band >= MIN_EDGE_BAND and (parents >= 0).any():
+        # Nothing keeps a grasp, on a band of edge_band either: half of it, as deep. A rounded
+        # end's tip is shorter along its length than the band behind it (a low blob's lobe:
+        # its band, as long as the box is wide, spans more than the hand opens; the fingers
+        # closing along the half band's length come down beside the tip), and a narrower
+        # rim band leaves room beside it for the inner finger. That selection makes its own
+        # again, opened wider or on a shallower grip, where it needs to.
+        return again("narrow_band_selection", [(None, "edge_band", band)],
+                     f"no hand keeps a grasp on an edge band of {request.edge_band:.4f} m",
+                     f"bands of {band:.4f} m are taken off the ends of the boxes wider than "
+                     "the hand") or result
     return result
 
 
-#: A plan that would be empty is made again with this share of ``filters.collision.min_grip``.
+#: A plan that would be empty is made again with this share of ``filters.collision.min_grip``,
+#: and then with this share of the request's ``edge_band`` (no less than
+#: :data:`~boxgrasp.schema.MIN_EDGE_BAND`).
 SHALLOW_GRIP = 0.5
+NARROW_BAND = 0.5
 
 
 def preshapes(request: PlanRequest) -> tuple[str, ...]:
@@ -274,9 +293,8 @@ def preshapes(request: PlanRequest) -> tuple[str, ...]:
     return ("backup", "pincher") if ranking.model_of(request) is not None else ("backup",)
 
 
-#: The band (m) an edge part takes off each end of a box too wide for the hand, and how many
-#: boxes (the largest) get edge parts.
-EDGE_BAND = 0.025
+#: How many boxes (the largest) get edge parts (:data:`~boxgrasp.schema.EDGE_BAND` deep, the
+#: request's ``edge_band``).
 EDGE_SOURCES = 4
 
 
@@ -294,7 +312,7 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
       of a noisy view leans), else the decomposition's root box;
     * with ``edge_parts``, for the :data:`EDGE_SOURCES` largest of those that are wider than
       the hand opens along an axis across ``up`` (any axis without it): the band of
-      :data:`EDGE_BAND` at each end of that axis, fitted to the points in it in the box's
+      ``edge_band`` at each end of that axis, fitted to the points in it in the box's
       frame — the rim of a cup or a bowl, a plate's edge, the end of a tool's handle — one
       part per run of it along its length (a gap over :data:`EDGE_GAP` parts it: a frame's
       two bars in one band are two parts, each grasped on its material). The hand
@@ -315,6 +333,7 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
     parents = [-1] * len(parts)
     columns = None  # the points as (3, N), made for the first band: each band's box from them
     if request.edge_parts:
+        deep = request.edge_band
         usable = request.hand.max_opening - 2 * request.filters.size.min_clearance
         sources = sorted(range(len(parts)), key=lambda b: (b != whole, -parts[b].box.volume))
         for b in sources[:EDGE_SOURCES]:
@@ -331,7 +350,7 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
                     up is None or abs(box.rotation[:, k] @ up) <= np.sqrt(0.5))]
                 along = max(others, key=lambda k: box.extents[k]) if others else None
                 for end in (-1.0, 1.0):
-                    inside = end * local[:, axis] >= box.half_extents[axis] - EDGE_BAND
+                    inside = end * local[:, axis] >= box.half_extents[axis] - deep
                     if inside.sum() < MIN_POINTS:
                         continue
                     inner = pick(indices, inside)

@@ -29,6 +29,11 @@ from boxgrasp.projection import CELLS
 
 #: The least time budget a request may set (ms).
 MIN_DEADLINE_MS = 100.0
+#: The band (m) an edge part takes off each end of a box too wide for the hand (the request's
+#: ``edge_band``), and the least one: a plan that would be empty is made again with half the
+#: band when that is not less.
+EDGE_BAND = 0.025
+MIN_EDGE_BAND = 0.01
 Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE,
                                     allow_inf_nan=False)]
 Vector = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
@@ -402,7 +407,12 @@ class PlanRequest(Model):
         "flat); otherwise it is the decomposition's root box"))
     edge_parts: bool = Field(True, description=(
         "for the largest boxes wider than the hand opens, also take hypotheses from the band "
-        "at each end (2.5 cm, across `up`): a rim, a plate's edge, the end of a handle"))
+        "at each end (`edge_band`, across `up`): a rim, a plate's edge, the end of a handle"))
+    edge_band: float = Field(EDGE_BAND, ge=MIN_EDGE_BAND, le=0.2, description=(
+        "how deep (m) an edge part reaches in from the end of its box; a plan that would be "
+        "empty is made again with half of it where that is at least "
+        f"{MIN_EDGE_BAND} m (the tip of a rounded end is shorter than the band behind it, "
+        "and a hand spans it), and says so"))
     fill_behind: bool | None = Field(None, description=(
         "treat the object's points as one camera's view: fill the volume behind the surface "
         "before the decomposition (default: yes for images and organized clouds; for other "

@@ -260,6 +260,34 @@ def test_a_bar_seen_deeper_than_it_is_is_grasped_on_less_of_it():
     assert outcome.success, outcome.reason
 
 
+def test_a_rounded_end_is_grasped_on_a_narrower_edge_band():
+    """random/070 at seed 0, a low rounded blob (10.5 x 9.4 x 3.6 cm) wider than the hand every
+    way: across a 2.5 cm edge band the inner finger lands on the blob, along one the band is
+    longer than the hand opens, and nothing else grips either. The plan is then made again
+    with bands half as deep (a rounded end's tip, shorter than the band behind it, which the
+    fingers close along), and says so; its first grasp lifts the blob in pybullet."""
+    world, body = drop("random/070", seed=0)
+    try:
+        view = view_of(world)
+        result = plan_images(**view, task="pick", max_results=3)
+        assert result.pregrasps, result.explanation
+        assert "no hand keeps a grasp on an edge band of 0.0250 m" in result.explanation
+        assert "bands of 0.0125 m are taken off the ends" in result.explanation
+        assert "narrow_band_selection" in result.timings
+        first = result.pregrasps[0]
+        box = result.boxes[first.box]
+        assert box.parent is not None and min(box.extents) <= 0.0125 + 1e-9
+        # Bands that deep asked for: the same pre-grasps, with no band selection made again.
+        asked = plan_images(**view, task="pick", max_results=3, edge_band=0.0125)
+        assert "narrow_band_selection" not in asked.timings
+        assert [g.model_dump() for g in asked.pregrasps] == [g.model_dump()
+                                                             for g in result.pregrasps]
+        outcome = execute(PandaHand(world.client), body, first)
+    finally:
+        world.close()
+    assert outcome.success, outcome.reason
+
+
 def test_a_plan_that_grips_at_the_fitted_opening_is_not_widened():
     """The fallback changes only empty plans: an upright cup's plan is the same with
     ``widen: never`` and by default, every hand opened to what its box needs."""

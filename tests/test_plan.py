@@ -219,6 +219,9 @@ def test_request_contract_and_errors(duck):
     with pytest.raises(InputError) as error:
         plan(duck, hand={"max_opening": -1})
     assert error.value.field == "hand.max_opening"
+    with pytest.raises(InputError) as error:  # a band thinner than a centimetre is no part
+        plan(duck, edge_band=0.005)
+    assert error.value.field == "edge_band" and "0.01" in str(error.value)
     with pytest.raises(InputError, match="no points"):
         plan(request={})
     with pytest.raises(InputError) as error:
