@@ -98,9 +98,11 @@ class Prepared:
     def points(self) -> np.ndarray:
         return self.target.points
 
-    def select(self, **changes) -> Plan:
+    def select(self, *, narrow: bool = True, **changes) -> Plan:
         """Steps 3–7 with the request's ``changes`` (e.g. ``preshape``, ``box``, ``filters``
-        as a dict of filter settings to change)."""
+        as a dict of filter settings to change). ``narrow``: whether a plan that would be
+        empty is made again with narrower edge bands (:func:`select`), whose boxes are others
+        than the request's: off where boxes are taken by their index, one selection each."""
         request = self.request
         if changes:
             data = request.model_dump()
@@ -113,7 +115,8 @@ class Prepared:
             request = parse_request(data)
         result = select(self.target.points, self.decomposition, request,
                         counts=self.target.counts, timings=dict(self.timings),
-                        whole_box=self.target.whole_box, scene=self.target.scene)
+                        whole_box=self.target.whole_box, scene=self.target.scene,
+                        narrow=narrow)
         result.cloud = self.target.cloud
         return result
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from boxgrasp.plan import plan_images
+from boxgrasp.plan import plan_images, prepare
 from boxgrasp.schema import Hand
 from boxgrasp.teacher.hands import PandaHand, execute
 from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE, drop
@@ -274,8 +274,15 @@ def test_a_rounded_end_is_grasped_on_a_narrower_edge_band():
         assert "no hand keeps a grasp on an edge band of 0.0250 m" in result.explanation
         assert "bands of 0.0125 m are taken off the ends" in result.explanation
         assert "narrow_band_selection" in result.timings
+        # Not made again (the teacher's selections, box by box): empty, on the 2.5 cm bands.
+        kept = prepare(**view, task="pick", max_results=3)[0].select(narrow=False)
+        assert kept.pregrasps == []
         first = result.pregrasps[0]
         box = result.boxes[first.box]
+        parts = [b for b in result.boxes if b.parent is None]  # the decomposition's, the same
+        assert [b.model_dump() for b in kept.boxes[:len(parts)]] == [b.model_dump()
+                                                                     for b in parts]
+        assert not any(np.allclose(b.extents, box.extents) for b in kept.boxes)
         assert box.parent is not None and min(box.extents) <= 0.0125 + 1e-9
         # Bands that deep asked for: the same pre-grasps, with no band selection made again.
         asked = plan_images(**view, task="pick", max_results=3, edge_band=0.0125)

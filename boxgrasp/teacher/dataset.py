@@ -85,7 +85,10 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
     try:
         try:  # one segmentation and decomposition, many selections
             prepared = prepare(**scene_request(scene, hand))[0]
-            plans = {p: prepared.select(preshape=p, filters=HEURISTIC) for p in PRESHAPES}
+            # The boxes of the request's bands, each selected by its index: no plan made
+            # again with narrower bands (other boxes) where the default would be empty.
+            plans = {p: prepared.select(preshape=p, filters=HEURISTIC, narrow=False)
+                     for p in PRESHAPES}
         except InputError:
             return _empty()
         hand = kind(scene.client)
@@ -94,7 +97,8 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
         for index, preshape in enumerate(PRESHAPES):
             offered = {g.hypothesis for g in plans[preshape].pregrasps}
             for box in range(len(plans[preshape].boxes)):
-                reach = prepared.select(preshape=preshape, box=box, filters=RELAXED)
+                reach = prepared.select(preshape=preshape, box=box, filters=RELAXED,
+                                        narrow=False)
                 for grasp, features, around in zip(reach.pregrasps, reach._features,
                                                    reach._context, strict=True):
                     if grasp.box != box:  # the task fell back to another box
