@@ -478,14 +478,16 @@ def test_zenoh_payload_bytes_and_the_expected_wait_are_limits_before_work():
         thread, result = in_background(lambda: httpx.post(
             f"{base}/plan", content=slow, headers=BINARY, timeout=60))
         wait_busy(base)
-        start = time.perf_counter()
         refused = httpx.post(f"{base}/plan?deadline_ms=100", content=small, headers=BINARY,
                              timeout=30)
-        elapsed = time.perf_counter() - start
+        # At once: answered while the plan before it is still in the worker (not after it,
+        # as a request that waited its turn would be); not a wall-clock bound, which a loaded
+        # machine breaks.
+        in_worker = thread.is_alive()
         thread.join(timeout=60)
         assert refused.status_code == 503, refused.text
         assert "expected wait" in refused.json()["error"]["message"]
-        assert elapsed < 0.1, elapsed
+        assert in_worker, "the refusal came after the plan in the worker had finished"
         assert result["value"].status_code == 200
         # With time enough, the same request waits its turn and is planned.
         assert httpx.post(f"{base}/plan?deadline_ms=10000", content=small, headers=BINARY,
