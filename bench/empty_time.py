@@ -25,19 +25,16 @@ from _timing import interleaved  # noqa: E402, I001  (one BLAS thread: before nu
 import numpy as np  # noqa: E402
 
 from against import OLD, export  # noqa: E402
+from paired import plan_view  # noqa: E402
 
 SCENES = ("household/book_1:0", "household/pudding_box:0", "random/070:0")
 
 
-def _call(prepare, depth, calibration):
+def _call(prepare, depth):
     """A call planning the scene with one tree's ``prepare``: its number of pre-grasps."""
-    from boxgrasp.teacher.render import TABLE_RANGE
-
     def plan() -> int:
         try:
-            return len(prepare(depth=depth, calibration=calibration, up=[0, 0, 1],
-                               stereo=TABLE_RANGE, task="pick", max_results=3)[0]
-                       .select().pregrasps)
+            return len(plan_view(prepare, depth).pregrasps)
         except ValueError:  # an InputError of either tree: an empty plan
             return 0
     return plan
@@ -59,9 +56,8 @@ def main() -> None:
             name, seed = spec.rsplit(":", 1)
             scene, _ = drop(name, int(seed), 0)
             depth = scene.depth_image(TABLE_CAMERA)
-            calibration = TABLE_CAMERA.world_calibration()
 
-            calls = {label: _call(tree, depth, calibration) for label, tree in trees.items()}
+            calls = {label: _call(tree, depth) for label, tree in trees.items()}
             counts = {label: call() for label, call in calls.items()}
             times = interleaved(calls, repeats=args.repeats)
             old, new = times[args.ref], times["this"]

@@ -29,6 +29,15 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
 
+def plan_view(prepare, depth):
+    """One tree's plan (its ``prepare``) of the table camera's ``depth`` image, as the
+    simulated-hand client asks for it; an empty plan may raise that tree's InputError."""
+    from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE
+
+    return prepare(depth=depth, calibration=TABLE_CAMERA.world_calibration(), up=[0, 0, 1],
+                   stereo=TABLE_RANGE, task="pick", max_results=3)[0].select()
+
+
 def _scene(job: tuple[str, str, int]) -> dict:
     folder, name, seed = job
     import numpy as np
@@ -36,7 +45,7 @@ def _scene(job: tuple[str, str, int]) -> dict:
 
     from boxgrasp.plan import prepare
     from boxgrasp.teacher.hands import HANDS, execute
-    from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE, drop
+    from boxgrasp.teacher.render import TABLE_CAMERA, drop
 
     sys.path.insert(0, folder)
     trees = {"ref": importlib.import_module(f"{OLD}.plan").prepare, "this": prepare}
@@ -49,9 +58,7 @@ def _scene(job: tuple[str, str, int]) -> dict:
         done: dict = {}
         for label, plan in trees.items():
             try:
-                result = plan(depth=depth, calibration=TABLE_CAMERA.world_calibration(),
-                              up=[0, 0, 1], stereo=TABLE_RANGE, task="pick",
-                              max_results=3)[0].select()
+                result = plan_view(plan, depth)
             except Exception as error:  # an InputError: the service's 422, an empty plan
                 record[label], record[f"{label}_error"] = "empty", str(error)[:200]
                 continue
