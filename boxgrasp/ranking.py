@@ -10,8 +10,9 @@ no box anything, the task's first box answers below the threshold and the plan s
 gives an empty plan; ``Plan.quality_rule`` says which answered). The
 survivors are ranked by the predicted lift-and-shake ``success`` (the paper's ``vol`` on
 request, ``rank_by``); for a parallel jaw a backup pre-grasp ranks no higher than its pincher
-twin (``pincher_first``) and a pre-grasp's 180° twin comes after every distinct one
-(``twins_last``).
+twin (``pincher_first``), one whose fingers would close on a flank that narrows across their
+pads comes after those that would not (``taper_last``, :func:`pad_taper`), and a pre-grasp's
+180° twin comes after every distinct one (``twins_last``).
 
 The paper's network reads one face of one box (its grid and dimensions); a part's grasp also
 depends on where it sits on the whole object (a blob held by one arm's tip, a grasp far from
@@ -26,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from boxgrasp.compiled import compiled
 from boxgrasp.decompose import Part
 from boxgrasp.errors import InputError
 from boxgrasp.filters import Context, Verdict
@@ -241,6 +243,15 @@ def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
     jaw = request.hand.type == HandType.parallel_jaw
     order = pincher_first(h, survivors, scores[key]) if jaw and request.pincher_first else None
     best = np.argsort(-scores[key], kind="stable") if order is None else order
+    if jaw and ctx.points is not None and len(ctx.points):
+        scores["taper"] = pad_taper(h, survivors, ctx.points, request.hand)
+        if request.taper_last:
+            # A backup closes on the flank its pincher twin would (the same line, deeper):
+            # it goes last when its twin does, and stays no higher than the twin.
+            steep = scores["taper"] > TAPER_LIMIT
+            which, twin = pincher_twins(h, survivors)
+            steep[which] |= steep[twin]
+            best = np.concatenate([best[~steep[best]], best[steep[best]]])
     if request.twins_last and jaw:
         best = twins_last(h, survivors, best)
     best = best[: request.max_results]
@@ -255,21 +266,168 @@ def pincher_first(h: Hypotheses, survivors: np.ndarray, key: np.ndarray) -> np.n
     surviving twin. The teacher executed both pre-shapes of 16,440 hypotheses: the backup
     held where the pincher did not in 1.3 %, the pincher where the backup did not in 9.8 %
     (``bench/results/household.md``, "The pincher before its backup twin")."""
+    which, twin = pincher_twins(h, survivors)
+    if not len(which):
+        return None
+    lowered = np.asarray(key, float).copy()
+    lowered[which] = np.minimum(lowered[which], lowered[twin])
+    backup = h.preshape[survivors] == "backup"
+    return np.lexsort((backup, -lowered))  # by key, then pincher first; stable otherwise
+
+
+def pincher_twins(h: Hypotheses, survivors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The backups among ``survivors`` whose pincher twin (the same box, face and
+    orientation) also survives, and those twins: positions in ``survivors``, ``(P,)`` each."""
     preshape = h.preshape[survivors]
     backup, pincher = preshape == "backup", preshape == "pincher"
     if not backup.any() or not pincher.any():
-        return None
+        return np.zeros(0, int), np.zeros(0, int)
     pose = (h.box[survivors] * 6 + h.face[survivors]) * 4 + h.orientation[survivors]
     twins = np.flatnonzero(pincher)[np.argsort(pose[pincher], kind="stable")]
-    found = np.searchsorted(pose[twins], pose[backup])
-    found = np.minimum(found, len(twins) - 1)
+    found = np.minimum(np.searchsorted(pose[twins], pose[backup]), len(twins) - 1)
     paired = pose[twins[found]] == pose[backup]
-    if not paired.any():
-        return None
-    lowered = np.asarray(key, float).copy()
-    which, twin = np.flatnonzero(backup)[paired], twins[found[paired]]
-    lowered[which] = np.minimum(lowered[which], lowered[twin])
-    return np.lexsort((backup, -lowered))  # by key, then pincher first; stable otherwise
+    return np.flatnonzero(backup)[paired], twins[found[paired]]
+
+
+#: A parallel jaw's pre-grasp whose :func:`pad_taper` is above this ranks after those at or
+#: below it (``taper_last``). The top three pre-grasps of the training objects' scenes
+#: (``training``, seeds 0–1, 652 executed): 91 % held in all, 74 % of the 126 above 1.5, and
+#: those hold 33 of the 58 that failed; most fail by squeezing out sideways
+#: (``bench/results/household.md``, "Pads on a narrowing flank").
+TAPER_LIMIT = 1.5
+#: :func:`pad_taper`'s bins: 5 across the pad (centres a quarter of its width apart, from one
+#: edge to the other) in 3 bands along the fingers, as fractions of the finger length from
+#: the fingertips (+: beyond them) back to the palm.
+TAPER_BANDS = (0.1, -0.3, -0.6, -1.0)
+
+
+def pad_taper(h: Hypotheses, which: np.ndarray, points: np.ndarray, hand) -> np.ndarray:
+    """``(len(which),)``: how fast the object narrows across each parallel-jaw hypothesis's
+    finger pads, at the pose the hand reaches. The object's ``points`` between the open
+    fingers (within the opening along the closing direction, from a tenth of a finger length
+    beyond the fingertips back to the palm) are binned across the pads
+    (:data:`TAPER_BANDS`); in each band along the fingers, the width they span along the
+    closing direction is fitted as a line across the pad, and the steepest band's slope
+    (metres of width per metre across; 0 with fewer than two bins holding points) is the
+    taper. Two flat pads closing on a flank that narrows across them push the object along
+    it with a force that grows with this slope: past about twice the friction coefficient
+    it squeezes out between the fingers, as a pinched seed does."""
+    which = np.asarray(which, int)
+    if not len(which):
+        return np.zeros(0)
+    return _taper_kernel(np.ascontiguousarray(h.rotation[which], dtype=np.float32),
+                         np.ascontiguousarray(h.position[which], dtype=np.float32),
+                         (h.opening[which] / 2).astype(np.float32),
+                         np.ascontiguousarray(points, dtype=np.float32),
+                         np.float32(hand.finger_width), np.float32(hand.finger_length),
+                         np.asarray(TAPER_BANDS, dtype=np.float32))
+
+
+@compiled("f8[::1](f4[:, :, ::1], f4[:, ::1], f4[::1], f4[:, ::1], f4, f4, f4[::1])")
+def _taper_kernel(axes, position, half_open, points, pad, finger, bands
+                  ):  # pragma: no cover - compiled; pad_taper
+    """:func:`pad_taper` for hands at ``axes (R, 3, 3)`` (columns x across the pads, y the
+    closing direction, z the approach) and TCP ``position (R, 3)``, opened ``2 * half_open``;
+    the pads ``pad`` wide, the fingers ``finger`` long. A 180° twin (x and y turned over at
+    the same pose: the same pads) is measured once. Each hand looks only at the points within
+    the world bounds of its pad region, and all of them only at those within the bounds of
+    every region."""
+    count, total, depth = axes.shape[0], points.shape[0], len(bands) - 1
+    out = np.zeros(count)
+    same = np.arange(count)  # the first hand with the same pads
+    for r in range(count):
+        for q in range(r):
+            if same[q] != q:
+                continue
+            alike = abs(half_open[r] - half_open[q]) <= 1e-7
+            parallel = np.float32(0.0)
+            for i in range(3):
+                alike &= abs(position[r, i] - position[q, i]) <= 1e-7
+                alike &= abs(axes[r, i, 2] - axes[q, i, 2]) <= 1e-6
+                parallel += axes[r, i, 1] * axes[q, i, 1]
+            if alike and abs(parallel) >= 1 - 1e-6:
+                same[r] = q
+                break
+    # Each region's bounds: the box (across, along the closing, along the approach) around
+    # the pads, in the world.
+    low = np.empty((count, 3), dtype=np.float32)
+    high = np.empty((count, 3), dtype=np.float32)
+    span = (bands[0] - bands[-1]) / 2 * finger
+    middle = (bands[0] + bands[-1]) / 2 * finger
+    every_low = np.full(3, np.inf, dtype=np.float32)
+    every_high = np.full(3, -np.inf, dtype=np.float32)
+    for r in range(count):
+        if same[r] != r:
+            continue
+        for i in range(3):
+            centre = position[r, i] + axes[r, i, 2] * middle
+            radius = (abs(axes[r, i, 0]) * np.float32(0.625) * pad
+                      + abs(axes[r, i, 1]) * half_open[r] + abs(axes[r, i, 2]) * span)
+            low[r, i], high[r, i] = centre - radius, centre + radius
+            every_low[i] = min(every_low[i], low[r, i])
+            every_high[i] = max(every_high[i], high[r, i])
+    near = np.empty((total, 3), dtype=np.float32)
+    found = 0
+    for m in range(total):
+        inside = True
+        for i in range(3):
+            inside &= every_low[i] <= points[m, i] <= every_high[i]
+        if inside:
+            for i in range(3):
+                near[found, i] = points[m, i]
+            found += 1
+    step = pad / 4
+    hi = np.empty((depth, 5), dtype=np.float32)
+    lo = np.empty((depth, 5), dtype=np.float32)
+    n = np.empty((depth, 5), dtype=np.int64)
+    for r in range(count):
+        if same[r] != r:
+            out[r] = out[same[r]]
+            continue
+        hi[:] = -np.inf
+        lo[:] = np.inf
+        n[:] = 0
+        l0, l1, l2, h0, h1, h2 = low[r, 0], low[r, 1], low[r, 2], high[r, 0], high[r, 1], high[r, 2]
+        c0, c1, c2 = position[r, 0], position[r, 1], position[r, 2]
+        a00, a10, a20 = axes[r, 0, 0], axes[r, 1, 0], axes[r, 2, 0]
+        a01, a11, a21 = axes[r, 0, 1], axes[r, 1, 1], axes[r, 2, 1]
+        a02, a12, a22 = axes[r, 0, 2], axes[r, 1, 2], axes[r, 2, 2]
+        for m in range(found):
+            p0, p1, p2 = near[m, 0], near[m, 1], near[m, 2]
+            if p0 < l0 or p0 > h0 or p1 < l1 or p1 > h1 or p2 < l2 or p2 > h2:
+                continue
+            d0, d1, d2 = p0 - c0, p1 - c1, p2 - c2
+            k = int(np.floor((a00 * d0 + a10 * d1 + a20 * d2) / step + np.float32(2.5)))
+            if k < 0 or k > 4:
+                continue
+            y = a01 * d0 + a11 * d1 + a21 * d2
+            if abs(y) > half_open[r]:
+                continue
+            z = (a02 * d0 + a12 * d1 + a22 * d2) / finger
+            for b in range(depth):
+                if bands[b + 1] < z <= bands[b] or (b == depth - 1 and z == bands[b + 1]):
+                    hi[b, k] = max(hi[b, k], y)
+                    lo[b, k] = min(lo[b, k], y)
+                    n[b, k] += 1
+                    break
+        steepest = 0.0
+        for b in range(depth):
+            used, sx, sw, sxx, sxw = 0, 0.0, 0.0, 0.0, 0.0
+            for k in range(5):
+                if n[b, k] >= 2:
+                    s = (k - 2) * np.float64(step)
+                    w = np.float64(hi[b, k]) - np.float64(lo[b, k])
+                    used += 1
+                    sx += s
+                    sw += w
+                    sxx += s * s
+                    sxw += s * w
+            if used >= 2:
+                spread = sxx - sx * sx / used
+                if spread > 0:
+                    steepest = max(steepest, abs((sxw - sx * sw / used) / spread))
+        out[r] = steepest
+    return out
 
 
 def twins_last(h: Hypotheses, survivors: np.ndarray, best: np.ndarray) -> np.ndarray:

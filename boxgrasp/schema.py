@@ -392,6 +392,11 @@ class PlanRequest(Model):
         "same box, face and orientation, the fingertips at the face's mid-depth) where both "
         "survive: in the teacher's executed pairs the backup held where the pincher did not "
         "in 1.3 %, the pincher where the backup did not in 9.8 %; false: the model's order"))
+    taper_last: bool = Field(True, description=(
+        "for a parallel jaw, a pre-grasp whose fingers would close on a flank that narrows "
+        "across their pads (scores.taper, the width's change per metre across, above 1.5) "
+        "ranks after those that would not: such an object tends to squeeze out sideways "
+        "between the fingers; false: the model's order"))
     standoff: float = Field(0.1, ge=0, le=1, description="pre-grasp distance before the target")
     projection_cells: int = Field(CELLS, ge=2, le=64,
                                   description="projection grid size per side")
@@ -510,6 +515,11 @@ class Scores(Model):
     in_domain: float | None = Field(None, description=(
         "1 when the box's dimensions lie within the model's training data, 0 when the learned "
         "scores are extrapolations (the quality filter then does not judge the hypothesis)"))
+    taper: float | None = Field(None, description=(
+        "parallel jaw: how fast the object's width between the fingers changes across their "
+        "pads (m per m; the steepest of three bands along the fingers), from the object's "
+        "points at the pose the hand reaches; above 1.5 the pre-grasp ranks after those at "
+        "or below (taper_last)"))
 
 
 class Pregrasp(Model):

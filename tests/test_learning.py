@@ -10,7 +10,7 @@ from boxgrasp.box import Box
 from boxgrasp.hypotheses import generate as hypotheses_of
 from boxgrasp.hypotheses import join
 from boxgrasp.quality import QualityModel, shipped
-from boxgrasp.ranking import CONTEXT, pincher_first
+from boxgrasp.ranking import CONTEXT, TAPER_LIMIT, pad_taper, pincher_first
 from boxgrasp.teacher.clouds import view_cloud
 from boxgrasp.teacher.dataset import PRESHAPES, generate, load
 from boxgrasp.teacher.evaluate import EMPTY, evaluate, mean_interval, planner_choices, roc_auc
@@ -237,9 +237,10 @@ def test_the_planner_ranks_with_the_shipped_model():
     assert model is not None, "boxgrasp/data/quality.npz is missing"
     block = shapes.cloud("box")  # 12 x 7 x 6 cm
     # The ranking keys alone (twins_last, which moves the parallel jaw's 180° twins after the
-    # distinct grasps, is tested in test_plan; pincher_first below).
+    # distinct grasps, is tested in test_plan; pincher_first and taper_last below).
     options = {"viewpoint": [0.5, -0.4, 0.5], "up": [0, 0, 1], "max_results": 50,
-               "hand": {"max_opening": 0.09}, "twins_last": False, "pincher_first": False}
+               "hand": {"max_opening": 0.09}, "twins_last": False, "pincher_first": False,
+               "taper_last": False}
     result = plan(block, **options)
     assert result.versions["model"] == model.version
     assert result.pregrasps
@@ -321,7 +322,7 @@ def test_a_backup_ranks_no_higher_than_its_pincher_twin(duck):
     assert pincher_first(both, survivors[3:], key[3:]) is None  # no backup
     # A plan: the model ranked a backup of the duck's view above its pincher twin.
     options = {"viewpoint": [0.35, -0.25, 0.35], "up": [0, 0, 1], "max_results": 1000,
-               "twins_last": False}
+               "twins_last": False, "taper_last": False}
     model, ranked = plan(duck, pincher_first=False, **options), plan(duck, **options)
     place = {(g.box, g.face, g.orientation_deg, g.preshape): k
              for k, g in enumerate(ranked.pregrasps)}
@@ -385,3 +386,83 @@ def test_the_model_does_not_judge_boxes_unlike_its_training_data(duck):
     assert all(g.scores.force_closure < 1.0 for g in wide)  # kept all the same
     doubted = [r for r in result.rejected if r.filter == "quality"]
     assert doubted and all(r.code == "low_force_closure" for r in doubted)
+
+
+def test_the_taper_is_the_slope_of_the_width_across_the_pads():
+    """pad_taper: the width between the fingers fitted as a line across the pads, in the
+    steepest band along the fingers; points beyond the opening or the pads do not count, and
+    the hand's pose does not matter."""
+    from types import SimpleNamespace
+
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(0)
+    hand = SimpleNamespace(finger_width=0.02, finger_length=0.05)
+    x = rng.uniform(-0.0125, 0.0125, 4000)  # across the pads (the fingers 2 cm wide)
+    z = rng.uniform(-0.05, 0.005, 4000)  # from just beyond the fingertips back to the palm
+    side = rng.choice([-1.0, 1.0], 4000)
+
+    def taper(half_width, pose=None, at=None, extra=None):
+        pose = np.eye(3) if pose is None else pose
+        at = np.zeros(3) if at is None else at
+        local = np.column_stack([x, side * half_width, z])
+        local = local if extra is None else np.concatenate([local, extra])
+        h = SimpleNamespace(rotation=pose[None], position=at[None], opening=np.array([0.08]))
+        return float(pad_taper(h, np.array([0]), local @ pose.T + at, hand)[0])
+
+    assert taper(np.full(4000, 0.02)) == pytest.approx(0.0, abs=0.01)
+    # Each side leaves the closing line by as much as it moves across: the width by twice.
+    wedge = 0.02 + x
+    assert taper(wedge) == pytest.approx(2.0, rel=0.05)
+    assert taper(wedge) > TAPER_LIMIT > taper(0.02 + x / 4)
+    turned = Rotation.from_euler("xyz", [0.4, -1.1, 2.0]).as_matrix()
+    assert taper(wedge, turned, np.array([0.3, -0.2, 0.1])) == pytest.approx(taper(wedge), abs=1e-3)
+    # The table or another wall 6 cm away, beyond the 8 cm opening; points off the pads.
+    beyond = np.column_stack([rng.uniform(-0.02, 0.02, 500), rng.choice([-0.06, 0.06], 500),
+                              rng.uniform(-0.05, 0, 500)])
+    off = np.column_stack([rng.choice([-0.03, 0.03], 500), rng.uniform(-0.039, 0.039, 500),
+                           rng.uniform(-0.05, 0, 500)])
+    flat = np.full(4000, 0.02)
+    assert taper(flat, extra=np.concatenate([beyond, off])) == pytest.approx(0.0, abs=0.01)
+    # Nothing between the fingers: no slope to fit.
+    assert taper(flat, at=np.array([1.0, 0, 0])) == 0.0
+    # The 180° twin (across and closing turned over) has the same pads; both are answered.
+    both = SimpleNamespace(rotation=np.stack([turned, turned * [-1, -1, 1]]),
+                           position=np.zeros((2, 3)), opening=np.full(2, 0.08))
+    local = np.column_stack([x, side * wedge, z])
+    assert pad_taper(both, np.array([0, 1]), local @ turned.T, hand) == pytest.approx(
+        [taper(wedge, turned)] * 2, abs=1e-6)
+
+
+def test_a_grasp_on_a_narrowing_flank_ranks_after_those_on_flat_ones(duck):
+    """taper_last: the survivors whose pads would close on a flank that narrows across them
+    (scores.taper above the limit; a backup whose pincher twin does, too) come after the
+    others, each group in the model's order; the same survivors with the same scores, and a
+    backup still no higher than its pincher twin."""
+    options = {"viewpoint": [0.35, -0.25, 0.35], "up": [0, 0, 1], "max_results": 1000,
+               "twins_last": False}
+    model, ranked = plan(duck, taper_last=False, **options), plan(duck, **options)
+    assert [g.hypothesis for g in ranked.pregrasps] != [g.hypothesis for g in model.pregrasps]
+    assert sorted(g.hypothesis for g in ranked.pregrasps) == sorted(
+        g.hypothesis for g in model.pregrasps)
+    scores = {g.hypothesis: g.scores for g in model.pregrasps}
+    assert all(scores[g.hypothesis] == g.scores for g in ranked.pregrasps)
+    line = {g.hypothesis: (g.box, g.face, g.orientation_deg) for g in model.pregrasps}
+    pincher = {line[g.hypothesis]: g for g in model.pregrasps if g.preshape == "pincher"}
+
+    def steep(g):
+        twin = pincher.get(line[g.hypothesis]) if g.preshape == "backup" else None
+        return g.scores.taper > TAPER_LIMIT or (twin is not None and twin.scores.taper
+                                                > TAPER_LIMIT)
+
+    flags = [steep(g) for g in ranked.pregrasps]
+    assert any(flags) and not all(flags)
+    assert flags == sorted(flags)  # every flat one first
+    assert ranked.pregrasps[0].scores.taper <= TAPER_LIMIT
+    for group in (False, True):
+        assert [g.hypothesis for g in ranked.pregrasps if steep(g) == group] == [
+            g.hypothesis for g in model.pregrasps if steep(g) == group]
+    place = {(g.box, g.face, g.orientation_deg, g.preshape): k
+             for k, g in enumerate(ranked.pregrasps)}
+    assert all(place.get((b, f, d, "pincher"), -1) < k
+               for (b, f, d, kind), k in place.items() if kind == "backup")

@@ -8,6 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from boxgrasp.plan import plan_images, prepare
+from boxgrasp.ranking import TAPER_LIMIT
 from boxgrasp.schema import Hand
 from boxgrasp.teacher.hands import PandaHand, execute
 from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE, drop
@@ -293,6 +294,30 @@ def test_a_rounded_end_is_grasped_on_a_narrower_edge_band():
     finally:
         world.close()
     assert outcome.success, outcome.reason
+
+
+def test_a_blob_squeezed_out_by_a_narrowing_flank_is_grasped_on_a_flat_one():
+    """random/120 at seed 0: the model's first grasp closes the pads on a flank that narrows
+    across them (taper 2.9) and the blob slips out; ranked after the grasps on flat flanks
+    (``taper_last``), the first is one of those, and it lifts the blob in pybullet."""
+    world, body = drop("random/120", seed=0)
+    try:
+        view = view_of(world)
+        model = plan_images(**view, task="pick", max_results=3, taper_last=False)
+        result = plan_images(**view, task="pick", max_results=3)
+        assert model.pregrasps[0].scores.taper > TAPER_LIMIT
+        first = result.pregrasps[0]
+        assert first.scores.taper <= TAPER_LIMIT
+        assert first.hypothesis != model.pregrasps[0].hypothesis
+        hand = PandaHand(world.client)
+        state = world.p.saveState(physicsClientId=world.client)
+        steep = execute(hand, body, model.pregrasps[0])
+        world.p.restoreState(state, physicsClientId=world.client)
+        flat = execute(hand, body, first)
+    finally:
+        world.close()
+    assert not steep.success
+    assert flat.success, flat.reason
 
 
 def test_a_plan_that_grips_at_the_fitted_opening_is_not_widened():
