@@ -263,12 +263,15 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
             if shallowed is not None:
                 return shallowed
     band = request.edge_band * NARROW_BAND
-    if narrow and request.edge_parts and band >= MIN_EDGE_BAND and (parents >= 0).any():
-        # Nothing keeps a grasp, on a band of edge_band either: half of it, as deep. A rounded
-        # end's tip is shorter along its length than the band behind it (a low blob's lobe:
-        # its band, as long as the box is wide, spans more than the hand opens; the fingers
-        # closing along the half band's length come down beside the tip), and a narrower
-        # rim band leaves room beside it for the inner finger. That selection makes its own
+    if narrow and request.edge_parts and band >= MIN_EDGE_BAND and (parents >= 0).any() and (
+            _narrower_fits([p for p, source in zip(parts, parents, strict=True) if source < 0],
+                           whole, points, request, band)):
+        # Nothing keeps a grasp, on a band of edge_band either: half of it, as deep, where
+        # that makes a band the hand spans along its length. A rounded end's tip is shorter
+        # along its length than the band behind it (a low blob's lobe: its band, as long as
+        # the box is wide, spans more than the hand opens; the fingers closing along the half
+        # band's length come down beside the tip). Made only there (a book's edges are as
+        # long at any depth: some 70 ms of an empty plan saved). That selection makes its own
         # again, opened wider or on a shallower grip, where it needs to.
         return again("narrow_band_selection", [(None, "edge_band", band)],
                      f"no hand keeps a grasp on an edge band of {request.edge_band:.4f} m",
@@ -334,38 +337,69 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
         parts.append(root)
         whole = len(parts) - 1
     parents = [-1] * len(parts)
-    columns = None  # the points as (3, N), made for the first band: each band's box from them
     if request.edge_parts:
-        deep = request.edge_band
-        usable = request.hand.max_opening - 2 * request.filters.size.min_clearance
-        sources = sorted(range(len(parts)), key=lambda b: (b != whole, -parts[b].box.volume))
-        for b in sources[:EDGE_SOURCES]:
-            box, indices = parts[b].box, parts[b].indices
-            wide = [axis for axis in range(3) if box.extents[axis] > usable and (
-                up is None or abs(box.rotation[:, axis] @ up) <= np.sqrt(0.5))]
-            if not wide:
-                continue  # the hand spans the box across up: no band to take off
-            # The whole object's box holds every point, in order: no copy of them.
-            local = box.to_local(points if len(indices) == len(points) else pick(points, indices))
-            for axis in wide:
-                # The band runs along the box's other axis across up (the longer one without it).
-                others = [k for k in range(3) if k != axis and (
-                    up is None or abs(box.rotation[:, k] @ up) <= np.sqrt(0.5))]
-                along = max(others, key=lambda k: box.extents[k]) if others else None
-                for end in (-1.0, 1.0):
-                    inside = end * local[:, axis] >= box.half_extents[axis] - deep
-                    if inside.sum() < MIN_POINTS:
-                        continue
-                    inner = pick(indices, inside)
-                    if columns is None:
-                        columns = np.ascontiguousarray(points.T)
-                    for run in _runs(pick(local[:, along], inside) if along is not None else None):
-                        band = inner[run]
-                        fitted = Box.enclosing_columns(np.take(columns, band, axis=1),
-                                                       box.rotation)
-                        parts.append(Part(-1, fitted, band))
-                        parents.append(b)
+        for b, _, _, _, band, fitted in _edge_bands(list(parts), whole, points, request,
+                                                   request.edge_band):
+            parts.append(Part(-1, fitted, band))
+            parents.append(b)
     return parts, whole, np.asarray(parents)
+
+
+def _edge_bands(parts: list[Part], whole: int | None, points: np.ndarray,
+                request: PlanRequest, deep: float):
+    """The edge bands :func:`candidates` takes off ``parts`` (the decomposition's and the
+    whole object's box, ``whole``), ``deep`` m deep: for each, the box it is cut from, the
+    axis and end (-1, 1) it is cut at, the axis it runs along (None: none across ``up``), its
+    points' indices and its box."""
+    up = request.unit_up()
+    usable = request.hand.max_opening - 2 * request.filters.size.min_clearance
+    columns = None  # the points as (3, N), made for the first band: each band's box from them
+    sources = sorted(range(len(parts)), key=lambda b: (b != whole, -parts[b].box.volume))
+    for b in sources[:EDGE_SOURCES]:
+        box, indices = parts[b].box, parts[b].indices
+        wide = [axis for axis in range(3) if box.extents[axis] > usable and (
+            up is None or abs(box.rotation[:, axis] @ up) <= np.sqrt(0.5))]
+        if not wide:
+            continue  # the hand spans the box across up: no band to take off
+        # The whole object's box holds every point, in order: no copy of them.
+        local = box.to_local(points if len(indices) == len(points) else pick(points, indices))
+        for axis in wide:
+            # The band runs along the box's other axis across up (the longer one without it).
+            others = [k for k in range(3) if k != axis and (
+                up is None or abs(box.rotation[:, k] @ up) <= np.sqrt(0.5))]
+            along = max(others, key=lambda k: box.extents[k]) if others else None
+            for end in (-1.0, 1.0):
+                inside = end * local[:, axis] >= box.half_extents[axis] - deep
+                if inside.sum() < MIN_POINTS:
+                    continue
+                inner = pick(indices, inside)
+                if columns is None:
+                    columns = np.ascontiguousarray(points.T)
+                for run in _runs(pick(local[:, along], inside) if along is not None else None):
+                    band = inner[run]
+                    yield (b, axis, end, along, band,
+                           Box.enclosing_columns(np.take(columns, band, axis=1), box.rotation))
+
+
+def _narrower_fits(parts: list[Part], whole: int | None, points: np.ndarray,
+                   request: PlanRequest, deep: float) -> bool:
+    """Whether some end of a box (``parts``: the decomposition's and the whole object's) has
+    a band ``deep`` m deep that the hand spans along its length where every band the
+    request's ``edge_band`` deep there is longer than the hand opens: a rounded end's tip.
+    Elsewhere narrower bands give the same grasps shallower, and a plan that kept none on
+    the request's bands keeps none on them (a book's edges: the narrow selection not made)."""
+    usable = request.hand.max_opening - 2 * request.filters.size.min_clearance
+
+    def spanned(depth: float) -> dict:
+        ends: dict = {}
+        for b, axis, end, along, _, fitted in _edge_bands(parts, whole, points, request, depth):
+            key = (b, axis, end)
+            ends[key] = ends.get(key, False) or along is None or bool(
+                fitted.extents[along] <= usable)
+        return ends
+
+    full = spanned(request.edge_band)
+    return any(fits and not full.get(key, False) for key, fits in spanned(deep).items())
 
 
 #: A single part's box leans when none of its axes is within this angle (degrees) of ``up``:

@@ -3,13 +3,15 @@ of a cup wider than the hand, a can a few millimetres narrower than the hand's o
 upright cup with the fingers kept above the table, and empty plans that say which filter and
 by how much."""
 
+import importlib
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from boxgrasp.plan import plan_images, prepare
 from boxgrasp.ranking import TAPER_LIMIT
-from boxgrasp.schema import Hand
+from boxgrasp.schema import EDGE_BAND, Hand
 from boxgrasp.teacher.hands import PandaHand, execute
 from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE, drop
 from boxgrasp.teacher.render import Scene as World
@@ -335,3 +337,27 @@ def test_a_plan_that_grips_at_the_fitted_opening_is_not_widened():
     wide = plan_images(**view, filters={"collision": {"widen": "always"}})
     assert collision(wide).removed < collision(strict).removed
     assert collision(wide).kept > collision(strict).kept
+
+
+def test_an_empty_plan_is_not_made_again_on_bands_that_narrowing_leaves_as_long(monkeypatch):
+    """A book lying flat keeps no grasp (the independent search finds none either): its edge
+    bands are as long at half the depth, so the plan is not made again on them (that found
+    nothing and cost some 70 ms of the empty plan). A blob's rounded end is: see
+    ``test_a_rounded_end_is_grasped_on_a_narrower_edge_band``."""
+    planning = importlib.import_module("boxgrasp.plan")
+    view = one_view("household/book_1")
+    bands = []
+    select = planning.select
+
+    def counted(points, decomposition, request, **options):
+        bands.append(request.edge_band)
+        return select(points, decomposition, request, **options)
+
+    monkeypatch.setattr(planning, "select", counted)
+    result = plan_images(**view)
+    assert result.pregrasps == [] and result.explanation
+    assert bands and set(bands) == {EDGE_BAND}
+    monkeypatch.setattr(planning, "_narrower_fits", lambda *args: True)
+    bands.clear()
+    again = plan_images(**view)
+    assert again.pregrasps == [] and EDGE_BAND * planning.NARROW_BAND in bands
