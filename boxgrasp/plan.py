@@ -160,7 +160,7 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
     empty is made again with narrower edge bands (not in the selections made again here
     before that, which it follows)."""
     lap = _Stopwatch(timings)
-    parts, whole, parents = candidates(decomposition, points, request, whole_box)
+    parts, whole, parents, ends = candidates(decomposition, points, request, whole_box)
     boxes = [part.box for part in parts]
     hypotheses = generate(boxes, finger_length=request.hand.finger_length,
                           preshape=preshapes(request), standoff=request.standoff,
@@ -264,8 +264,8 @@ def select(points: np.ndarray, decomposition: Decomposition, request: PlanReques
                 return shallowed
     band = request.edge_band * NARROW_BAND
     if narrow and request.edge_parts and band >= MIN_EDGE_BAND and (parents >= 0).any() and (
-            _narrower_fits([p for p, source in zip(parts, parents, strict=True) if source < 0],
-                           whole, points, request, band)):
+            _narrower_fits(ends, [p for p, source in zip(parts, parents, strict=True)
+                                  if source < 0], whole, points, request, band)):
         # Nothing keeps a grasp, on a band of edge_band either: half of it, as deep, where
         # that makes a band the hand spans along its length. A rounded end's tip is shorter
         # along its length than the band behind it (a low blob's lobe: its band, as long as
@@ -305,10 +305,11 @@ EDGE_SOURCES = 4
 
 
 def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRequest,
-               whole_box: Box | None) -> tuple[list[Part], int | None, np.ndarray]:
+               whole_box: Box | None) -> tuple[list[Part], int | None, np.ndarray, dict]:
     """The boxes hypotheses are taken from, the index of the whole object's box among them
-    (None: there is none) and each box's source ``(B,)`` (-1, or the box an edge part was cut
-    from):
+    (None: there is none), each box's source ``(B,)`` (-1, or the box an edge part was cut
+    from) and, for each end an edge band was taken off (source box, axis, end: -1 or 1),
+    whether the hand spans one of its bands along its length (:func:`_edge_bands`):
 
     * the decomposition's parts;
     * with ``whole_object``, when there are several parts (or one whose box leans,
@@ -337,20 +338,23 @@ def candidates(decomposition: Decomposition, points: np.ndarray, request: PlanRe
         parts.append(root)
         whole = len(parts) - 1
     parents = [-1] * len(parts)
+    ends: dict = {}
     if request.edge_parts:
-        for b, _, _, _, band, fitted in _edge_bands(list(parts), whole, points, request,
-                                                   request.edge_band):
+        for key, band, fitted, spanned in _edge_bands(list(parts), whole, points, request,
+                                                      request.edge_band):
             parts.append(Part(-1, fitted, band))
-            parents.append(b)
-    return parts, whole, np.asarray(parents)
+            parents.append(key[0])
+            ends[key] = ends.get(key, False) or spanned
+    return parts, whole, np.asarray(parents), ends
 
 
 def _edge_bands(parts: list[Part], whole: int | None, points: np.ndarray,
                 request: PlanRequest, deep: float):
     """The edge bands :func:`candidates` takes off ``parts`` (the decomposition's and the
-    whole object's box, ``whole``), ``deep`` m deep: for each, the box it is cut from, the
-    axis and end (-1, 1) it is cut at, the axis it runs along (None: none across ``up``), its
-    points' indices and its box."""
+    whole object's box, ``whole``), ``deep`` m deep: for each, where it is cut (the box it is
+    cut from, the axis, the end: -1 or 1), its points' indices, its box, and whether the hand
+    spans it along its length (at most ``max_opening`` less twice ``min_clearance``; a band
+    with no length across ``up`` counts as spanned)."""
     up = request.unit_up()
     usable = request.hand.max_opening - 2 * request.filters.size.min_clearance
     columns = None  # the points as (3, N), made for the first band: each band's box from them
@@ -377,29 +381,20 @@ def _edge_bands(parts: list[Part], whole: int | None, points: np.ndarray,
                     columns = np.ascontiguousarray(points.T)
                 for run in _runs(pick(local[:, along], inside) if along is not None else None):
                     band = inner[run]
-                    yield (b, axis, end, along, band,
-                           Box.enclosing_columns(np.take(columns, band, axis=1), box.rotation))
+                    fitted = Box.enclosing_columns(np.take(columns, band, axis=1), box.rotation)
+                    yield ((b, axis, end), band, fitted,
+                           along is None or bool(fitted.extents[along] <= usable))
 
 
-def _narrower_fits(parts: list[Part], whole: int | None, points: np.ndarray,
+def _narrower_fits(ends: dict, parts: list[Part], whole: int | None, points: np.ndarray,
                    request: PlanRequest, deep: float) -> bool:
     """Whether some end of a box (``parts``: the decomposition's and the whole object's) has
-    a band ``deep`` m deep that the hand spans along its length where every band the
-    request's ``edge_band`` deep there is longer than the hand opens: a rounded end's tip.
+    a band ``deep`` m deep that the hand spans along its length where no band the request's
+    ``edge_band`` deep there was (``ends``, :func:`candidates`'): a rounded end's tip.
     Elsewhere narrower bands give the same grasps shallower, and a plan that kept none on
     the request's bands keeps none on them (a book's edges: the narrow selection not made)."""
-    usable = request.hand.max_opening - 2 * request.filters.size.min_clearance
-
-    def spanned(depth: float) -> dict:
-        ends: dict = {}
-        for b, axis, end, along, _, fitted in _edge_bands(parts, whole, points, request, depth):
-            key = (b, axis, end)
-            ends[key] = ends.get(key, False) or along is None or bool(
-                fitted.extents[along] <= usable)
-        return ends
-
-    full = spanned(request.edge_band)
-    return any(fits and not full.get(key, False) for key, fits in spanned(deep).items())
+    return any(spanned and not ends.get(key, False)
+               for key, _, _, spanned in _edge_bands(parts, whole, points, request, deep))
 
 
 #: A single part's box leans when none of its axes is within this angle (degrees) of ``up``:

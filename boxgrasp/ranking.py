@@ -36,7 +36,7 @@ from boxgrasp.mvbb import cross
 from boxgrasp.points import column_max, column_mean, column_min, pick, row_norm
 from boxgrasp.projection import CELLS, EMPTY, face_grids, features
 from boxgrasp.quality import QualityModel, shipped, taught_with
-from boxgrasp.schema import HandType, PlanRequest
+from boxgrasp.schema import TAPER_LIMIT, HandType, PlanRequest
 
 GEOMETRIC_VERSION = "geometric-1"
 
@@ -289,12 +289,6 @@ def pincher_twins(h: Hypotheses, survivors: np.ndarray) -> tuple[np.ndarray, np.
     return np.flatnonzero(backup)[paired], twins[found[paired]]
 
 
-#: A parallel jaw's pre-grasp whose :func:`pad_taper` is above this ranks after those at or
-#: below it (``taper_last``). The top three pre-grasps of the training objects' scenes
-#: (``training``, seeds 0–1, 652 executed): 91 % held in all, 74 % of the 126 above 1.5, and
-#: those hold 33 of the 58 that failed; most fail by squeezing out sideways
-#: (``bench/results/household.md``, "Pads on a narrowing flank").
-TAPER_LIMIT = 1.5
 #: :func:`pad_taper`'s bins: 5 across the pad (centres a quarter of its width apart, from one
 #: edge to the other) in 3 bands along the fingers, as fractions of the finger length from
 #: the fingertips (+: beyond them) back to the palm.

@@ -34,6 +34,12 @@ MIN_DEADLINE_MS = 100.0
 #: band when that is not less.
 EDGE_BAND = 0.025
 MIN_EDGE_BAND = 0.01
+#: A parallel jaw's pre-grasp whose ``scores.taper`` is above this ranks after those at or
+#: below it (``taper_last``; :func:`boxgrasp.ranking.pad_taper`). The top three pre-grasps of
+#: the training objects' scenes (``training``, seeds 0–1, 652 executed): 91 % held in all,
+#: 74 % of the 126 above 1.5, and those hold 33 of the 58 that failed; most fail by squeezing
+#: out sideways (``bench/results/household.md``, "Pads on a narrowing flank").
+TAPER_LIMIT = 1.5
 Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE,
                                     allow_inf_nan=False)]
 Vector = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
@@ -394,7 +400,8 @@ class PlanRequest(Model):
         "in 1.3 %, the pincher where the backup did not in 9.8 %; false: the model's order"))
     taper_last: bool = Field(True, description=(
         "for a parallel jaw, a pre-grasp whose fingers would close on a flank that narrows "
-        "across their pads (scores.taper, the width's change per metre across, above 1.5) "
+        f"across their pads (scores.taper, the width's change per metre across, above "
+        f"{TAPER_LIMIT}) "
         "ranks after those that would not: such an object tends to squeeze out sideways "
         "between the fingers; false: the model's order"))
     standoff: float = Field(0.1, ge=0, le=1, description="pre-grasp distance before the target")
@@ -518,8 +525,8 @@ class Scores(Model):
     taper: float | None = Field(None, description=(
         "parallel jaw: how fast the object's width between the fingers changes across their "
         "pads (m per m; the steepest of three bands along the fingers), from the object's "
-        "points at the pose the hand reaches; above 1.5 the pre-grasp ranks after those at "
-        "or below (taper_last)"))
+        f"points at the pose the hand reaches; above {TAPER_LIMIT} the pre-grasp ranks after "
+        "those at or below (taper_last)"))
 
 
 class Pregrasp(Model):

@@ -149,7 +149,7 @@ def test_an_edge_band_across_a_gap_is_two_parts():
     part = Part(0, box, np.arange(len(points)))
     decomposition = Decomposition((part,), (), np.zeros(0, int), 0.93, 30, root=part)
     request = parse_request(up=[0, 0, 1], viewpoint=[0.5, 0.3, 0.5])
-    parts, _, parents = candidates(decomposition, points, request, None)
+    parts, _, parents, _ = candidates(decomposition, points, request, None)
     at_end = [p.box for p, parent in zip(parts, parents, strict=True)
               if parent >= 0 and p.box.center[0] > 0.07]
     assert at_end
@@ -178,7 +178,7 @@ def test_a_single_box_that_leans_gets_the_upright_box_beside_it():
         rolled = R.from_euler("x", angle, degrees=True).as_matrix()
         part = Part(0, Box.enclosing(points, rolled), np.arange(len(points)))
         decomposition = Decomposition((part,), (), np.zeros(0, int), 0.93, 30, root=part)
-        parts, whole, _ = candidates(decomposition, points, request, upright)
+        parts, whole, _, _ = candidates(decomposition, points, request, upright)
         assert (whole is not None) == added, angle
         if added:
             assert parts[whole].box is upright
