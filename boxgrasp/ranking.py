@@ -64,11 +64,12 @@ def version(model: QualityModel | None) -> str:
 #: the approach's cosine with ``up``; the material the fingers close on at the pose the hand
 #: reaches (:attr:`~boxgrasp.filters.Context.grip`); the whole object's extents, largest first;
 #: 1 where the hypothesis's box is an edge part cut from another box (a rim or an edge band,
-#: :attr:`~boxgrasp.schema.BoxOut.parent`), else 0. New entries go last: a model reads its own
-#: by name (:meth:`~boxgrasp.quality.QualityModel.inputs`), so one trained with fewer reads a
-#: newer planner's rows.
+#: :attr:`~boxgrasp.schema.BoxOut.parent`), else 0; for a parallel jaw, how fast the object
+#: narrows across the finger pads (:func:`pad_taper`; 0 for other hands). New entries go
+#: last: a model reads its own by name (:meth:`~boxgrasp.quality.QualityModel.inputs`), so
+#: one trained with fewer reads a newer planner's rows.
 CONTEXT = ("centroid_along", "centroid_side", "centroid_closing", "height", "approach_up",
-           "grip", "object_0", "object_1", "object_2", "edge_part")
+           "grip", "object_0", "object_1", "object_2", "edge_part", "taper")
 
 
 def context_features(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarray:
@@ -90,6 +91,9 @@ def context_features(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarr
     extents = np.broadcast_to(np.sort(np.asarray(whole, float))[::-1], (len(which), 3))
     edge = (np.zeros(len(which)) if ctx.parents is None
             else (np.asarray(ctx.parents)[h.box[which]] >= 0).astype(float))
+    taper = (pad_taper(h, which, ctx.points, ctx.hand)
+             if ctx.hand.type == HandType.parallel_jaw and ctx.points is not None
+             and len(ctx.points) else np.zeros(len(which)))
     return np.column_stack([
         np.einsum("ij,ij->i", offset, approach),
         np.abs(np.einsum("ij,ij->i", offset, side)),
@@ -99,6 +103,7 @@ def context_features(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarr
         grip,
         extents,
         edge,
+        taper,
     ])
 
 
@@ -244,7 +249,7 @@ def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
     order = pincher_first(h, survivors, scores[key]) if jaw and request.pincher_first else None
     best = np.argsort(-scores[key], kind="stable") if order is None else order
     if jaw and ctx.points is not None and len(ctx.points):
-        scores["taper"] = pad_taper(h, survivors, ctx.points, request.hand)
+        scores["taper"] = scored.context[at, CONTEXT.index("taper")]
         if request.taper_last:
             # A backup closes on the flank its pincher twin would (the same line, deeper):
             # it goes last when its twin does, and stays no higher than the twin.

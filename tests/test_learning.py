@@ -12,7 +12,7 @@ from boxgrasp.hypotheses import join
 from boxgrasp.quality import QualityModel, shipped
 from boxgrasp.ranking import CONTEXT, TAPER_LIMIT, pad_taper, pincher_first
 from boxgrasp.teacher.clouds import view_cloud
-from boxgrasp.teacher.dataset import PRESHAPES, generate, load
+from boxgrasp.teacher.dataset import PRESHAPES, contexts_again, generate, load, supervise
 from boxgrasp.teacher.evaluate import EMPTY, evaluate, mean_interval, planner_choices, roc_auc
 from boxgrasp.teacher.objects import catalogue, confirmation, is_validation
 from boxgrasp.teacher.train import HIDDEN, folds, train
@@ -44,6 +44,7 @@ def test_generation_writes_well_formed_labels(teacher):
     assert (column["centroid_closing"] <= column["object_0"]).all()
     assert (column["grip"] >= 0).all() and (column["grip"] > 0).any()
     assert set(np.unique(column["edge_part"])) <= {0.0, 1.0}
+    assert (column["taper"] >= 0).all() and (column["taper"] > 0).any()
     for label in ("force_closure", "success"):
         assert set(np.unique(data[label])) <= {0.0, 1.0}
     assert (data["vol"] >= 0).all()
@@ -60,6 +61,58 @@ def test_generation_resumes_and_gives_held_out_objects_their_own_seeds(teacher):
     assert summary["new_scenes"] == 0 and summary["scenes"] == 6
     # Resumable: nothing left to do the second time.
     assert generate(["block", "L", "can"], [0, 1], out, workers=1)["new_scenes"] == 0
+
+
+def test_stored_scenes_get_a_new_context_entry_without_executing_again(teacher, tmp_path):
+    """Data made before a context entry was added: each scene planned again, nothing
+    executed, its rows matched to the stored ones get the entry; the labels and the other
+    columns stay as stored, and a scene whose rows do not come back is left alone."""
+    out, _ = teacher
+    source = sorted(out.glob("L-*.npz"))[0]
+    with np.load(source) as stored:
+        full = {k: stored[k] for k in stored.files}
+    (tmp_path / "hand.txt").write_text("panda\n")
+    older = tmp_path / source.name
+    np.savez_compressed(older, **(full | {"context": full["context"][:, :-1]}))
+    broken = tmp_path / source.name.replace("L-", "can-")  # another object's rows
+    np.savez_compressed(broken, **(full | {"context": full["context"][:, :-1]}))
+    summary = contexts_again(tmp_path, workers=1)
+    assert summary["scenes"] == 2 and summary["redone"] == 1
+    assert [f["object"] for f in summary["failed"]] == ["can"]
+    assert "not the stored ones" in summary["failed"][0]["why"]
+    with np.load(older) as again:
+        assert {k: again[k].tolist() for k in again.files} == {k: v.tolist()
+                                                               for k, v in full.items()}
+    with np.load(broken) as left:
+        assert left["context"].shape[1] == len(CONTEXT) - 1
+    assert contexts_again(tmp_path, workers=1)["scenes"] == 1  # only the one left
+
+
+def test_a_scene_that_hangs_crashes_or_raises_costs_only_itself(tmp_path):
+    """The teacher's workers: a job asleep past the time limit is stopped, one that raises
+    or kills its process is reported, and every other job is still done, by fresh workers
+    where one was lost. A real scene past its limit is listed unfinished, no file is written
+    for it, and the next run tries it again."""
+    import jobs
+
+    asked = [("quick", 0), ("hang", 0), ("boom", 1), ("die", 2), ("quick", 3), ("quick", 4)]
+    ended = {job: (status, result)
+             for job, status, result in supervise(asked, jobs.run, workers=2, timeout=3,
+                                                  poll=0.1)}
+    assert set(ended) == set(asked)
+    assert ended[("hang", 0)][0] == "timed_out" and "3 s" in ended[("hang", 0)][1]
+    assert ended[("boom", 1)] == ("error", "ValueError: boom at seed 1")
+    assert ended[("die", 2)] == ("crashed", "the worker exited with 3")
+    quick = [ended[("quick", s)] for s in (0, 3, 4)]
+    assert all(status == "done" for status, _ in quick)
+    assert [r[:2] for _, r in quick] == [("quick", 0), ("quick", 3), ("quick", 4)]
+    # A scene (a pybullet world, the planner, every grasp executed) takes more than 0.5 s.
+    summary = generate(["block"], [7], tmp_path, workers=1, scene_timeout=0.5)
+    assert summary["unfinished"] == [{"object": "block", "seed": 7, "status": "timed_out",
+                                      "why": "stopped after 0.5 s"}]
+    assert summary["new_scenes"] == 0 and not list(tmp_path.glob("*.npz"))
+    summary = generate(["block"], [7], tmp_path, workers=1)
+    assert summary["unfinished"] == [] and summary["new_scenes"] == 1 and summary["scenes"] == 1
 
 
 @pytest.mark.parametrize("variant", ["paper", "preshape"])
@@ -142,7 +195,7 @@ def test_a_model_trained_with_fewer_context_features_reads_its_own_by_name():
                                   model.raw(features, rows[:, :-1]))
     with pytest.raises(ValueError, match="centroid_along"):
         model.raw(features, rows[:, 1:], CONTEXT[1:])
-    with pytest.raises(ValueError, match="reads 9 context"):
+    with pytest.raises(ValueError, match=f"reads {len(older)} context"):
         model.raw(features, rows)  # unnamed rows must be exactly the model's own
 
 
@@ -256,13 +309,13 @@ def test_the_planner_ranks_with_the_shipped_model():
     assert success == sorted(success, reverse=True)
     # The scores are the model's, for the answer's own features, context and pre-shape.
     kinds = np.array([g.preshape for g in result.pregrasps])
-    again = model.predict(result._features, kinds, context=result._context)
+    again = model.predict(result._features, kinds, context=result._context, names=CONTEXT)
     assert np.allclose(again["success"], success)
     # Pick takes every hypothesis in both pre-shapes, each scored as its own pre-shape's (one
     # network pass, each row's outputs), and its first choice is the better of the two plans'.
     assert set(kinds) == {"backup", "pincher"}
     for kind in ("backup", "pincher"):
-        alone = model.predict(result._features, kind, context=result._context)
+        alone = model.predict(result._features, kind, context=result._context, names=CONTEXT)
         assert np.array_equal(again["success"][kinds == kind], alone["success"][kinds == kind])
     firsts = [plan(block, preshape=kind, **options).pregrasps[0] for kind in ("backup", "pincher")]
     assert result.pregrasps[0].scores.success == pytest.approx(
@@ -363,7 +416,7 @@ def test_each_hand_type_is_ranked_by_its_own_model(tmp_path, monkeypatch):
         assert result.versions["model"] == three.version and result.pregrasps
         assert result.versions["model_taught_with"] == "three_finger"
         again = three.predict(result._features, np.array([g.preshape for g in result.pregrasps]),
-                              context=result._context)
+                              context=result._context, names=CONTEXT)
         assert np.allclose(again["vol"], [g.scores.vol for g in result.pregrasps])
         other = plan(block, hand={"type": "five_finger"}, **options)
         assert other.versions["model"] == jaw.version

@@ -70,6 +70,29 @@ def scene_request(scene, hand: str = "panda") -> dict:
     return request
 
 
+def _reachable(prepared):
+    """Each (pre-shape index, box, pre-grasp, feature row, context row, offered) a scene's
+    labels are made of: every box selected from once per pre-shape with the physical filters
+    only, in the order :func:`label_scene` stores them."""
+    from boxgrasp.errors import InputError
+
+    try:
+        # The boxes of the request's bands, each selected by its index: no plan made again
+        # with narrower bands (other boxes) where the default would be empty.
+        plans = {p: prepared.select(preshape=p, filters=HEURISTIC, narrow=False)
+                 for p in PRESHAPES}
+    except InputError:
+        return
+    for index, preshape in enumerate(PRESHAPES):
+        offered = {g.hypothesis for g in plans[preshape].pregrasps}
+        for box in range(len(plans[preshape].boxes)):
+            reach = prepared.select(preshape=preshape, box=box, filters=RELAXED, narrow=False)
+            for grasp, features, around in zip(reach.pregrasps, reach._features,
+                                               reach._context, strict=True):
+                if grasp.box == box:  # else the task fell back to another box
+                    yield index, box, grasp, features, around, grasp.hypothesis in offered
+
+
 def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarray]:
     """One row per (hypothesis, pre-shape) the hand (``panda`` or ``three_finger``, see
     :data:`~boxgrasp.teacher.hands.HANDS`) can reach in one scene: features ``(R, 228)``,
@@ -85,35 +108,23 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
     try:
         try:  # one segmentation and decomposition, many selections
             prepared = prepare(**scene_request(scene, hand))[0]
-            # The boxes of the request's bands, each selected by its index: no plan made
-            # again with narrower bands (other boxes) where the default would be empty.
-            plans = {p: prepared.select(preshape=p, filters=HEURISTIC, narrow=False)
-                     for p in PRESHAPES}
         except InputError:
             return _empty()
         hand = kind(scene.client)
         state = scene.p.saveState(physicsClientId=scene.client)
         rows = {k: [] for k in COLUMNS}
-        for index, preshape in enumerate(PRESHAPES):
-            offered = {g.hypothesis for g in plans[preshape].pregrasps}
-            for box in range(len(plans[preshape].boxes)):
-                reach = prepared.select(preshape=preshape, box=box, filters=RELAXED,
-                                        narrow=False)
-                for grasp, features, around in zip(reach.pregrasps, reach._features,
-                                                   reach._context, strict=True):
-                    if grasp.box != box:  # the task fell back to another box
-                        continue
-                    scene.p.restoreState(state, physicsClientId=scene.client)
-                    outcome = execute(hand, body, grasp)
-                    rows["features"].append(features)
-                    rows["context"].append(around)
-                    rows["preshape"].append(index)
-                    rows["pool"].append(grasp.hypothesis in offered)
-                    rows["box"].append(box)
-                    rows["eps"].append(outcome.quality.eps)
-                    rows["vol"].append(outcome.quality.vol)
-                    rows["force_closure"].append(float(outcome.quality.force_closure))
-                    rows["success"].append(float(outcome.success))
+        for index, box, grasp, features, around, offered in _reachable(prepared):
+            scene.p.restoreState(state, physicsClientId=scene.client)
+            outcome = execute(hand, body, grasp)
+            rows["features"].append(features)
+            rows["context"].append(around)
+            rows["preshape"].append(index)
+            rows["pool"].append(offered)
+            rows["box"].append(box)
+            rows["eps"].append(outcome.quality.eps)
+            rows["vol"].append(outcome.quality.vol)
+            rows["force_closure"].append(float(outcome.quality.force_closure))
+            rows["success"].append(float(outcome.success))
         if not rows["success"]:
             return _empty()
         empty = _empty()
@@ -121,6 +132,47 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
                 else np.asarray(v) for k, v in rows.items()}
     finally:
         scene.close()
+
+
+def context_again(name: str, seed: int, path: Path, hand: str = "panda") -> int:
+    """Give a stored scene the context rows of this planner (:data:`CONTEXT`, after a new
+    entry), its labels kept: the scene is rendered and planned again, nothing executed. Its
+    rows must come back the same (each feature row equal to the stored one, in order), or the
+    file is left as it is and ValueError says so. Returns the number of rows."""
+    from boxgrasp.errors import InputError
+    from boxgrasp.plan import prepare
+    from boxgrasp.teacher.render import drop
+
+    with np.load(path) as stored:
+        data = {k: stored[k] for k in stored.files}
+    scene, _ = drop(name, seed)
+    try:
+        try:
+            prepared = prepare(**scene_request(scene, hand))[0]
+            found = list(_reachable(prepared))
+        except InputError:
+            found = []
+    finally:
+        scene.close()
+    features = np.array([f[3] for f in found]).reshape(-1, data["features"].shape[1])
+    preshape, box = np.array([f[0] for f in found], int), np.array([f[1] for f in found], int)
+    # The rows as sets: each box's pre-grasps come in rank order, which ranking changes move.
+    mine = np.lexsort((*np.round(features, 9).T[::-1], box, preshape))
+    theirs = np.lexsort((*np.round(data["features"], 9).T[::-1], data["box"],
+                         data["preshape"]))
+    if (len(found) != len(data["success"])
+            or not np.array_equal(preshape[mine], data["preshape"][theirs])
+            or not np.array_equal(box[mine], data["box"][theirs])
+            or not np.allclose(features[mine], data["features"][theirs], rtol=1e-6,
+                               atol=1e-9)):
+        raise ValueError(f"{path.name}: the planner's rows are not the stored ones "
+                         f"({len(found)} rows, {len(data['success'])} stored)")
+    context = np.array([f[4] for f in found]).reshape(-1, len(CONTEXT))
+    data["context"] = np.empty_like(context)
+    data["context"][theirs] = context[mine]
+    np.savez_compressed(path.with_suffix(".tmp.npz"), **data)
+    os.replace(path.with_suffix(".tmp.npz"), path)
+    return len(found)
 
 
 def _work(job: tuple[str, int, str, str]) -> tuple[str, int, int]:
@@ -133,12 +185,96 @@ def _work(job: tuple[str, int, str, str]) -> tuple[str, int, int]:
     return name, seed, len(data["success"])
 
 
+#: How long one scene may take (s) before its worker is stopped: the slowest scenes (large
+#: household objects, every box in both pre-shapes) take a few minutes here.
+SCENE_TIMEOUT = 900.0
+
+
+def _serve(connection, work) -> None:
+    """A worker: ``work(job)`` for each job received until None, each answered with
+    ``("done", result)`` or ``("error", message)``."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    while (job := connection.recv()) is not None:
+        try:
+            connection.send(("done", work(job)))
+        except Exception as error:  # a broken scene is reported, the others go on
+            connection.send(("error", f"{type(error).__name__}: {error}"))
+
+
+def supervise(jobs: list, work, workers: int = 1, timeout: float = SCENE_TIMEOUT,
+              poll: float = 1.0):
+    """Run ``work(job)`` for every job in ``workers`` worker processes and yield
+    ``(job, status, result)`` as each ends: ``done`` with what ``work`` returned, ``error``
+    with the exception's message, ``crashed`` when the worker died, ``timed_out`` when it ran
+    past ``timeout`` seconds (the worker is stopped and a fresh one takes the next job: a
+    scene whose process hangs, as one asleep on a lock did, costs its own time only).
+    ``work`` must be importable by name (the workers are spawned)."""
+    from multiprocessing.connection import wait
+
+    context = mp.get_context("spawn")
+    pending = list(reversed(jobs))
+    running: dict = {}  # connection -> [process, job, started]
+
+    def start():
+        mine, theirs = context.Pipe()
+        process = context.Process(target=_serve, args=(theirs, work), daemon=True)
+        process.start()
+        theirs.close()
+        return mine, process
+
+    idle = [start() for _ in range(max(1, min(workers, len(jobs))))]
+    try:
+        while pending or running:
+            while idle and pending:
+                connection, process = idle.pop()
+                job = pending.pop()
+                connection.send(job)
+                running[connection] = [process, job, time.monotonic()]
+            for connection in wait(list(running), timeout=poll):
+                process, job, _ = running.pop(connection)
+                try:
+                    status, result = connection.recv()
+                except (EOFError, OSError):
+                    process.join(5)
+                    yield job, "crashed", f"the worker exited with {process.exitcode}"
+                    if pending:
+                        idle.append(start())
+                    continue
+                idle.append((connection, process))
+                yield job, status, result
+            now = time.monotonic()
+            for connection, (process, job, started) in list(running.items()):
+                if now - started > timeout:
+                    del running[connection]
+                    process.kill()
+                    process.join(5)
+                    connection.close()
+                    yield job, "timed_out", f"stopped after {timeout:g} s"
+                    if pending:
+                        idle.append(start())
+    finally:  # the idle workers asked to stop, any still running (an interrupt) stopped
+        for connection, _ in idle:
+            try:
+                connection.send(None)
+            except OSError:
+                pass
+        for process, _, _ in running.values():
+            process.kill()
+        for _, process in idle:
+            process.join(5)
+            if process.is_alive():
+                process.kill()
+
+
 def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1,
-             hand: str = "panda", validation_seeds: list[int] | None = None) -> dict:
+             hand: str = "panda", validation_seeds: list[int] | None = None,
+             scene_timeout: float = SCENE_TIMEOUT) -> dict:
     """Label every (object, seed) scene not yet in ``out`` with ``hand`` (the held-out
     objects with ``validation_seeds`` where given: more scenes of them for a tighter
-    evaluation); returns the summary. One directory holds one hand's data (``hand.txt`` says
-    which)."""
+    evaluation), each scene in a worker process stopped after ``scene_timeout`` seconds;
+    returns the summary, which lists the scenes that did not finish (no file is written for
+    them: the next run tries them again). One directory holds one hand's data (``hand.txt``
+    says which)."""
     out.mkdir(parents=True, exist_ok=True)
     marker = out / "hand.txt"
     if marker.exists() and marker.read_text().strip() != hand:
@@ -150,32 +286,57 @@ def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1,
             if not scene_file(out, n, s).exists()]
     start, done = time.perf_counter(), 0
     grasps = 0
-    if workers > 1 and len(jobs) > 1:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            results = pool.imap_unordered(_work, jobs)
-            for _, _, count in results:
-                done += 1
-                grasps += count
-                print(f"\r{done}/{len(jobs)} scenes, {grasps} grasps", end="", file=sys.stderr)
-    else:
-        for job in jobs:
-            grasps += _work(job)[2]
-            done += 1
-            print(f"\r{done}/{len(jobs)} scenes, {grasps} grasps", end="", file=sys.stderr)
+    unfinished = []
+    for job, status, result in supervise(jobs, _work, workers, scene_timeout):
+        done += 1
+        if status == "done":
+            grasps += result[2]
+        else:
+            unfinished.append({"object": job[0], "seed": job[1], "status": status,
+                               "why": str(result)[:300]})
+            print(f"\n{job[0]} at seed {job[1]}: {status} ({result})", file=sys.stderr)
+        print(f"\r{done}/{len(jobs)} scenes, {grasps} grasps", end="", file=sys.stderr)
     print(file=sys.stderr)
     elapsed = time.perf_counter() - start
     data = load(out)
-    summary = {"scenes": len(list(out.glob("*.npz"))), "new_scenes": len(jobs),
+    summary = {"scenes": len(list(out.glob("*.npz"))), "new_scenes": len(jobs) - len(unfinished),
                "new_grasps": grasps, "grasps": int(len(data["success"])),
                "offered_by_default": int(data["pool"].sum()),
                "grasps_per_s": round(grasps / elapsed, 2) if elapsed > 0 else 0.0,
-               "wall_s": round(elapsed, 1)}
+               "wall_s": round(elapsed, 1), "unfinished": unfinished}
     for index, preshape in enumerate(PRESHAPES):  # the label balance
         rows = data["preshape"] == index
         for label in ("force_closure", "success"):
             summary[f"{preshape}_{label}_rate"] = (round(float(data[label][rows].mean()), 3)
                                                    if rows.any() else 0.0)
     return summary
+
+
+def _context_work(job: tuple[str, int, str, str]) -> int:
+    name, seed, path, hand = job
+    return context_again(name, seed, Path(path), hand)
+
+
+def contexts_again(out: Path, workers: int = 1, timeout: float = SCENE_TIMEOUT) -> dict:
+    """:func:`context_again` for every scene of ``out`` whose context rows are fewer than
+    :data:`CONTEXT` (made before an entry was added); returns how many were redone and the
+    scenes that failed (a file whose rows did not come back the same is left as it was)."""
+    hand = (out / "hand.txt").read_text().strip() if (out / "hand.txt").exists() else "panda"
+    jobs = []
+    for _, path, name, seed in stored_scenes(out):
+        with np.load(path) as data:
+            if data["context"].shape[1] < len(CONTEXT):
+                jobs.append((name, seed, str(path), hand))
+    redone, failed = 0, []
+    for job, status, result in supervise(jobs, _context_work, workers, timeout):
+        if status == "done":
+            redone += 1
+        else:
+            failed.append({"object": job[0], "seed": job[1], "status": status,
+                           "why": str(result)[:300]})
+        print(f"\r{redone + len(failed)}/{len(jobs)} scenes", end="", file=sys.stderr)
+    print(file=sys.stderr)
+    return {"scenes": len(jobs), "redone": redone, "failed": failed}
 
 
 def stored_scenes(out: Path, *, validation: bool | None = None):
@@ -233,15 +394,28 @@ def main(argv: list[str] | None = None) -> int:
                         help="the held-out objects' seeds, where they differ from --seeds")
     parser.add_argument("--out", type=Path, default=Path("data/teacher"))
     parser.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
+    parser.add_argument("--scene-timeout", type=float, default=SCENE_TIMEOUT,
+                        help="seconds one scene may take before its worker is stopped "
+                             "(the scene is listed as unfinished and tried again next run)")
     parser.add_argument("--hand", default="panda", choices=("panda", "three_finger"),
                         help="the simulated hand (and the planner's hand parameters)")
+    parser.add_argument("--context-again", action="store_true",
+                        help="only give the scenes of --out made before a context entry was "
+                             "added this planner's context rows (planned again, nothing "
+                             "executed, the labels kept)")
     args = parser.parse_args(argv)
+    if args.context_again:
+        summary = contexts_again(args.out, args.workers, args.scene_timeout)
+        for key, value in summary.items():
+            print(f"{key:>20}: {value}")
+        return 1 if summary["failed"] else 0
     objects = resolve(args.objects)
     summary = generate(objects, _seeds(args.seeds), args.out, args.workers, args.hand,
-                       _seeds(args.validation_seeds) if args.validation_seeds else None)
+                       _seeds(args.validation_seeds) if args.validation_seeds else None,
+                       args.scene_timeout)
     for key, value in summary.items():
         print(f"{key:>20}: {value}")
-    return 0
+    return 1 if summary["unfinished"] else 0
 
 
 if __name__ == "__main__":

@@ -22,13 +22,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from boxgrasp.teacher.dataset import SCENE_TIMEOUT, supervise
 
 #: Antipodal: the two contact normals at least this far from opposite (degrees) are rejected.
 ANTIPODAL_DEG = 30.0
@@ -211,23 +212,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--method", default="boxgrasp")
     parser.add_argument("--hand", default="panda")
     parser.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
+    parser.add_argument("--timeout", type=float, default=SCENE_TIMEOUT,
+                        help="seconds one search may take before its worker is stopped (it "
+                             "is listed as unfinished: the scene counts as not searched)")
     args = parser.parse_args(argv)
     scenes = failed_trials(json.loads(args.run.read_text()), args.method)
     jobs = [(how, name, seed, args.hand) for name, seed in scenes
             for how in ("independent", "exhaustive")]
-    results = []
-    with mp.get_context("spawn").Pool(args.workers) as pool:
-        for done, found in enumerate(pool.imap_unordered(_job, jobs)):
+    results, unfinished = [], []
+    for done, (job, status, found) in enumerate(supervise(jobs, _job, args.workers,
+                                                          args.timeout)):
+        if status == "done":
             results.append(found)
-            print(f"\r{done + 1}/{len(jobs)} searches", end="", file=sys.stderr)
+        else:
+            unfinished.append({"name": job[1], "seed": job[2], "how": job[0],
+                               "status": status, "why": str(found)[:300]})
+        print(f"\r{done + 1}/{len(jobs)} searches", end="", file=sys.stderr)
     print(file=sys.stderr)
     results.sort(key=lambda f: (f["name"], f["seed"], f["how"]))
-    args.out.write_text(json.dumps({"run": str(args.run), "searches": results}, indent=1))
+    args.out.write_text(json.dumps({"run": str(args.run), "searches": results,
+                                    "unfinished": unfinished}, indent=1))
     for f in results:
         print(f"{f['name']:>34} seed {f['seed']} {f['how']:>12}: "
               f"{'a grasp holds' if f['feasible'] else 'nothing holds'} "
               f"({f['executed']} executed of {f['candidates']})")
-    return 0
+    for f in unfinished:
+        print(f"{f['name']:>34} seed {f['seed']} {f['how']:>12}: {f['status']} ({f['why']})")
+    return 1 if unfinished else 0
 
 
 if __name__ == "__main__":
