@@ -137,7 +137,8 @@ def label_scene(name: str, seed: int, hand: str = "panda") -> dict[str, np.ndarr
 def context_again(name: str, seed: int, path: Path, hand: str = "panda") -> int:
     """Give a stored scene the context rows of this planner (:data:`CONTEXT`, after a new
     entry), its labels kept: the scene is rendered and planned again, nothing executed. Its
-    rows must come back the same (each feature row equal to the stored one, in order), or the
+    rows must come back the same — as many, each stored row's features, pre-shape and box
+    among them (matched as sets: a ranking change since reorders a box's pre-grasps) — or the
     file is left as it is and ValueError says so. Returns the number of rows."""
     from boxgrasp.errors import InputError
     from boxgrasp.plan import prepare
@@ -211,6 +212,8 @@ def supervise(jobs: list, work, workers: int = 1, timeout: float = SCENE_TIMEOUT
     ``work`` must be importable by name (the workers are spawned)."""
     from multiprocessing.connection import wait
 
+    if not jobs:
+        return
     context = mp.get_context("spawn")
     pending = list(reversed(jobs))
     running: dict = {}  # connection -> [process, job, started]
