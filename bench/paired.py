@@ -2,6 +2,7 @@
 by scene in one process, for a change that alters plans.
 
     python bench/paired.py REF --objects sim-validation --seeds 0 10 [--jobs 2] [--out F.jsonl]
+        [--jitter K [--jitter-mm 3] [--jitter-deg 3]]
 
 Each scene is the simulated-hand client's (``drop(name, seed, 0)``, the table camera's depth
 image); both trees plan the same image as the client asks (``up``, the task ``pick``, three
@@ -9,7 +10,11 @@ results), and each scene's first pre-grasp of each tree is executed (lift and sh
 distinct grasp. Commit ``REF``'s package is exported by ``git archive`` under another name
 (``bench/against.py``). Prints, for each tree, the first tries that lifted and the empty plans,
 the scenes that changed outcome, and per object where the trees differ; ``--out`` keeps one
-JSON line per scene (an interrupted run resumes from it). A rule for adopting the change is
+JSON line per scene (an interrupted run resumes from it). With ``--jitter K`` each first
+pre-grasp is executed K more times, each off by a seeded error of a robot's calibration (the
+same errors for both trees' grasps of a scene), and the share that held is a graded outcome:
+a grasp near its limit lands either way in one execution, and the share says how near.
+A rule for adopting the change is
 written down before the run (e.g. ``views.md``, "A compiled hull, PCA frame and scene").
 """
 
@@ -38,8 +43,32 @@ def plan_view(prepare, depth):
                    stereo=TABLE_RANGE, task="pick", max_results=3)[0].select()
 
 
-def _scene(job: tuple[str, str, int]) -> dict:
-    folder, name, seed = job
+def jittered(g, scene: str, k: int, mm: float, deg: float) -> dict:
+    """Pre-grasp ``g`` as a robot whose calibration is off would reach it: the ``k``-th
+    seeded error of ``scene`` (the same draws whatever the grasp: two trees' grasps meet the
+    same errors), the tool centre moved up to ``mm`` millimetres (uniform in a ball) and the
+    hand turned up to ``deg`` degrees about it (about a random axis); the stand-off moves
+    and turns with it."""
+    import zlib
+
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng([zlib.crc32(scene.encode()), k])
+    shift = rng.normal(size=3)
+    shift *= mm / 1000 * rng.uniform() ** (1 / 3) / np.linalg.norm(shift)
+    axis = rng.normal(size=3)
+    turn = Rotation.from_rotvec(axis / np.linalg.norm(axis) * np.radians(deg) * rng.uniform())
+    position = np.asarray(g.position) + shift
+    return {"position": position.tolist(),
+            "quaternion": (turn * Rotation.from_quat(g.quaternion)).as_quat().tolist(),
+            "approach": turn.apply(g.approach).tolist(),
+            "standoff": (position + turn.apply(np.subtract(g.standoff, g.position))).tolist(),
+            "preshape": g.preshape, "opening": g.opening}
+
+
+def _scene(job: tuple) -> dict:
+    folder, name, seed, jitter = job
     import numpy as np
     from against import OLD
 
@@ -70,8 +99,16 @@ def _scene(job: tuple[str, str, int]) -> dict:
                    g.preshape, round(g.opening, 5))
             if key not in done:
                 scene.p.restoreState(state, physicsClientId=scene.client)
-                done[key] = execute(hand, body, g).code
-            record[label] = done[key]
+                code = execute(hand, body, g).code
+                held = [code == "lifted"]
+                for k in range(jitter["count"]):
+                    scene.p.restoreState(state, physicsClientId=scene.client)
+                    moved = jittered(g, f"{name}:{seed}", k, jitter["mm"], jitter["deg"])
+                    held.append(execute(hand, body, moved).success)
+                done[key] = (code, float(np.mean(held)))
+            record[label] = done[key][0]
+            if jitter["count"]:
+                record[f"{label}_held"] = done[key][1]
         record["same_grasp"] = len(done) <= 1
     finally:
         scene.close()
@@ -88,6 +125,24 @@ def summary(records: list[dict]) -> str:
     lost = sum(r["ref"] == "lifted" and r["this"] != "lifted" for r in records)
     same = sum(r["same_grasp"] for r in records if "same_grasp" in r)
     lines.append(f"changed outcome: +{gained} -{lost}; the same first grasp in {same} scenes")
+    held = [r for r in records if "ref_held" in r or "this_held" in r]
+    if held:
+        import numpy as np
+
+        from boxgrasp.teacher.evaluate import mean_interval
+
+        # An empty plan holds nothing; the mean over every scene, intervals over objects.
+        values = {label: np.array([r.get(f"{label}_held", 0.0) for r in held])
+                  for label in ("ref", "this")}
+        groups = np.array([r["object"] for r in held])
+        for label, value in values.items():
+            mean, low, high = mean_interval(value, np.random.default_rng(0), groups=groups)
+            lines.append(f"{label:>4}: first grasp held under jitter {100 * mean:.1f} % "
+                         f"({100 * low:.1f}-{100 * high:.1f} over objects)")
+        mean, low, high = mean_interval(values["this"] - values["ref"],
+                                        np.random.default_rng(0), groups=groups)
+        lines.append(f"this - ref under jitter: {100 * mean:+.1f} points "
+                     f"({100 * low:+.1f}, {100 * high:+.1f} over objects; {len(held)} scenes)")
     per: dict[str, list[int]] = collections.defaultdict(lambda: [0, 0, 0])
     for r in records:
         row = per[r["object"]]
@@ -106,6 +161,12 @@ def main() -> None:
                         help="a group, a household/<name> or random/<nnn> list, or a folder")
     parser.add_argument("--seeds", type=int, nargs=2, default=(0, 10), metavar=("FIRST", "END"))
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--jitter", type=int, default=0, metavar="K",
+                        help="also execute each first pre-grasp K times more, each off by a "
+                             "seeded calibration error (--jitter-mm, --jitter-deg), and "
+                             "report the share that held: a graded outcome per scene")
+    parser.add_argument("--jitter-mm", type=float, default=3.0)
+    parser.add_argument("--jitter-deg", type=float, default=3.0)
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     from against import export
@@ -118,12 +179,13 @@ def main() -> None:
     done = {(r["object"], r["seed"]) for r in records}
     jobs = [(n, s) for n in resolve(args.objects) for s in range(*args.seeds)
             if (n, s) not in done]
+    jitter = {"count": args.jitter, "mm": args.jitter_mm, "deg": args.jitter_deg}
     with tempfile.TemporaryDirectory() as folder:
         export(args.ref, Path(folder))
         sys.modules.pop("boxgrasp_against", None)
         context = mp.get_context("spawn")
         with context.Pool(args.jobs) as pool:
-            for record in pool.imap_unordered(_scene, [(folder, n, s) for n, s in jobs]):
+            for record in pool.imap_unordered(_scene, [(folder, n, s, jitter) for n, s in jobs]):
                 records.append(record)
                 if args.out:
                     with args.out.open("a") as out:

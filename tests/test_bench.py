@@ -51,3 +51,51 @@ def test_a_page_written_again_keeps_what_was_written_after_its_figures():
     assert kept == "## Against the tree before\n\nA note.\n\n## Another change\n\nMore.\n"
     assert written_after_the_figures("# Title\n\n## The figures\n\n```\n5x\n```\n") == ""
     assert written_after_the_figures("# A page without figures\n\n## Notes\n") == ""
+
+
+def test_a_jittered_pregrasp_is_the_same_grasp_off_by_a_bounded_seeded_error():
+    """``bench/paired.py --jitter``: the k-th error of a scene is the same for any grasp
+    (both trees' grasps meet the same errors), within the millimetres and degrees asked, and
+    the hand's frame, approach and stand-off turn together about the tool centre."""
+    import importlib.util
+    import sys
+    from types import SimpleNamespace
+
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    sys.path.insert(0, str(BENCH))
+    try:
+        spec = importlib.util.spec_from_file_location("bench_paired", BENCH / "paired.py")
+        paired = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(paired)
+    finally:
+        sys.path.remove(str(BENCH))
+    frame = Rotation.from_euler("xyz", [170, 10, 30], degrees=True)
+    approach = frame.apply([0, 0, 1])
+    grasp = SimpleNamespace(position=[0.1, 0.0, 0.05], quaternion=frame.as_quat().tolist(),
+                            approach=approach.tolist(),
+                            standoff=(np.array([0.1, 0.0, 0.05]) - 0.1 * approach).tolist(),
+                            preshape="pincher", opening=0.06)
+    moved = [paired.jittered(grasp, "random/070:3", k, 3.0, 3.0) for k in range(20)]
+    assert moved[4] == paired.jittered(grasp, "random/070:3", 4, 3.0, 3.0)
+    assert moved[4] != paired.jittered(grasp, "random/070:4", 4, 3.0, 3.0)
+    shifts = [np.linalg.norm(np.subtract(m["position"], grasp.position)) for m in moved]
+    turns = [np.degrees((Rotation.from_quat(m["quaternion"]) * frame.inv()).magnitude())
+             for m in moved]
+    assert 0 < min(shifts) and max(shifts) <= 0.003 + 1e-12
+    assert 0 < min(turns) and max(turns) <= 3.0 + 1e-9
+    assert len({round(s, 9) for s in shifts}) == 20  # each error its own
+    for m in moved:
+        z = Rotation.from_quat(m["quaternion"]).apply([0, 0, 1])
+        np.testing.assert_allclose(z, m["approach"], atol=1e-12)
+        np.testing.assert_allclose(np.subtract(m["standoff"], m["position"]),
+                                   -0.1 * np.asarray(m["approach"]), atol=1e-12)
+        assert (m["preshape"], m["opening"]) == ("pincher", 0.06)
+    # Another grasp of the same scene meets the same k-th error.
+    other = SimpleNamespace(**{**vars(grasp), "position": [0.0, 0.1, 0.02],
+                               "standoff": (np.array([0.0, 0.1, 0.02]) - 0.1 * approach).tolist()})
+    again = paired.jittered(other, "random/070:3", 7, 3.0, 3.0)
+    np.testing.assert_allclose(np.subtract(again["position"], other.position),
+                               np.subtract(moved[7]["position"], grasp.position), atol=1e-15)
+    assert again["quaternion"] == moved[7]["quaternion"]
