@@ -63,6 +63,39 @@ def test_planned_grasps_lift_the_block(block_scene):
     assert all(0.03 < o.width < 0.06 for o in outcomes)  # closed on the block
 
 
+def test_an_execution_from_a_restored_state_ends_the_same_whatever_ran_before():
+    """From one restored state one pre-grasp ends the same way, bit for bit, whether other
+    grasps were executed before it or not: the contact solver's memory (which the saved state
+    does not hold) is dropped first. Without that, the duck resting where it was saved is
+    kicked in the first step after a restore that follows other executions, and comes to rest
+    elsewhere. A paired trial or a teacher label must not depend on the order its grasps ran
+    in."""
+    from boxgrasp.plan import prepare
+    from boxgrasp.teacher.hands import HANDS
+    from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE, drop
+
+    world, duck = drop("duck", 3, 0)
+    try:
+        hand = HANDS["panda"](world.client)
+        depth = world.depth_image(TABLE_CAMERA)
+        state = world.p.saveState(physicsClientId=world.client)
+        grasps = prepare(depth=depth, calibration=TABLE_CAMERA.world_calibration(),
+                         up=[0, 0, 1], stereo=TABLE_RANGE, max_results=3)[0].select().pregrasps
+
+        def run(grasp):
+            world.p.restoreState(state, physicsClientId=world.client)
+            outcome = execute(hand, duck, grasp)
+            pose = world.p.getBasePositionAndOrientation(duck, physicsClientId=world.client)
+            return outcome.code, outcome.lifted, outcome.quality.eps, pose
+
+        first = run(grasps[0])
+        for grasp in grasps[1:3]:
+            run(grasp)
+        assert run(grasps[0]) == first
+    finally:
+        world.close()
+
+
 def test_a_grasp_beside_the_object_closes_on_nothing(block_scene):
     world, block, plan, hand, state = block_scene
     world.p.restoreState(state, physicsClientId=world.client)

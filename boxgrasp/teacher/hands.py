@@ -449,6 +449,28 @@ def pregrasp_field(pregrasp, key: str):
     return pregrasp.get(key) if isinstance(pregrasp, dict) else getattr(pregrasp, key)
 
 
+def forget_contacts(p, body: int, client: int) -> None:
+    """Drop the contact solver's memory of ``body``'s contacts (each pair with every other
+    body turned off for one collision pass, then on again). Bullet warm-starts a contact
+    from the impulses of the steps before, and ``restoreState`` does not restore them: an
+    object resting where it was saved is kicked (8 mm/s, 0.19 rad/s seen) in the first step
+    after a restore only when another execution ran in between. Without that memory every
+    execution from a restored state is the same, whatever ran before it."""
+    links = range(-1, p.getNumJoints(body, physicsClientId=client))
+    pairs = []
+    for index in range(p.getNumBodies(physicsClientId=client)):
+        other = p.getBodyUniqueId(index, physicsClientId=client)
+        if other != body:
+            pairs += [(other, a, b) for a in range(-1, p.getNumJoints(other,
+                                                                    physicsClientId=client))
+                      for b in links]
+    for enable in (0, 1):
+        for other, a, b in pairs:
+            p.setCollisionFilterPair(other, body, a, b, enable, physicsClientId=client)
+        if not enable:
+            p.performCollisionDetection(physicsClientId=client)
+
+
 def execute(hand: FloatingHand, body: int, pregrasp, *, lift: float = 0.15, hold_s: float = 1.0,
             shake_s: float = 1.0, retreat: float = 0.01,
             friction: float | None = None) -> Outcome:
@@ -456,8 +478,11 @@ def execute(hand: FloatingHand, body: int, pregrasp, *, lift: float = 0.15, hold
     ``quaternion``, ``approach``, ``standoff``, ``preshape`` and maybe ``opening``) on the
     object ``body``, the hand opened as the plan says. The
     quality measures use the simulation's own finger-object friction unless ``friction`` is
-    given, and the object's :func:`object_radius`."""
+    given, and the object's :func:`object_radius`. The object's contacts start with no
+    memory of earlier steps (:func:`forget_contacts`): from one restored state, one
+    pre-grasp always ends the same way."""
     p = hand.p
+    forget_contacts(p, body, hand.client)
     get = functools.partial(pregrasp_field, pregrasp)
     position = np.asarray(get("position"), float)
     approach = np.asarray(get("approach"), float)
