@@ -246,7 +246,9 @@ def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
         raise InputError(f"rank_by {key!r} needs the learned model: {why}", field="rank_by",
                          code="unavailable")
     jaw = request.hand.type == HandType.parallel_jaw
-    order = pincher_first(h, survivors, scores[key]) if jaw and request.pincher_first else None
+    twins = pincher_twins(h, survivors) if jaw else None
+    order = (pincher_first(h, survivors, scores[key], twins) if jaw and request.pincher_first
+             else None)
     best = np.argsort(-scores[key], kind="stable") if order is None else order
     if jaw and ctx.points is not None and len(ctx.points):
         scores["taper"] = scored.context[at, CONTEXT.index("taper")]
@@ -254,7 +256,7 @@ def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
             # A backup closes on the flank its pincher twin would (the same line, deeper):
             # it goes last when its twin does, and stays no higher than the twin.
             steep = scores["taper"] > TAPER_LIMIT
-            which, twin = pincher_twins(h, survivors)
+            which, twin = twins
             steep[which] |= steep[twin]
             best = np.concatenate([best[~steep[best]], best[steep[best]]])
     if request.twins_last and jaw:
@@ -264,14 +266,16 @@ def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
                   scored.rows[at[best]], scored.context[at[best]])
 
 
-def pincher_first(h: Hypotheses, survivors: np.ndarray, key: np.ndarray) -> np.ndarray | None:
+def pincher_first(h: Hypotheses, survivors: np.ndarray, key: np.ndarray,
+                  twins: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray | None:
     """The ``survivors``' ranking (positions, best first) by ``key (S,)``, each backup
     pre-grasp whose pincher twin (the same box, face and orientation) also survives ranked by
     the lower of the two keys and, at equal keys, after the twin; None where no backup has a
     surviving twin. The teacher executed both pre-shapes of 16,440 hypotheses: the backup
     held where the pincher did not in 1.3 %, the pincher where the backup did not in 9.8 %
-    (``bench/results/household.md``, "The pincher before its backup twin")."""
-    which, twin = pincher_twins(h, survivors)
+    (``bench/results/household.md``, "The pincher before its backup twin"). ``twins``:
+    :func:`pincher_twins` of the survivors, where the caller has them."""
+    which, twin = pincher_twins(h, survivors) if twins is None else twins
     if not len(which):
         return None
     lowered = np.asarray(key, float).copy()

@@ -269,6 +269,22 @@ def supervise(jobs: list, work, workers: int = 1, timeout: float = SCENE_TIMEOUT
                 process.kill()
 
 
+def run_jobs(jobs: list, work, workers: int = 1, timeout: float = SCENE_TIMEOUT,
+             what: str = "scenes") -> tuple[list, list]:
+    """:func:`supervise` with a progress line on stderr: ``(job, result)`` of the jobs done
+    and ``(job, status, why)`` of those that were not (``why`` cut to 300 characters)."""
+    done, unfinished = [], []
+    for job, status, result in supervise(jobs, work, workers, timeout):
+        if status == "done":
+            done.append((job, result))
+        else:
+            unfinished.append((job, status, str(result)[:300]))
+            print(f"\n{job[:3]}: {status} ({result})", file=sys.stderr)
+        print(f"\r{len(done) + len(unfinished)}/{len(jobs)} {what}", end="", file=sys.stderr)
+    print(file=sys.stderr)
+    return done, unfinished
+
+
 def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1,
              hand: str = "panda", validation_seeds: list[int] | None = None,
              scene_timeout: float = SCENE_TIMEOUT) -> dict:
@@ -287,19 +303,11 @@ def generate(objects: list[str], seeds: list[int], out: Path, workers: int = 1,
             for s in (validation_seeds if validation_seeds is not None and is_validation(n)
                       else seeds)
             if not scene_file(out, n, s).exists()]
-    start, done = time.perf_counter(), 0
-    grasps = 0
-    unfinished = []
-    for job, status, result in supervise(jobs, _work, workers, scene_timeout):
-        done += 1
-        if status == "done":
-            grasps += result[2]
-        else:
-            unfinished.append({"object": job[0], "seed": job[1], "status": status,
-                               "why": str(result)[:300]})
-            print(f"\n{job[0]} at seed {job[1]}: {status} ({result})", file=sys.stderr)
-        print(f"\r{done}/{len(jobs)} scenes, {grasps} grasps", end="", file=sys.stderr)
-    print(file=sys.stderr)
+    start = time.perf_counter()
+    done, left = run_jobs(jobs, _work, workers, scene_timeout)
+    grasps = sum(result[2] for _, result in done)
+    unfinished = [{"object": job[0], "seed": job[1], "status": status, "why": why}
+                  for job, status, why in left]
     elapsed = time.perf_counter() - start
     data = load(out)
     summary = {"scenes": len(list(out.glob("*.npz"))), "new_scenes": len(jobs) - len(unfinished),
@@ -330,16 +338,10 @@ def contexts_again(out: Path, workers: int = 1, timeout: float = SCENE_TIMEOUT) 
         with np.load(path) as data:
             if data["context"].shape[1] < len(CONTEXT):
                 jobs.append((name, seed, str(path), hand))
-    redone, failed = 0, []
-    for job, status, result in supervise(jobs, _context_work, workers, timeout):
-        if status == "done":
-            redone += 1
-        else:
-            failed.append({"object": job[0], "seed": job[1], "status": status,
-                           "why": str(result)[:300]})
-        print(f"\r{redone + len(failed)}/{len(jobs)} scenes", end="", file=sys.stderr)
-    print(file=sys.stderr)
-    return {"scenes": len(jobs), "redone": redone, "failed": failed}
+    done, left = run_jobs(jobs, _context_work, workers, timeout)
+    return {"scenes": len(jobs), "redone": len(done),
+            "failed": [{"object": job[0], "seed": job[1], "status": status, "why": why}
+                       for job, status, why in left]}
 
 
 def stored_scenes(out: Path, *, validation: bool | None = None):

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from boxgrasp.teacher.dataset import SCENE_TIMEOUT, supervise
+from boxgrasp.teacher.dataset import SCENE_TIMEOUT, run_jobs
 
 #: Antipodal: the two contact normals at least this far from opposite (degrees) are rejected.
 ANTIPODAL_DEG = 30.0
@@ -219,16 +219,10 @@ def main(argv: list[str] | None = None) -> int:
     scenes = failed_trials(json.loads(args.run.read_text()), args.method)
     jobs = [(how, name, seed, args.hand) for name, seed in scenes
             for how in ("independent", "exhaustive")]
-    results, unfinished = [], []
-    for done, (job, status, found) in enumerate(supervise(jobs, _job, args.workers,
-                                                          args.timeout)):
-        if status == "done":
-            results.append(found)
-        else:
-            unfinished.append({"name": job[1], "seed": job[2], "how": job[0],
-                               "status": status, "why": str(found)[:300]})
-        print(f"\r{done + 1}/{len(jobs)} searches", end="", file=sys.stderr)
-    print(file=sys.stderr)
+    done, left = run_jobs(jobs, _job, args.workers, args.timeout, "searches")
+    results = [found for _, found in done]
+    unfinished = [{"name": job[1], "seed": job[2], "how": job[0], "status": status, "why": why}
+                  for job, status, why in left]
     results.sort(key=lambda f: (f["name"], f["seed"], f["how"]))
     args.out.write_text(json.dumps({"run": str(args.run), "searches": results,
                                     "unfinished": unfinished}, indent=1))
