@@ -2,7 +2,7 @@
 by scene in one process, for a change that alters plans.
 
     python bench/paired.py REF --objects sim-validation --seeds 0 10 [--jobs 2] [--out F.jsonl]
-        [--jitter K [--jitter-mm 3] [--jitter-deg 3]]
+        [--jitter K [--jitter-mm 3] [--jitter-deg 3]] [--timeout S]
 
 Each scene is the simulated-hand client's (``drop(name, seed, 0)``, the table camera's depth
 image); both trees plan the same image as the client asks (``up``, the task ``pick``, three
@@ -24,7 +24,6 @@ import argparse
 import collections
 import importlib
 import json
-import multiprocessing as mp
 import sys
 import tempfile
 from pathlib import Path
@@ -154,6 +153,8 @@ def summary(records: list[dict]) -> str:
 
 
 def main() -> None:
+    from boxgrasp.teacher.dataset import SCENE_TIMEOUT
+
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("ref", help="the commit to compare with (e.g. HEAD~3)")
@@ -168,9 +169,13 @@ def main() -> None:
     parser.add_argument("--jitter-mm", type=float, default=3.0)
     parser.add_argument("--jitter-deg", type=float, default=3.0)
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--timeout", type=float, default=SCENE_TIMEOUT,
+                        help="seconds one scene may take before its worker is stopped (it is "
+                             "listed as unfinished and not written: a rerun tries it again)")
     args = parser.parse_args()
     from against import export
 
+    from boxgrasp.teacher.dataset import supervise
     from boxgrasp.teacher.objects import resolve
 
     records = []
@@ -180,17 +185,25 @@ def main() -> None:
     jobs = [(n, s) for n in resolve(args.objects) for s in range(*args.seeds)
             if (n, s) not in done]
     jitter = {"count": args.jitter, "mm": args.jitter_mm, "deg": args.jitter_deg}
+    unfinished = []
     with tempfile.TemporaryDirectory() as folder:
         export(args.ref, Path(folder))
         sys.modules.pop("boxgrasp_against", None)
-        context = mp.get_context("spawn")
-        with context.Pool(args.jobs) as pool:
-            for record in pool.imap_unordered(_scene, [(folder, n, s, jitter) for n, s in jobs]):
-                records.append(record)
-                if args.out:
-                    with args.out.open("a") as out:
-                        out.write(json.dumps(record) + "\n")
+        # Supervised workers: a scene that hangs, raises or kills its worker is listed, not
+        # written (a rerun with --out tries it again), and the others go on.
+        for job, status, result in supervise([(folder, n, s, jitter) for n, s in jobs], _scene,
+                                             args.jobs, args.timeout):
+            if status != "done":
+                unfinished.append(f"{job[1]} seed {job[2]}: {status} ({str(result)[:200]})")
+                continue
+            records.append(result)
+            if args.out:
+                with args.out.open("a") as out:
+                    out.write(json.dumps(result) + "\n")
     print(summary(records))
+    for line in unfinished:
+        print(f"unfinished: {line}")
+    sys.exit(1 if unfinished else 0)
 
 
 if __name__ == "__main__":

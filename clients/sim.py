@@ -66,6 +66,11 @@ METHODS: dict[str, dict] = {
 }
 
 
+#: How long one trial may take (s) before its worker is stopped: a few seconds to a minute
+#: here (planning over the wire, up to three executions); a trial past this is stuck.
+TRIAL_TIMEOUT = 600.0
+
+
 @dataclass
 class Trial:
     object: str
@@ -381,10 +386,13 @@ def print_table(rows: list[dict], out=None) -> None:
               file=out)
 
 
-def write_results(path: Path, rows: list[dict], versus: list[dict], trials: list[Trial]
-                  ) -> None:
+def write_results(path: Path, rows: list[dict], versus: list[dict], trials: list[Trial],
+                  unfinished: list[dict] | None = None) -> None:
+    """The eval's JSON: the table's rows, the comparison, every trial, and the trials that
+    gave no result (``unfinished``: raised, crashed or timed out; kept by ``report``)."""
     path.write_text(json.dumps({"rows": rows, "comparison": versus,
-                                "trials": [asdict(t) for t in trials]}, indent=2))
+                                "trials": [asdict(t) for t in trials],
+                                "unfinished": unfinished or []}, indent=2))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -410,6 +418,9 @@ def main(argv: list[str] | None = None) -> int:
     evaluate.add_argument("--json", type=Path)
     evaluate.add_argument("--jobs", type=int, default=1,
                           help="trials run side by side, each process with its own connection")
+    evaluate.add_argument("--trial-timeout", type=float, default=TRIAL_TIMEOUT,
+                          help="seconds one trial may take before its worker is stopped (the "
+                               "trial is listed as unfinished, and the exit status is 1)")
     evaluate.add_argument("--sheet", type=Path, help="a contact-sheet PNG of every trial")
     report = commands.add_parser("report", help="the table and comparison of a saved eval")
     report.add_argument("json", type=Path, help="what eval --json wrote")
@@ -429,12 +440,13 @@ def main(argv: list[str] | None = None) -> int:
         command.add_argument("--hand", choices=tuple(HANDS), default="panda")
     args = parser.parse_args(argv)
     if args.command == "report":
-        saved = [Trial(**t) for t in json.loads(args.json.read_text())["trials"]]
+        data = json.loads(args.json.read_text())
+        saved = [Trial(**t) for t in data["trials"]]
         rows, versus = table(saved), compare(saved, args.against)
         print_table(rows)
         print_comparison(versus, args.against)
         if args.out:
-            write_results(args.out, rows, versus, saved)
+            write_results(args.out, rows, versus, saved, data.get("unfinished"))
         return 0
     if args.command == "run":
         import cv2
@@ -463,64 +475,65 @@ def main(argv: list[str] | None = None) -> int:
                "request_options": args.options}
     jobs = [(name, method, seed) for name in resolve(args.objects)
             for method in methods for seed in range(args.trials)]
-    trials, shots = run_trials(jobs, args.via, options, workers=args.jobs,
-                               pictures=bool(args.sheet))
+    trials, shots, unfinished = run_trials(jobs, args.via, options, workers=args.jobs,
+                                           pictures=bool(args.sheet),
+                                           timeout=args.trial_timeout)
     rows, versus = table(trials), compare(trials)
     print_table(rows)
     print_comparison(versus)
+    for left in unfinished:  # no result: neither a success nor a failure of the method
+        print(f"unfinished: {left['object']} {left['method']} seed {left['seed']}: "
+              f"{left['status']} ({left['why']})")
     if args.json:
-        write_results(args.json, rows, versus, trials)
-    if args.sheet:
+        write_results(args.json, rows, versus, trials, unfinished)
+    if args.sheet and trials:
         contact_sheet(shots, [f"{t.object} {t.method} {'ok' if t.success else 'fail'}"
                               for t in trials], args.sheet)
-    return 0
+    return 1 if unfinished else 0
 
 
-_WORKER: dict = {}
+_PLANNERS: dict = {}  # a worker's connections to the service, one per address
 
 
-def _start_worker(via: str, options: dict, pictures: bool) -> None:
-    _WORKER.update(planner=Planner(via), options=options, pictures=pictures)
+def _close_planners() -> None:
+    while _PLANNERS:
+        _PLANNERS.popitem()[1].close()
 
 
-def _run_job(job: tuple[str, str, int]) -> tuple[Trial, np.ndarray | None]:
-    name, method, seed = job
-    shots: list | None = [] if _WORKER["pictures"] else None
-    result = trial(name, _WORKER["planner"], method=method, seed=seed, pictures=shots,
-                   **_WORKER["options"])
+def _run_job(job: tuple) -> tuple[Trial, np.ndarray | None]:
+    """One trial in a worker process, over the worker's own connection (made on its first
+    trial, closed when the worker ends)."""
+    import atexit
+
+    name, method, seed, via, options, pictures = job
+    if via not in _PLANNERS:
+        if not _PLANNERS:
+            atexit.register(_close_planners)
+        _PLANNERS[via] = Planner(via)
+    shots: list | None = [] if pictures else None
+    result = trial(name, _PLANNERS[via], method=method, seed=seed, pictures=shots, **options)
     return result, (shots[0] if shots else None)
 
 
 def run_trials(jobs: list[tuple[str, str, int]], via: str, options: dict, *, workers: int = 1,
-               pictures: bool = False) -> tuple[list[Trial], list | None]:
+               pictures: bool = False, timeout: float = TRIAL_TIMEOUT
+               ) -> tuple[list[Trial], list | None, list[dict]]:
     """Every ``(object, method, seed)`` trial of ``jobs`` with :func:`trial`'s ``options``,
-    in ``workers`` processes (each with its own connection to the service), in the order of
-    ``jobs``; with ``pictures``, each trial's picture too."""
-    import multiprocessing as mp
+    in ``workers`` supervised processes (each with its own connection to the service;
+    :func:`~boxgrasp.teacher.dataset.supervise`), in the order of ``jobs``; with
+    ``pictures``, each trial's picture too. A trial that raises, kills its worker or runs past
+    ``timeout`` seconds is not a result: it is listed (object, method, seed, status, why) in
+    the third value, and a fresh worker takes the next trial."""
+    from boxgrasp.teacher.dataset import run_jobs
 
-    results: list = [None] * len(jobs)
-    arguments = (via, options, pictures)
-    if workers > 1:
-        with mp.get_context("spawn").Pool(workers, _start_worker, arguments) as pool:
-            for done, (index, out) in enumerate(pool.imap_unordered(_indexed, enumerate(jobs))):
-                results[index] = out
-                print(f"\r{done + 1}/{len(jobs)} trials", end="", file=sys.stderr)
-    else:
-        _start_worker(*arguments)
-        try:
-            for index, job in enumerate(jobs):
-                results[index] = _run_job(job)
-                print(f"\r{index + 1}/{len(jobs)} trials", end="", file=sys.stderr)
-        finally:
-            _WORKER.pop("planner").close()
-    print(file=sys.stderr)
-    trials = [t for t, _ in results]
-    return trials, ([shot for _, shot in results] if pictures else None)
-
-
-def _indexed(item: tuple[int, tuple[str, str, int]]):
-    index, job = item
-    return index, _run_job(job)
+    order = {job: index for index, job in enumerate(jobs)}
+    done, left = run_jobs([(*job, via, options, pictures) for job in jobs], _run_job,
+                          workers, timeout, what="trials")
+    results = sorted(((order[job[:3]], out) for job, out in done), key=lambda item: item[0])
+    unfinished = [{"object": job[0], "method": job[1], "seed": job[2], "status": status,
+                   "why": why} for job, status, why in left]
+    trials = [t for _, (t, _) in results]
+    return trials, ([shot for _, (_, shot) in results] if pictures else None), unfinished
 
 
 if __name__ == "__main__":

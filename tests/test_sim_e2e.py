@@ -174,6 +174,36 @@ def test_an_unreachable_service_ends_a_parallel_evaluation_with_its_error():
     assert "503 unreachable" in run.stderr
 
 
+def test_a_trial_that_hangs_is_stopped_and_listed_not_counted(tmp_path):
+    """A service that takes the connection and never answers (a socket listening, nothing
+    reading it): the trial's worker is stopped after ``--trial-timeout``, the trial is listed
+    as unfinished in the output and the JSON, it is counted neither way, and the exit status
+    is 1, long before the client's own 30 s timeout."""
+    import json
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(8)
+        port = silent.getsockname()[1]
+        start = time.monotonic()
+        run = subprocess.run(
+            [sys.executable, "-m", "clients.sim", "eval", "--objects", "block", "--trials", "1",
+             "--tries", "1", "--methods", "boxgrasp", "--trial-timeout", "4", "--via",
+             f"http://127.0.0.1:{port}", "--json", str(tmp_path / "eval.json")],
+            capture_output=True, text=True, timeout=120, cwd=Path(__file__).parent.parent)
+        took = time.monotonic() - start
+    assert run.returncode == 1, run.stderr
+    assert "unfinished: block boxgrasp seed 0: timed_out" in run.stdout
+    assert took < 25
+    saved = json.loads((tmp_path / "eval.json").read_text())
+    assert saved["trials"] == [] and saved["rows"] == []
+    assert [(u["object"], u["status"]) for u in saved["unfinished"]] == [("block", "timed_out")]
+
+
 def test_the_options_method_sends_its_request_options(service):
     """``--methods options --options JSON``: the defaults with those options over them, on the
     same scene. A 1° approach cone about a sideways axis leaves a block nothing, and the
