@@ -428,21 +428,30 @@ def test_zenoh_failures_are_answered_and_streamed_errors_published(server):
 
 
 def test_a_client_that_hangs_up_in_the_queue_is_not_planned_for(server):
-    """With both workers busy, a request that waits and whose client leaves is dropped from
-    the queue (499 in the log), not planned later."""
+    """With both workers busy and two requests waiting ahead of it, a request whose client
+    leaves is dropped from the queue (499 in the log), not planned later."""
     base = server["base"]
-    slow = (np.random.default_rng(5).normal(size=(1_000_000, 3)) * 0.05).astype("<f4")
+    slow = (np.random.default_rng(5).normal(size=(1_400_000, 3)) * 0.05).astype("<f4")
+    # Two in the workers and two waiting: the small request below waits at least one whole
+    # plan of 1.4 million points (launch's limit is 1.5 million; 0.25 s on a fast machine)
+    # for a worker, well past its client's 0.1 s. With the two in the workers alone, a fast
+    # machine freed one (0.18 s a plan of a million points) before 0.3 s had passed.
     busy = [threading.Thread(target=lambda: httpx.post(
-        f"{base}/plan", content=slow.tobytes(), headers=BINARY, timeout=60)) for _ in range(2)]
+        f"{base}/plan", content=slow.tobytes(), headers=BINARY, timeout=60)) for _ in range(4)]
     for thread in busy:
         thread.start()
     end = time.monotonic() + 30
-    while time.monotonic() < end and httpx.get(f"{base}/readyz", timeout=5).json()["busy"] < 2:
-        time.sleep(0.02)
+    load = {}
+    while time.monotonic() < end:
+        load = httpx.get(f"{base}/readyz", timeout=5).json()
+        if load["busy"] == 2 and load["waiting"] == 2:
+            break
+        time.sleep(0.005)
+    assert load["busy"] == 2 and load["waiting"] == 2, load
     request_id = "leaves-the-queue"
     small = np.random.default_rng(6).normal(size=(3000, 3)).astype("<f4") * 0.03
     with pytest.raises(httpx.TimeoutException):
-        httpx.post(f"{base}/plan", content=small.tobytes(), timeout=0.3,
+        httpx.post(f"{base}/plan", content=small.tobytes(), timeout=0.1,
                    headers={**BINARY, "x-request-id": request_id})
     for thread in busy:
         thread.join(timeout=60)
