@@ -432,10 +432,11 @@ def test_a_client_that_hangs_up_in_the_queue_is_not_planned_for(server):
     leaves is dropped from the queue (499 in the log), not planned later."""
     base = server["base"]
     slow = (np.random.default_rng(5).normal(size=(1_400_000, 3)) * 0.05).astype("<f4")
-    # Two in the workers and two waiting: the small request below waits at least one whole
-    # plan of 1.4 million points (launch's limit is 1.5 million; 0.25 s on a fast machine)
-    # for a worker, well past its client's 0.1 s. With the two in the workers alone, a fast
-    # machine freed one (0.18 s a plan of a million points) before 0.3 s had passed.
+    # Two in the workers and two more behind them. The small request below comes within a few
+    # milliseconds of both workers taking a plan of 1.4 million points (launch's limit is 1.5
+    # million; 0.25 s each on a fast machine), so it waits for most of one, and for the two
+    # behind it once their bodies are in: well past its client's 0.1 s. With two plans of a
+    # million points and 0.3 s, a fast machine (0.18 s a plan) answered it in time.
     busy = [threading.Thread(target=lambda: httpx.post(
         f"{base}/plan", content=slow.tobytes(), headers=BINARY, timeout=60)) for _ in range(4)]
     for thread in busy:
