@@ -7,7 +7,9 @@ by scene in one process, for a change that alters plans.
 Each scene is the simulated-hand client's (``drop(name, seed, 0)``, the table camera's depth
 image); both trees plan the same image as the client asks (``up``, the task ``pick``, three
 results), and each scene's first pre-grasp of each tree is executed (lift and shake), once per
-distinct grasp. Commit ``REF``'s package is exported by ``git archive`` under another name
+distinct grasp. Each record says which quality rule answered each tree's plan
+(``ref_rule``/``this_rule``: ``threshold`` or ``fallback``), and the summary counts them.
+Commit ``REF``'s package is exported by ``git archive`` under another name
 (``bench/against.py``). Prints, for each tree, the first tries that lifted and the empty plans,
 the scenes that changed outcome, and per object where the trees differ; ``--out`` keeps one
 JSON line per scene (an interrupted run resumes from it). With ``--jitter K`` each first
@@ -93,6 +95,10 @@ def _scene(job: tuple) -> dict:
             if not result.pregrasps:
                 record[label] = "empty"
                 continue
+            # Which rule answered (the force-closure threshold or its fallback): a model whose
+            # probabilities sit lower meets the fallback more often. A tree older than the
+            # field has none.
+            record[f"{label}_rule"] = getattr(result, "quality_rule", None)
             g = result.pregrasps[0]
             key = (tuple(np.round(g.position, 5)), tuple(np.round(g.quaternion, 5)),
                    g.preshape, round(g.opening, 5))
@@ -124,6 +130,16 @@ def summary(records: list[dict]) -> str:
     lost = sum(r["ref"] == "lifted" and r["this"] != "lifted" for r in records)
     same = sum(r["same_grasp"] for r in records if "same_grasp" in r)
     lines.append(f"changed outcome: +{gained} -{lost}; the same first grasp in {same} scenes")
+    ruled = [r for r in records if r.get("ref_rule") or r.get("this_rule")]
+    if ruled:
+        fallback = {label: sum(r.get(f"{label}_rule") == "fallback" for r in ruled)
+                    for label in ("ref", "this")}
+        differ = [f"{r['object']} s{r['seed']}" for r in ruled
+                  if r.get("ref_rule") != r.get("this_rule")]
+        lines.append(f"the fallback answered: ref {fallback['ref']}, this {fallback['this']} "
+                     f"of {len(ruled)} planned scenes; the rule differs in {len(differ)}"
+                     + (f" ({', '.join(differ[:12])}{', …' if len(differ) > 12 else ''})"
+                        if differ else ""))
     held = [r for r in records if "ref_held" in r or "this_held" in r]
     if held:
         import numpy as np

@@ -53,16 +53,10 @@ def test_a_page_written_again_keeps_what_was_written_after_its_figures():
     assert written_after_the_figures("# A page without figures\n\n## Notes\n") == ""
 
 
-def test_a_jittered_pregrasp_is_the_same_grasp_off_by_a_bounded_seeded_error():
-    """``bench/paired.py --jitter``: the k-th error of a scene is the same for any grasp
-    (both trees' grasps meet the same errors), within the millimetres and degrees asked, and
-    the hand's frame, approach and stand-off turn together about the tool centre."""
+def _paired():
+    """``bench/paired.py`` as a module (it imports ``against`` from ``bench/``)."""
     import importlib.util
     import sys
-    from types import SimpleNamespace
-
-    import numpy as np
-    from scipy.spatial.transform import Rotation
 
     sys.path.insert(0, str(BENCH))
     try:
@@ -71,6 +65,41 @@ def test_a_jittered_pregrasp_is_the_same_grasp_off_by_a_bounded_seeded_error():
         spec.loader.exec_module(paired)
     finally:
         sys.path.remove(str(BENCH))
+    return paired
+
+
+def test_the_paired_summary_counts_which_quality_rule_answered():
+    """Each tree's quality rule is counted over the scenes it planned, and the scenes where
+    the two trees' rules differ are named; records of a tree without the field (an older
+    commit, an empty plan) are not counted as either."""
+    paired = _paired()
+    records = [
+        {"object": "mug", "seed": 0, "ref": "lifted", "this": "lifted", "same_grasp": True,
+         "ref_rule": "threshold", "this_rule": "threshold"},
+        {"object": "mug", "seed": 1, "ref": "lifted", "this": "dropped", "same_grasp": False,
+         "ref_rule": "threshold", "this_rule": "fallback"},
+        {"object": "duck", "seed": 2, "ref": "dropped", "this": "lifted", "same_grasp": False,
+         "ref_rule": "fallback", "this_rule": "fallback"},
+        {"object": "duck", "seed": 3, "ref": "empty", "this": "empty"},
+    ]
+    text = paired.summary(records)
+    assert "changed outcome: +1 -1" in text
+    assert ("the fallback answered: ref 1, this 2 of 3 planned scenes; the rule differs in 1 "
+            "(mug s1)") in text
+    older = [{k: v for k, v in r.items() if not k.endswith("_rule")} for r in records]
+    assert "fallback answered" not in paired.summary(older)
+
+
+def test_a_jittered_pregrasp_is_the_same_grasp_off_by_a_bounded_seeded_error():
+    """``bench/paired.py --jitter``: the k-th error of a scene is the same for any grasp
+    (both trees' grasps meet the same errors), within the millimetres and degrees asked, and
+    the hand's frame, approach and stand-off turn together about the tool centre."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    paired = _paired()
     frame = Rotation.from_euler("xyz", [170, 10, 30], degrees=True)
     approach = frame.apply([0, 0, 1])
     grasp = SimpleNamespace(position=[0.1, 0.0, 0.05], quaternion=frame.as_quat().tolist(),
