@@ -431,24 +431,19 @@ def test_a_client_that_hangs_up_in_the_queue_is_not_planned_for(server):
     """With both workers busy and two requests waiting ahead of it, a request whose client
     leaves is dropped from the queue (499 in the log), not planned later."""
     base = server["base"]
-    slow = (np.random.default_rng(5).normal(size=(1_400_000, 3)) * 0.05).astype("<f4")
+    from test_service_live import wait_busy
+
+    slow = (np.random.default_rng(5).normal(size=(1_400_000, 3)) * 0.05).astype("<f4").tobytes()
     # Two in the workers and two more behind them. The small request below comes within a few
     # milliseconds of both workers taking a plan of 1.4 million points (launch's limit is 1.5
     # million; 0.25 s each on a fast machine), so it waits for most of one, and for the two
     # behind it once their bodies are in: well past its client's 0.1 s. With two plans of a
     # million points and 0.3 s, a fast machine (0.18 s a plan) answered it in time.
     busy = [threading.Thread(target=lambda: httpx.post(
-        f"{base}/plan", content=slow.tobytes(), headers=BINARY, timeout=60)) for _ in range(4)]
+        f"{base}/plan", content=slow, headers=BINARY, timeout=60)) for _ in range(4)]
     for thread in busy:
         thread.start()
-    end = time.monotonic() + 30
-    load = {}
-    while time.monotonic() < end:
-        load = httpx.get(f"{base}/readyz", timeout=5).json()
-        if load["busy"] == 2 and load["waiting"] == 2:
-            break
-        time.sleep(0.005)
-    assert load["busy"] == 2 and load["waiting"] == 2, load
+    wait_busy(base, busy=2, waiting=2)
     request_id = "leaves-the-queue"
     small = np.random.default_rng(6).normal(size=(3000, 3)).astype("<f4") * 0.03
     with pytest.raises(httpx.TimeoutException):

@@ -108,13 +108,17 @@ def wait_ready(base, *, restarts=None, timeout=60.0):
     raise AssertionError(f"not ready after {timeout} s: {body}")
 
 
-def wait_busy(base, timeout=30.0):
+def wait_busy(base, timeout=30.0, busy=1, waiting=0):
+    """Poll ``/readyz`` until at least ``busy`` requests are in workers and ``waiting`` more
+    hold a place in the queue (at most ``timeout`` s; AssertionError with the last load)."""
     end = time.monotonic() + timeout
+    load: dict = {}
     while time.monotonic() < end:
-        if httpx.get(f"{base}/readyz", timeout=2).json()["busy"] >= 1:
+        load = httpx.get(f"{base}/readyz", timeout=2).json()
+        if load["busy"] >= busy and load["waiting"] >= waiting:
             return
-        time.sleep(0.01)
-    raise AssertionError("the slow request never reached a worker")
+        time.sleep(0.005)
+    raise AssertionError(f"the slow requests never reached the workers and the queue: {load}")
 
 
 def in_background(function):
