@@ -29,7 +29,7 @@ def main() -> None:
     print(f"{'points':>9} {'mvbb ms':>8} {'decompose ms':>13} {'per 1k pts':>10} "
           f"{'boxes':>5} {'tries':>5}")
     for count in (10_000, 86_000, 100_000, 1_000_000):
-        points = view_cloud("duck", count, seed=1)
+        points = view_cloud("paper_duck", count, seed=1)
         repeats = 5 if count >= 1_000_000 else 15
         root = median_ms(lambda p=points: mvbb(p), repeats=repeats)
         whole = median_ms(lambda p=points: decompose(p), repeats=repeats)

@@ -54,7 +54,7 @@ def main() -> None:
         points, decomposition = scattered_boxes(count)
         rows[f"select_{count}_boxes_ms"] = median_ms(
             lambda p=points, d=decomposition: select(p, d, request), repeats=50)
-    duck = view_cloud("duck", 86_000, camera_position=CAMERA)
+    duck = view_cloud("paper_duck", 86_000, camera_position=CAMERA)
     times = interleaved({
         "decompose": lambda: decompose(duck),
         "plan": lambda: plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="show",

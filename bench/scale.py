@@ -104,7 +104,7 @@ def main() -> None:
     parser.add_argument("--callers", type=int, default=3)
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    points = view_cloud("duck", 10_000, seed=3).astype("<f4")
+    points = view_cloud("paper_duck", 10_000, seed=3).astype("<f4")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = session("router", listen=endpoint)
     results: dict = {"replicas": args.replicas, "calls": args.calls, "points": len(points)}

@@ -101,7 +101,7 @@ def main() -> None:
     parser.add_argument("--requests", type=int, default=40, help="per measurement")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    clouds = {n: view_cloud("duck", n, camera_position=CAMERA, seed=3).astype("<f4")
+    clouds = {n: view_cloud("paper_duck", n, camera_position=CAMERA, seed=3).astype("<f4")
               for n in (10_000, 86_000)}
     results: dict = {"latency_ms": {}, "throughput_per_s": {}}
     process, base, endpoint = start(workers=1)

@@ -36,7 +36,7 @@ def main() -> None:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     world = Scene(seed=1)
-    world.add_mesh("duck", (0.0, 0.0), yaw=0.5)
+    world.add_mesh("paper_duck", (0.0, 0.0), yaw=0.5)
     world.settle()
     left, right, _, _ = world.stereo(CAMERA)
     world.close()

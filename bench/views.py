@@ -98,7 +98,7 @@ def main() -> None:
 
     growth = {}
     for count in (2_000, 20_000, 100_000, 1_000_000):
-        cloud = view_cloud("duck", count, seed=1)
+        cloud = view_cloud("paper_duck", count, seed=1)
         repeats = 3 if count >= 1_000_000 else args.repeats
         times = interleaved({"plan": lambda p=cloud: plan(p, viewpoint=[0.35, -0.25, 0.35],
                                                           up=[0, 0, 1])}, repeats=repeats)

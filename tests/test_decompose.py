@@ -119,7 +119,7 @@ def test_local_scope_is_the_box_gain():
 
 
 def test_local_scope_shreds_single_view_surfaces_the_global_scope_does_not():
-    points = view_cloud("duck", 20_000, seed=1)
+    points = view_cloud("paper_duck", 20_000, seed=1)
     whole = decompose(points)
     local = decompose(points, scope="box")
     assert 2 <= len(whole.boxes) <= 3
@@ -198,7 +198,7 @@ def test_realistic_meshes(name, view):
 
 
 def test_single_view_duck_is_a_body_and_a_head():
-    points = view_cloud("duck", 86_000)
+    points = view_cloud("paper_duck", 86_000)
     result = decompose(points, 0.93)
     assert len(result.boxes) == 2
     body, head = result.boxes
@@ -231,7 +231,7 @@ def test_splits_turned_down_by_a_bound_are_the_ones_the_fits_turn_down(name):
         _Splitter,
     )
 
-    points = (view_cloud("duck", 20_000, seed=3) if name == "view"
+    points = (view_cloud("paper_duck", 20_000, seed=3) if name == "view"
               else shapes.cloud(name, noise=0.002, seed=3))
     runs = []
     for bound in (True, False):

@@ -282,7 +282,7 @@ def test_a_bootstrap_over_objects_does_not_count_one_objects_scenes_as_independe
 
 @pytest.fixture(scope="module")
 def duck():
-    return view_cloud("duck", 20_000, camera_position=(0.35, -0.25, 0.35))
+    return view_cloud("paper_duck", 20_000, camera_position=(0.35, -0.25, 0.35))
 
 
 def test_the_planner_ranks_with_the_shipped_model():

@@ -470,7 +470,7 @@ def test_the_compiled_fit_is_the_fit_written_in_numpy(seed):
     from boxgrasp.mvbb import fit_hull, search_hull
 
     rng = np.random.default_rng(seed)
-    duck = load_mesh("duck")
+    duck = load_mesh("paper_duck")
     clouds = [surface_box(rng)[0], interior_box(rng)[0],
               rng.normal(size=(int(rng.integers(50, 3000)), 3)) * rng.uniform(0.01, 0.2, 3),
               surface_points(duck, 3000, seed=seed)]

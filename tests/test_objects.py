@@ -131,3 +131,33 @@ def test_a_one_shape_concave_mesh_collides_by_its_convex_parts(tmp_path, monkeyp
         assert list((tmp_path / "collision").glob("*")) == [Path(made)]
     finally:
         collision_mesh.cache_clear()
+
+
+@pytest.mark.parametrize("name", ["duck", "mug", "teddy"])
+def test_a_catalogue_object_in_a_scene_is_the_size_its_urdf_gives(name):
+    """The teacher's and the client's ``duck``, ``mug`` and ``teddy`` are as big as
+    ``loadURDF`` makes their pybullet_data URDFs (scale 1: nothing scaled to fit the hand),
+    side by side in one world at the same orientation; the papers' 14 cm duck is a fixture of
+    the method's tests only, in no list of objects that are grasped."""
+    import os
+
+    from boxgrasp.teacher.clouds import CATALOGUE, data_path
+    from boxgrasp.teacher.objects import catalogue, groups
+    from boxgrasp.teacher.render import Scene
+
+    urdf, _, tilt = CATALOGUE[name]
+    scene = Scene(seed=0)
+    try:
+        p = scene.p
+        body = scene.add_mesh(name, (0.0, 0.0), yaw=0.0)
+        loaded = p.loadURDF(os.path.join(data_path(), urdf), [1.0, 1.0, 0.5],
+                            p.getQuaternionFromEuler([np.radians(tilt), 0, 0]),
+                            physicsClientId=scene.client)
+        sizes = [np.subtract(*p.getAABB(b, physicsClientId=scene.client)[::-1])
+                 for b in (body, loaded)]
+    finally:
+        scene.close()
+    # Within 10 %: the two files' convex parts and margins differ by a few millimetres.
+    np.testing.assert_allclose(sizes[0], sizes[1], rtol=0.1)
+    grasped = set(catalogue()).union(*groups().values())
+    assert name in grasped and "paper_duck" not in grasped

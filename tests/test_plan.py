@@ -21,7 +21,7 @@ WIDE_HAND = {"max_opening": 0.15, "finger_length": 0.07}
 
 @pytest.fixture(scope="module")
 def duck():
-    return view_cloud("duck", 86_000, camera_position=CAMERA)
+    return view_cloud("paper_duck", 86_000, camera_position=CAMERA)
 
 
 def test_paper_duck_example(duck):

@@ -24,7 +24,7 @@ RANGE = {"near": 0.3, "far": 1.5}
 def table_scene():
     """A duck and a block on the table, and the depth camera's image of them."""
     world = Scene(seed=2)
-    duck = world.add_mesh("duck", (0.0, 0.0), yaw=0.4)
+    duck = world.add_mesh("paper_duck", (0.0, 0.0), yaw=0.4)
     block = world.add_box("block", (0.05, 0.04, 0.06), (0.14, 0.1), yaw=0.2)
     world.settle()
     depth = world.depth_image(CAMERA)
@@ -106,7 +106,7 @@ def test_an_objects_own_points_give_no_support_plane():
     the duck — but none carries the rest, so nothing of the object is removed."""
     box = shapes.cloud("box", n=6000)  # all six faces
     assert fit_plane(box) is None and fit_plane(box, up=[0, 0, 1]) is None
-    duck = view_cloud("duck", 40_000, camera_position=(0.35, -0.25, 0.35))
+    duck = view_cloud("paper_duck", 40_000, camera_position=(0.35, -0.25, 0.35))
     assert fit_plane(duck, up=[0, 0, 1]) is None
     result = plan(duck, viewpoint=[0.35, -0.25, 0.35], up=[0, 0, 1])
     assert result.scene["plane_points"] == 0 and result.points["object"] == len(duck)
@@ -123,7 +123,7 @@ def test_the_batched_under_test_decides_as_the_support_test_does():
     reaches plane by plane with np.percentile, on an object's top faces, slices through it
     and a table under it."""
     rng = np.random.default_rng(4)
-    duck = view_cloud("duck", 20_000, camera_position=(0.35, -0.25, 0.35))
+    duck = view_cloud("paper_duck", 20_000, camera_position=(0.35, -0.25, 0.35))
     table = np.c_[rng.uniform(-0.3, 0.3, (6000, 2)), rng.normal(scale=0.001, size=6000)]
     verdicts = []
     for cloud in (duck, np.concatenate([table, duck]), shapes.cloud("box", n=4000)):
@@ -179,9 +179,9 @@ def test_merged_views_and_mesh_samples_are_not_filled():
     """One camera's view is filled behind; two views merged, or points all over a mesh, are
     not (too many points hide behind others as seen from the viewpoint)."""
     eye, other = np.array([0.35, -0.25, 0.35]), np.array([-0.35, 0.25, 0.35])
-    one = view_cloud("duck", 40_000, camera_position=eye)
-    two = np.concatenate([one, view_cloud("duck", 40_000, camera_position=other)])
-    everywhere = surface_points(load_mesh("duck"), 40_000)
+    one = view_cloud("paper_duck", 40_000, camera_position=eye)
+    two = np.concatenate([one, view_cloud("paper_duck", 40_000, camera_position=other)])
+    everywhere = surface_points(load_mesh("paper_duck"), 40_000)
     assert hidden_share(one, eye) < 0.1 < hidden_share(two, eye)
     assert hidden_share(everywhere, eye) > 0.25
     filled = plan(one, viewpoint=eye.tolist(), up=[0, 0, 1])

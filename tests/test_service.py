@@ -186,7 +186,7 @@ def rendered():
 
     camera = StereoCamera(eye=(0.38, -0.3, 0.37))
     world = Scene(seed=1)
-    world.add_mesh("duck", (0.0, 0.0), yaw=0.5)
+    world.add_mesh("paper_duck", (0.0, 0.0), yaw=0.5)
     world.settle()
     left, right, depth, _ = world.stereo(camera)
     world.close()

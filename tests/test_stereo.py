@@ -19,7 +19,7 @@ WIDE_HAND = {"max_opening": 0.15, "finger_length": 0.07}
 @pytest.fixture(scope="module")
 def scene():
     world = Scene(seed=1)
-    duck = world.add_mesh("duck", (0.0, 0.0), yaw=0.5)
+    duck = world.add_mesh("paper_duck", (0.0, 0.0), yaw=0.5)
     box = world.add_box("box", (0.04, 0.03, 0.05), (0.15, 0.12), yaw=0.3)
     world.settle()
     left, right, depth, mask = world.stereo(CAMERA)
@@ -259,7 +259,7 @@ def test_a_plain_checkered_floor_leaves_no_streaks():
     world.p.removeBody(world.table, physicsClientId=world.client)
     world.p.loadURDF(os.path.join(pybullet_data.getDataPath(), "plane.urdf"),
                      physicsClientId=world.client)
-    world.add_mesh("duck", (0.0, 0.0), yaw=0.5)
+    world.add_mesh("paper_duck", (0.0, 0.0), yaw=0.5)
     world.settle()
     left, right, depth, _ = world.stereo(camera)
     world.close()

@@ -2,7 +2,7 @@
 the raw material of the teacher's scenes.
 
 Meshes come from ``pybullet_data`` (duck, mug, teddy, bunny, and the 1000 ``random_urdfs``
-objects); they are loaded with trimesh, scaled to a physical size and turned so that their up
+objects); they are loaded with trimesh at their URDF's size and turned so that their up
 axis is +z. :func:`surface_points` samples a mesh's surface by area; :func:`single_view` keeps the
 samples a pinhole camera sees (a z-buffer over a fine pixel grid), like one depth image would.
 """
@@ -11,17 +11,22 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import numpy as np
 
-#: The named meshes: file in pybullet_data, scale to metres, rotation (x-axis degrees) to z-up.
-CATALOGUE = {
-    # A 14 cm toy duck, like the paper's: the mesh's up axis is +y.
-    "duck": ("duck.obj", 0.085, 90.0),
-    "mug": ("objects/mug.obj", 1.0, 0.0),
-    "teddy": ("teddy2_VHACD_CHs.obj", 0.25, 90.0),
-    "bunny": ("bunny.obj", 0.08, 90.0),
+#: The named meshes: the pybullet_data URDF whose visual mesh and mesh scale (its size in
+#: metres, as ``loadURDF`` gives it) the name stands for, or for the bunny, which has no URDF
+#: there, its mesh and a scale; and the rotation (x-axis degrees) that turns the mesh z-up.
+CATALOGUE: dict[str, tuple[str, float | None, float]] = {
+    "duck": ("duck_vhacd.urdf", None, 90.0),  # an 8 cm toy duck; the mesh's up axis is +y
+    # The same mesh at the size of the papers' example, a 14 cm duck of 86,000 points: the
+    # fixture of the method's tests, speed benchmarks and shipped sample, never an object of
+    # a grasp figure (no scene list names it; the teacher and the client grasp ``duck``).
+    "paper_duck": ("duck.obj", 0.085, 90.0),
+    "mug": ("objects/mug.urdf", None, 0.0),
+    "teddy": ("teddy_vhacd.urdf", None, 90.0),  # teddy_large.urdf is the same mesh at 3 m
+    "bunny": ("bunny.obj", 0.08, 90.0),  # a 16 cm bunny
 }
 
 
@@ -31,13 +36,30 @@ def data_path() -> str:
     return pybullet_data.getDataPath()
 
 
+@cache
+def catalogue_mesh(name: str) -> tuple[str, float, float]:
+    """``(mesh file relative to pybullet_data, scale to metres, tilt)`` of a catalogue name
+    (:data:`CATALOGUE`; a URDF's first visual mesh at its own scale), or of a mesh path
+    (scale 1, no tilt)."""
+    import xml.etree.ElementTree as ET
+
+    file, scale, tilt = CATALOGUE.get(name, (name, 1.0, 0.0))
+    if scale is None:
+        mesh = ET.parse(os.path.join(data_path(), file)).find(".//visual/geometry/mesh")
+        scales = {float(v) for v in mesh.get("scale", "1 1 1").split()}
+        if len(scales) != 1:
+            raise ValueError(f"{file}: a mesh scale that is not the same on every axis")
+        file, scale = os.path.join(os.path.dirname(file), mesh.get("filename")), scales.pop()
+    return file, scale, tilt
+
+
 @lru_cache(maxsize=32)
 def load_mesh(name: str):
     """A catalogue mesh (``duck``, ``mug``, ``teddy``, ``bunny``) or a path relative to
     pybullet_data, as a trimesh in metres, z up, resting on z = 0 and centred in x and y."""
     import trimesh
 
-    file, scale, tilt = CATALOGUE.get(name, (name, 1.0, 0.0))
+    file, scale, tilt = catalogue_mesh(name)
     mesh = trimesh.load(os.path.join(data_path(), file), force="mesh", process=False)
     mesh.apply_scale(scale)
     if tilt:

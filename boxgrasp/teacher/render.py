@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from boxgrasp.teacher.clouds import CATALOGUE, data_path
+from boxgrasp.teacher.clouds import catalogue_mesh, data_path
 
 
 @dataclass(frozen=True)
@@ -263,10 +263,10 @@ class Scene:
 
     def add_mesh(self, name: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
         """Drop a catalogue mesh (``duck``, ``mug``, …) at ``position`` (x, y) and ``yaw``, at
-        its catalogue size (:data:`~boxgrasp.teacher.clouds.CATALOGUE`: the file's units in
-        metres), colliding by its convex parts (:func:`collision_mesh`)."""
+        its URDF's size (:func:`~boxgrasp.teacher.clouds.catalogue_mesh`), colliding by its
+        convex parts (:func:`collision_mesh`)."""
         p = self.p
-        file, scale, tilt = CATALOGUE[name]
+        file, scale, tilt = catalogue_mesh(name)
         path = os.path.join(data_path(), file)
         orientation = p.getQuaternionFromEuler([np.radians(tilt), 0, yaw])
         visual = p.createVisualShape(p.GEOM_MESH, fileName=path, meshScale=[scale] * 3,
