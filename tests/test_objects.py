@@ -161,3 +161,92 @@ def test_a_catalogue_object_in_a_scene_is_the_size_its_urdf_gives(name):
     np.testing.assert_allclose(sizes[0], sizes[1], rtol=0.1)
     grasped = set(catalogue()).union(*groups().values())
     assert name in grasped and "paper_duck" not in grasped
+
+
+def test_a_generated_set_is_its_seeds_and_its_objects_are_of_their_kinds_sizes(tmp_path,
+                                                                                 monkeypatch):
+    """The same seed makes the same files and another seed other objects; the names
+    ``generated-<seed>`` gives are the set's folders, made on first use in the cache; each
+    object is as big as its kind is in a household (cm), and each of its parts convex."""
+    import json
+
+    import trimesh
+
+    from boxgrasp.teacher import generated
+
+    monkeypatch.setenv("BOXGRASP_CACHE", str(tmp_path / "cache"))
+    names = resolve("generated-3")
+    assert names == generated.names(3) and len(names) == sum(generated.COUNTS.values())
+    folder = urdf_path(names[0]).parent.parent  # made now
+    assert sorted(p.name for p in folder.iterdir() if p.is_dir()) == sorted(
+        n.split("/")[1] for n in names)
+    generated.make_set(3, tmp_path / "again")
+    generated.make_set(4, tmp_path / "other")
+    for name in names:
+        short = name.split("/")[1]
+        for file in ("model.urdf", "collision.obj"):
+            assert (folder / short / file).read_bytes() == (tmp_path / "again" / short /
+                                                            file).read_bytes()
+    listed = json.loads((folder / "objects.json").read_text())["objects"]
+    other = json.loads((tmp_path / "other" / "objects.json").read_text())["objects"]
+    assert [o["size"] for o in listed.values()] != [o["size"] for o in other.values()]
+    # (its shortest side, its longest, cm): what such a thing measures at home.
+    sizes = {"cup": ((5.4, 10.7), (7.4, 13.5)), "bowl": ((4.9, 8.1), (10.9, 18.1)),
+             "plate": ((1.5, 3.6), (15.9, 27.1)), "book": ((1.1, 4.1), (12.9, 24.1)),
+             "box": ((2.4, 7.1), (6.9, 20.1)), "bottle": ((2.4, 8.1), (9.9, 25.0)),
+             "thin": ((0.8, 2.3), (12.9, 23.0)), "tool": ((1.5, 4.6), (11.9, 36.6)),
+             "fruit": ((4.2, 9.5), (4.5, 9.9)), "holder": ((7.9, 16.0), (8.9, 22.5))}
+    for objects in (listed, other):
+        for short, facts in objects.items():
+            measured = np.sort(facts["size"])[[0, -1]] * 100
+            for value, (low, high) in zip(measured, sizes[facts["kind"]], strict=True):
+                assert low <= value <= high, (short, facts)
+    parts, vertices = [], []  # each `o` group of a cup's collision.obj, as a mesh
+    for line in (folder / "cup_0" / "collision.obj").read_text().splitlines():
+        if line.startswith("o "):
+            parts.append([])
+        elif line.startswith("v "):
+            vertices.append([float(v) for v in line.split()[1:]])
+        elif line.startswith("f "):
+            parts[-1].append([int(v) - 1 for v in line.split()[1:]])
+    vertices = np.array(vertices)
+    meshes = [trimesh.Trimesh(vertices, np.array(faces)) for faces in parts]
+    assert len(meshes) > 100 and all(m.is_watertight for m in meshes)
+    # pybullet collides each group by its hull: a part is its own hull (to 6 decimals).
+    assert all(abs(m.convex_hull.volume - m.volume) < 1e-3 * m.volume for m in meshes)
+
+
+def test_every_generated_object_settles_in_its_resting_pose_and_a_cup_is_open(tmp_path):
+    """Dropped at a seeded pose, each object of a set comes to rest on the table as it was
+    made (upright stays upright); a ray down a cup's axis meets its floor, not a lid: the
+    convex parts keep the cup open, as a camera sees it."""
+    import trimesh
+
+    from boxgrasp.teacher import generated
+
+    listed = generated.make_set(5, tmp_path)
+    for short, facts in listed.items():
+        scene, body = drop(str(tmp_path / short / "model.urdf"), seed=1)
+        try:
+            p, client = scene.p, scene.client
+            speed = np.linalg.norm(p.getBaseVelocity(body, physicsClientId=client)[0])
+            position, orientation = p.getBasePositionAndOrientation(body,
+                                                                    physicsClientId=client)
+            tilt = np.degrees(np.arccos(np.clip(np.array(p.getMatrixFromQuaternion(
+                orientation))[8], -1, 1)))
+            touching = p.getContactPoints(body, scene.table, physicsClientId=client)
+            low, high = p.getAABB(body, physicsClientId=client)
+            if facts["maker"] == "cup":
+                middle = np.add(low, high) / 2
+                hit = p.rayTest([middle[0], middle[1], high[2] + 0.05],
+                                [middle[0], middle[1], low[2] - 0.05],
+                                physicsClientId=client)[0]
+                assert hit[0] == body and hit[3][2] < low[2] + 0.012, hit  # the floor
+        finally:
+            scene.close()
+        assert speed < 0.02 and touching, (short, speed)
+        assert tilt < 5, (short, tilt)
+        mesh = trimesh.load(tmp_path / short / "collision.obj", force="mesh", process=False)
+        turn = np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+        lowest = (np.asarray(mesh.vertices) @ turn.T + position)[:, 2].min()
+        assert -0.004 < lowest < 0.003, (short, lowest)  # on the table top

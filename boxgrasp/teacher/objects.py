@@ -200,13 +200,18 @@ def groups() -> dict[str, list[str]]:
 
 def resolve(spec: str) -> list[str]:
     """The objects a comma-separated ``spec`` names: object names (``household/blue_cup``,
-    ``random/010``, ``duck``, ``block``), group names (:func:`groups`), URDF files, or folders
-    (every URDF below them), in order, each once."""
+    ``random/010``, ``duck``, ``block``, ``generated-7/cup_0``), group names (:func:`groups`),
+    a generated set (``generated-<seed>``: :mod:`boxgrasp.teacher.generated`), URDF files, or
+    folders (every URDF below them), in order, each once."""
+    from boxgrasp.teacher import generated
+
     named = groups()
     out: list[str] = []
     for item in filter(None, (s.strip() for s in spec.split(","))):
         if item in named:
             out.extend(named[item])
+        elif (match := generated.NAME.match(item)) and not match.group(2):
+            out.extend(generated.names(int(match.group(1))))
         elif os.path.isdir(item):
             out.extend(str(p) for p in sorted(Path(item).rglob("*.urdf")))
         else:
@@ -215,8 +220,9 @@ def resolve(spec: str) -> list[str]:
 
 
 def urdf_path(name: str) -> Path | None:
-    """The URDF of a named object (``household/<name>``, ``random/NNN``, a ``.urdf`` path);
-    None for the procedural and mesh objects, which are built, not loaded."""
+    """The URDF of a named object (``household/<name>``, ``random/NNN``, a ``.urdf`` path,
+    ``generated-<seed>/<name>``, made on first use); None for the procedural and mesh
+    objects, which are built, not loaded."""
     if name.startswith("household/"):
         return household_dir() / name.split("/", 1)[1] / "model.urdf"
     if name.startswith("random/"):
@@ -226,4 +232,8 @@ def urdf_path(name: str) -> Path | None:
         return Path(data_path()) / "random_urdfs" / number / f"{number}.urdf"
     if name.endswith(".urdf"):
         return Path(name)
+    if name.startswith("generated-"):
+        from boxgrasp.teacher.generated import urdf
+
+        return urdf(name)
     return None
