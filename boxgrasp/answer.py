@@ -164,8 +164,9 @@ def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str
             hint = (f"every remaining approach comes from below the support plane or puts the "
                     f"hand under it: the least by {float((floor - lowest).min()):.3f} m (a "
                     f"fingertip {s.support.clearance:.3f} m above the plane at "
-                    f"{ctx.support_height:.3f} m along `up`); check `up` and "
-                    "filters.support.height")
+                    f"{ctx.support_height:.3f} m along `up`)")
+            hint += _too_wide_from_above(h, selection, ctx, box) or (
+                "; check `up` and filters.support.height")
         else:
             hint = (f"every remaining approach points upward, from below the support plane "
                     f"(the least by {np.degrees(np.arcsin(np.clip(upward.min(), -1, 1))):.0f}°)")
@@ -185,6 +186,33 @@ def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str
                 f"every remaining pose{most}; a smaller hand or filters.collision.clearance "
                 "would change that")
     return f"{head}; {hint}"
+
+
+#: An approach within this angle (degrees) of straight down along ``up`` comes "from above"
+#: for :func:`_too_wide_from_above`.
+FROM_ABOVE_DEG = 45.0
+
+
+def _too_wide_from_above(h: Hypotheses, selection: Selection, ctx: Context, box: int) -> str:
+    """For a plan the support filter emptied: when the size filter had removed every
+    hypothesis of ``box`` that comes from above, why — the object is wider than the hand
+    from above and too low for a hand from the side (a book or a tray lying flat) — with
+    the least opening those needed and the box's height over the support; "" otherwise
+    (then ``up`` or the support's height may be what is wrong)."""
+    if ctx.up is None or ctx.support_height is None:
+        return ""
+    mine = h.box == box
+    above = mine & (h.approach @ ctx.up <= -np.cos(np.radians(FROM_ABOVE_DEG)))
+    if not above.any() or (selection.blame[above] != "size").any():
+        return ""
+    s = ctx.settings
+    need = float((h.width[above] + 2 * s.size.min_clearance).min())
+    corners = ctx.boxes[box].corners @ ctx.up
+    high = float(corners.max() - ctx.support_height)
+    return (f"; from above, the size filter removed every approach first: the least opening "
+            f"they need is {need:.3f} m and the hand opens {ctx.hand.max_opening:.3f} m, and "
+            f"the object rises {high:.3f} m over its support: wider than the hand from above, "
+            f"and too low for a hand from the side to keep above the support")
 
 
 def _pregrasps(h: Hypotheses, ranked: Ranked) -> list[Pregrasp]:

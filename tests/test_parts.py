@@ -128,6 +128,31 @@ def test_an_empty_plan_names_the_filter_and_the_numbers():
     least = float(explanation.split("the least by ")[1].split(" m")[0])
     assert 0 < least < 0.15  # how far under the table the hand (its 20 cm palm) would go
     assert "0.005 m above the plane" in explanation
+    # Why: from above, every approach needed more than the hand opens; the carton is low.
+    assert "from above, the size filter removed every approach first" in explanation
+    need = float(explanation.split("the least opening they need is ")[1].split(" m")[0])
+    assert 0.09 <= need < 0.1 and "the hand opens 0.080 m" in explanation
+    high = float(explanation.split("the object rises ")[1].split(" m")[0])
+    assert high == pytest.approx(0.039, abs=0.006)
+    assert "check `up`" not in explanation  # nothing is wrong with the request
+
+
+def test_an_empty_plan_from_a_wrong_support_height_says_to_check_it():
+    """An empty plan the request made: a carton the hand fits from above, with
+    ``filters.support.height`` set above it (a wrong table height), loses every approach to
+    the support filter, those from above too, so the plan says to check ``up`` and the
+    height, not that the object is too wide."""
+    world = World(seed=0)
+    world.add_box("carton", (0.05, 0.06, 0.04))
+    world.settle()
+    try:
+        result = depth_plan(world, filters={"support": {"height": 0.1}})
+    finally:
+        world.close()
+    assert result.pregrasps == [], result.pregrasps[:1]
+    assert "the support filter removed the last" in result.explanation, result.explanation
+    assert "check `up` and filters.support.height" in result.explanation
+    assert "from above, the size filter" not in result.explanation
 
 
 def test_an_edge_band_across_a_gap_is_two_parts():
