@@ -194,7 +194,8 @@ class Context:
     def hand_parts(self, h: Hypotheses) -> tuple[np.ndarray, ...]:
         """The hand's palm and fingers at every hypothesis (see :func:`_finger_boxes`), once."""
         if self._hand_parts is None:
-            self._hand_parts = _finger_boxes(h, self.hand)
+            self._hand_parts = _finger_boxes(h, self.hand,
+                                             self.settings.collision.palm_clearance)
         return self._hand_parts
 
 
@@ -420,27 +421,34 @@ def visibility(h: Hypotheses, ctx: Context) -> Verdict:
     return verdict
 
 
-def _finger_boxes(h: Hypotheses, hand: Hand) -> tuple[np.ndarray, ...]:
+def _finger_boxes(h: Hypotheses, hand: Hand,
+                  palm_clearance: float = 0.0) -> tuple[np.ndarray, ...]:
     """Centres ``(H, 3, 3)``, half extents ``(H, 3, 3)`` and rotations ``(H, 3, 3, 3)`` of the
     palm and the two fingers (parts on axis 1), the fingers opened to the hypothesis's
-    :attr:`~boxgrasp.hypotheses.Hypotheses.opening`."""
-    local, half = _hand_frame_parts(h, hand)
+    :attr:`~boxgrasp.hypotheses.Hypotheses.opening` (the palm as :func:`_hand_frame_parts`
+    grows it by ``palm_clearance``)."""
+    local, half = _hand_frame_parts(h, hand, palm_clearance)
     centers = h.position[:, None] + np.einsum("hij,hpj->hpi", h.rotation, local)
     rotations = np.broadcast_to(h.rotation[:, None], (len(h), 3, 3, 3))
     return centers, half, rotations
 
 
-def _hand_frame_parts(h: Hypotheses, hand: Hand) -> tuple[np.ndarray, np.ndarray]:
+def _hand_frame_parts(h: Hypotheses, hand: Hand,
+                      palm_clearance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The palm's and the fingers' centres ``(H, 3, 3)`` in the hand frame (from the tool
-    centre point; x, y = closing, z = approach) and their half extents ``(H, 3, 3)``."""
+    centre point; x, y = closing, z = approach) and their half extents ``(H, 3, 3)``; the
+    palm reaching ``palm_clearance`` (``filters.collision.palm_clearance``) farther towards
+    the fingertips than its face, so that it stops and collides that far short of the
+    object."""
     w = hand.finger_width
     offset = h.opening / 2 + w / 2
     local = np.zeros((len(h), 3, 3))
-    local[:, 0, 2] = -(hand.finger_length + hand.palm_depth / 2)
+    local[:, 0, 2] = -(hand.finger_length + hand.palm_depth / 2) + palm_clearance / 2
     local[:, 1, 1], local[:, 2, 1] = offset, -offset
     local[:, 1:, 2] = -hand.finger_length / 2
     finger = [w / 2, w / 2, hand.finger_length / 2]
-    palm = [hand.palm_thickness / 2, hand.palm_width / 2, hand.palm_depth / 2]
+    palm = [hand.palm_thickness / 2, hand.palm_width / 2,
+            (hand.palm_depth + palm_clearance) / 2]
     half = np.broadcast_to(np.array([palm, finger, finger]), (len(h), 3, 3)).copy()
     return local, half
 
@@ -536,7 +544,7 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
     points = _object_points(ctx) if s.collision.enabled else np.zeros((0, 3), np.float32)
     if not len(rows) or (floor is None and not len(points) and not ctx.obstacles):
         return 0
-    local, half = _hand_frame_parts(h, ctx.hand)
+    local, half = _hand_frame_parts(h, ctx.hand, s.collision.palm_clearance)
     planned = np.einsum("ij,ij->i", h.position - h.standoff, h.approach)
     need = grip_needed(h, s.collision.min_grip)
     advance, grip, by_floor = _reach(h, rows, np.zeros((len(rows), 3)), local, half, planned,
@@ -819,7 +827,8 @@ def _first_grip(h: Hypotheses, rows: np.ndarray, tried: np.ndarray, opening: np.
     if len(tried):
         repeated = np.repeat(rows[tried], count)
         changed = h.take(repeated, opening=opening[tried].ravel())
-        local, half = _hand_frame_parts(changed, ctx.hand)
+        local, half = _hand_frame_parts(changed, ctx.hand,
+                                        ctx.settings.collision.palm_clearance)
         these = np.arange(len(repeated))
         moved = (np.zeros((len(these), 3)) if offset is None
                  else offset[tried].reshape(-1, 3))

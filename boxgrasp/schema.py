@@ -183,6 +183,12 @@ class ApproachCone(Switch):
     max_angle_deg: float = Field(30.0, gt=0, le=180)
 
 
+#: ``filters.collision.palm_clearance``'s default (m): none, the palm stops where the fingers
+#: do. A centimetre was tried and not adopted (old validation objects 209 -> 206 of 220 first
+#: tries; ``bench/results/household.md``, "A palm kept clear of the object").
+PALM_CLEARANCE = 0.0
+
+
 class CollisionFilter(Switch):
     clearance: float = Field(0.002, ge=0, le=0.05, description="margin around the hand, m")
     widen: Literal["fallback", "always", "never"] = Field("fallback", description=(
@@ -191,6 +197,11 @@ class CollisionFilter(Switch):
         "else moved along its face so that a finger goes down beside a part joining the "
         "face's middle (a bar's stem): `fallback` only when the plan would otherwise be empty "
         "(the plan says so), `always`, or `never`"))
+    palm_clearance: float = Field(PALM_CLEARANCE, ge=0, le=0.05, description=(
+        "how far (m) the palm stays from the object's points as the hand comes in (the "
+        "fingers: 2 mm), and how much deeper it collides: a hand's palm is seldom known to "
+        "better than a centimetre, and a palm that lands on the object pushes it out of the "
+        "grip"))
     min_grip: float = Field(0.01, gt=0, le=0.05, description=(
         "the least material (m along the approach) a grip needs between the fingers, less on "
         "a thin box (half its depth; a pincher 40 %); with `widen: fallback`, a plan that "

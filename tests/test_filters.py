@@ -375,3 +375,38 @@ def test_a_pincher_on_a_thin_box_keeps_its_grip_through_the_noise_of_the_top():
     h = hypotheses(band, ctx, "pincher")
     found, _ = run_all(h, ctx)
     assert found["collision"].removed[across]
+
+
+def test_palm_clearance_keeps_the_palm_that_far_from_the_object():
+    """``filters.collision.palm_clearance``: a bottle taken from above by its body under the
+    neck, every pre-grasp's palm face at least the clearance short of the object's points in
+    the palm's cross-section (by default, none: the palm comes as near as the fingers)."""
+    from scipy.spatial.transform import Rotation
+
+    from boxgrasp.plan import prepare
+    from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE, drop
+
+    world, _ = drop("bottle_like", seed=0)
+    try:
+        view = {"depth": world.depth_image(TABLE_CAMERA), "up": [0, 0, 1],
+                "calibration": TABLE_CAMERA.world_calibration(), "stereo": TABLE_RANGE}
+    finally:
+        world.close()
+    prepared = prepare(**view, max_results=50, filters={"quality": {"enabled": False}})[0]
+    hand = Hand()
+
+    def least_gap(clearance):
+        plan = prepared.select(filters={"collision": {"palm_clearance": clearance}})
+        assert plan.pregrasps, plan.explanation
+        gaps = []
+        for g in plan.pregrasps:
+            local = (prepared.points - g.position) @ Rotation.from_quat(g.quaternion).as_matrix()
+            ahead = ((np.abs(local[:, 0]) <= hand.palm_thickness / 2)
+                     & (np.abs(local[:, 1]) <= hand.palm_width / 2)
+                     & (local[:, 2] >= -hand.finger_length - hand.palm_depth))
+            if ahead.any():
+                gaps.append(local[ahead, 2].min() + hand.finger_length)
+        return min(gaps)
+
+    assert least_gap(0.0) < 0.005  # some palm comes within half a centimetre
+    assert least_gap(0.01) >= 0.01 - 1e-3
