@@ -3,6 +3,7 @@
 import ast
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCH = Path(__file__).parent.parent / "bench"
@@ -128,3 +129,26 @@ def test_a_jittered_pregrasp_is_the_same_grasp_off_by_a_bounded_seeded_error():
     np.testing.assert_allclose(np.subtract(again["position"], other.position),
                                np.subtract(moved[7]["position"], grasp.position), atol=1e-15)
     assert again["quaternion"] == moved[7]["quaternion"]
+
+
+def test_the_pad_profile_flags_a_ridge_that_narrows_towards_the_palm():
+    """``bench/pad_profile.py``'s measure: pads on a wall (the width the same along them) or
+    on an object that ends behind the contact flare 0; pads on a short ridge with the object
+    narrowing behind it (a bottle's body under its shoulder) flare by the width lost per
+    metre towards the palm."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_pad_profile",
+                                                  BENCH / "pad_profile.py")
+    profile = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(profile)
+    nan = float("nan")
+    wall = [0.05] * 13
+    assert profile.flare(np.array(wall)) == (0.0, 13 * profile.BIN)
+    ends = [0.05, 0.05, 0.05, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan]
+    assert profile.flare(np.array(ends)) == (0.0, 3 * profile.BIN)
+    ridge = [nan, 0.07, 0.06, 0.05, 0.04, 0.03, 0.03, 0.03, 0.02, 0.02, 0.02, 0.02, 0.02]
+    value, length = profile.flare(np.array(ridge))
+    assert length == profile.BIN  # only the widest bin touches (within 2 mm)
+    assert value == pytest.approx((0.07 - 0.04) / (3 * profile.BIN))
+    assert profile.flare(np.full(13, nan)) == (0.0, 0.0)
