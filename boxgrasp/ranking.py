@@ -11,8 +11,10 @@ gives an empty plan; ``Plan.quality_rule`` says which answered). The
 survivors are ranked by the predicted lift-and-shake ``success`` (the paper's ``vol`` on
 request, ``rank_by``); for a parallel jaw a backup pre-grasp ranks no higher than its pincher
 twin (``pincher_first``), one whose fingers would close on a flank that narrows across their
-pads comes after those that would not (``taper_last``, :func:`pad_taper`), and a pre-grasp's
-180° twin comes after every distinct one (``twins_last``).
+pads comes after those that would not (``taper_last``, :func:`pad_taper`), so does one whose
+pads would close on a ridge the object narrows behind towards the palm (``flare_last``,
+:func:`pad_flare`), and a pre-grasp's 180° twin comes after every distinct one
+(``twins_last``).
 
 The paper's network reads one face of one box (its grid and dimensions); a part's grasp also
 depends on where it sits on the whole object (a blob held by one arm's tip, a grasp far from
@@ -252,10 +254,15 @@ def rank(h: Hypotheses, survivors: np.ndarray, scored: Scored, ctx: Context,
     best = np.argsort(-scores[key], kind="stable") if order is None else order
     if jaw and ctx.points is not None and len(ctx.points):
         scores["taper"] = scored.context[at, CONTEXT.index("taper")]
+        steep = np.zeros(len(survivors), dtype=bool)
         if request.taper_last:
+            steep |= scores["taper"] > TAPER_LIMIT
+        scores["flare"], contact = pad_flare(h, survivors, ctx.points, ctx.hand)
+        if request.flare_last:
+            steep |= (scores["flare"] > TAPER_LIMIT) & (contact <= FLARE_BIN + 1e-9)
+        if steep.any():
             # A backup closes on the flank its pincher twin would (the same line, deeper):
             # it goes last when its twin does, and stays no higher than the twin.
-            steep = scores["taper"] > TAPER_LIMIT
             which, twin = twins
             steep[which] |= steep[twin]
             best = np.concatenate([best[~steep[best]], best[steep[best]]])
@@ -431,6 +438,92 @@ def _taper_kernel(axes, position, half_open, points, pad, finger, bands
                     steepest = max(steepest, abs((sxw - sx * sw / used) / spread))
         out[r] = steepest
     return out
+
+
+#: :func:`pad_flare`'s bins along the fingers (m), from :data:`FLARE_BEYOND` beyond the
+#: fingertips back a finger length; the contact is within :data:`FLARE_CONTACT` of the widest
+#: bin, and the flare is measured over up to :data:`FLARE_BEHIND` bins behind it.
+FLARE_BIN = 0.004
+FLARE_BEYOND = 0.004
+FLARE_CONTACT = 0.002
+FLARE_BEHIND = 3
+
+
+def pad_flare(h: Hypotheses, which: np.ndarray, points: np.ndarray,
+              hand) -> tuple[np.ndarray, np.ndarray]:
+    """``(flare, contact)``, each ``(len(which),)``: how fast the object narrows towards the
+    palm behind where each parallel-jaw hypothesis's pads close, and how long that contact is
+    along the fingers (m). The object's ``points`` between the open pads (within 0.625 of the
+    pad width across, the opening along the closing direction) are binned every
+    :data:`FLARE_BIN` along the fingers, from :data:`FLARE_BEYOND` beyond the fingertips back
+    a finger length; the pads close on the bins within :data:`FLARE_CONTACT` of the widest
+    (the contact), and the flare is the width lost from there to the farthest bin with
+    points up to :data:`FLARE_BEHIND` bins towards the palm, per metre (0 where no bin
+    behind holds points: the object ends there). A short contact with the object narrowing
+    behind it — a bottle's body under its shoulder, a ball's cap — is a ridge the squeeze
+    pushes out past the fingertips (``flare_last``; ``bench/pad_profile.py``)."""
+    which = np.asarray(which, int)
+    if not len(which):
+        return np.zeros(0), np.zeros(0)
+    return _flare_kernel(np.ascontiguousarray(h.rotation[which], dtype=np.float32),
+                         np.ascontiguousarray(h.position[which], dtype=np.float32),
+                         (h.opening[which] / 2).astype(np.float32),
+                         np.ascontiguousarray(points, dtype=np.float32),
+                         np.float32(hand.finger_width), np.float32(hand.finger_length))
+
+
+@compiled("UniTuple(f8[::1], 2)(f4[:, :, ::1], f4[:, ::1], f4[::1], f4[:, ::1], f4, f4)")
+def _flare_kernel(axes, position, half_open, points, pad,
+                  finger):  # pragma: no cover - compiled; pad_flare
+    """:func:`pad_flare` for hands at ``axes (R, 3, 3)`` (columns x across the pads, y the
+    closing direction, z the approach) and TCP ``position (R, 3)``, opened ``2 *
+    half_open``; the pads ``pad`` wide, the fingers ``finger`` long."""
+    count, total = axes.shape[0], points.shape[0]
+    step, beyond = np.float32(FLARE_BIN), np.float32(FLARE_BEYOND)
+    bins = int(np.ceil((beyond + finger) / step - 1e-6))
+    flare, contact = np.zeros(count), np.zeros(count)
+    hi = np.empty(bins, dtype=np.float32)
+    lo = np.empty(bins, dtype=np.float32)
+    n = np.empty(bins, dtype=np.int64)
+    across = np.float32(0.625) * pad
+    for r in range(count):
+        hi[:] = -np.inf
+        lo[:] = np.inf
+        n[:] = 0
+        for m in range(total):
+            d0 = points[m, 0] - position[r, 0]
+            d1 = points[m, 1] - position[r, 1]
+            d2 = points[m, 2] - position[r, 2]
+            z = axes[r, 0, 2] * d0 + axes[r, 1, 2] * d1 + axes[r, 2, 2] * d2
+            if z > beyond or z < -finger:
+                continue
+            x = axes[r, 0, 0] * d0 + axes[r, 1, 0] * d1 + axes[r, 2, 0] * d2
+            if abs(x) > across:
+                continue
+            y = axes[r, 0, 1] * d0 + axes[r, 1, 1] * d1 + axes[r, 2, 1] * d2
+            if abs(y) > half_open[r]:
+                continue
+            k = min(max(int(np.floor((beyond - z) / step)), 0), bins - 1)
+            hi[k] = max(hi[k], y)
+            lo[k] = min(lo[k], y)
+            n[k] += 1
+        top = -1.0
+        for k in range(bins):
+            if n[k] >= 2:
+                top = max(top, np.float64(hi[k]) - np.float64(lo[k]))
+        if top < 0:
+            continue
+        first, last = bins, -1
+        for k in range(bins):
+            if n[k] >= 2 and np.float64(hi[k]) - np.float64(lo[k]) >= top - FLARE_CONTACT:
+                first, last = min(first, k), max(last, k)
+        contact[r] = (last - first + 1) * FLARE_BIN
+        for j in range(min(last + FLARE_BEHIND, bins - 1), last, -1):
+            if n[j] >= 2:
+                width = np.float64(hi[j]) - np.float64(lo[j])
+                flare[r] = (top - width) / ((j - last) * FLARE_BIN)
+                break
+    return flare, contact
 
 
 def twins_last(h: Hypotheses, survivors: np.ndarray, best: np.ndarray) -> np.ndarray:

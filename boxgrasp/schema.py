@@ -400,6 +400,11 @@ class PlanRequest(Model):
         "the score the survivors are ranked by, highest first: the learned model's predicted "
         "lift-and-shake success (the default), vol (the paper's), eps or force_closure, or "
         "the geometric score (the default where no model is loaded)"))
+    flare_last: bool = Field(True, description=(
+        "for a parallel jaw, a pre-grasp whose pads would close on a ridge at most 4 mm long "
+        "along the fingers, the object narrowing behind it towards the palm faster than "
+        f"{TAPER_LIMIT} (a bottle's body under its shoulder, a ball's cap: squeezed, it slips "
+        "out past the fingertips; scores.flare) ranks after those that would not"))
     twins_last: bool = Field(True, description=(
         "for a parallel jaw, a pre-grasp's twin turned 180° about the approach (the same "
         "face, the fingers swapped: the same grasp) is ranked after every distinct pre-grasp, "
@@ -533,6 +538,9 @@ class Scores(Model):
     in_domain: float | None = Field(None, description=(
         "1 when the box's dimensions lie within the model's training data, 0 when the learned "
         "scores are extrapolations (the quality filter then does not judge the hypothesis)"))
+    flare: float | None = Field(None, description=(
+        "for a parallel jaw, how fast (m of width per m) the object narrows towards the palm "
+        "behind where the pads close (flare_last)"))
     taper: float | None = Field(None, description=(
         "parallel jaw: how fast the object's width between the fingers changes across their "
         "pads (m per m; the steepest of three bands along the fingers), from the object's "

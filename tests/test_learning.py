@@ -293,7 +293,7 @@ def test_the_planner_ranks_with_the_shipped_model():
     # distinct grasps, is tested in test_plan; pincher_first and taper_last below).
     options = {"viewpoint": [0.5, -0.4, 0.5], "up": [0, 0, 1], "max_results": 50,
                "hand": {"max_opening": 0.09}, "twins_last": False, "pincher_first": False,
-               "taper_last": False}
+               "taper_last": False, "flare_last": False}
     result = plan(block, **options)
     assert result.versions["model"] == model.version
     assert result.pregrasps
@@ -375,7 +375,7 @@ def test_a_backup_ranks_no_higher_than_its_pincher_twin(duck):
     assert pincher_first(both, survivors[3:], key[3:]) is None  # no backup
     # A plan: the model ranked a backup of the duck's view above its pincher twin.
     options = {"viewpoint": [0.35, -0.25, 0.35], "up": [0, 0, 1], "max_results": 1000,
-               "twins_last": False, "taper_last": False}
+               "twins_last": False, "taper_last": False, "flare_last": False}
     model, ranked = plan(duck, pincher_first=False, **options), plan(duck, **options)
     place = {(g.box, g.face, g.orientation_deg, g.preshape): k
              for k, g in enumerate(ranked.pregrasps)}
@@ -493,7 +493,7 @@ def test_a_grasp_on_a_narrowing_flank_ranks_after_those_on_flat_ones(duck):
     others, each group in the model's order; the same survivors with the same scores, and a
     backup still no higher than its pincher twin."""
     options = {"viewpoint": [0.35, -0.25, 0.35], "up": [0, 0, 1], "max_results": 1000,
-               "twins_last": False}
+               "twins_last": False, "flare_last": False}  # (flare_last: test_parts)
     model, ranked = plan(duck, taper_last=False, **options), plan(duck, **options)
     assert [g.hypothesis for g in ranked.pregrasps] != [g.hypothesis for g in model.pregrasps]
     assert sorted(g.hypothesis for g in ranked.pregrasps) == sorted(

@@ -30,6 +30,18 @@ def depth_plan(world, **options):
     return plan_images(**view_of(world), **options)
 
 
+def executed(world, body: int, *grasps) -> list:
+    """Each of ``grasps`` executed by the Panda hand on ``body``, each from the state
+    ``world`` is in now."""
+    hand = PandaHand(world.client)
+    state = world.p.saveState(physicsClientId=world.client)
+    outcomes = []
+    for grasp in grasps:
+        world.p.restoreState(state, physicsClientId=world.client)
+        outcomes.append(execute(hand, body, grasp))
+    return outcomes
+
+
 def one_view(name: str) -> dict:
     """:func:`view_of` object ``name`` dropped at seed 0."""
     world, _ = drop(name, seed=0)
@@ -336,15 +348,60 @@ def test_a_blob_squeezed_out_by_a_narrowing_flank_is_grasped_on_a_flat_one():
         first = result.pregrasps[0]
         assert first.scores.taper <= TAPER_LIMIT
         assert first.hypothesis != model.pregrasps[0].hypothesis
-        hand = PandaHand(world.client)
-        state = world.p.saveState(physicsClientId=world.client)
-        steep = execute(hand, body, model.pregrasps[0])
-        world.p.restoreState(state, physicsClientId=world.client)
-        flat = execute(hand, body, first)
+        steep, flat = executed(world, body, model.pregrasps[0], first)
     finally:
         world.close()
     assert not steep.success
     assert flat.success, flat.reason
+
+
+def test_pads_on_a_ridge_under_a_shoulder_flare_and_on_a_wall_do_not():
+    """``ranking.pad_flare`` on a bottle's points (a 7 cm body up to 13 cm, a shoulder
+    narrowing to 2.4 cm by 15 cm): pads from above with their tips at 13.3 cm close on the
+    body's last 4 mm and the width falls behind them (the flare, over 1.5); at 10 cm they
+    close on the wall along their length (a contact longer than one bin)."""
+    from types import SimpleNamespace
+
+    from boxgrasp.ranking import FLARE_BIN, pad_flare
+
+    angle = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    heights = np.arange(0, 0.15, 0.0005)
+    radius = np.where(heights <= 0.13, 0.035, 0.035 - (heights - 0.13) * 1.15)
+    points = np.concatenate([np.column_stack([r * np.cos(angle), r * np.sin(angle),
+                                              np.full_like(angle, z)])
+                             for r, z in zip(radius, heights, strict=True)])
+    down = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0]])  # x across, y closing, z approach
+    hands = SimpleNamespace(rotation=np.stack([down, down]),
+                            position=np.array([[0, 0, 0.133], [0, 0, 0.1]]),
+                            opening=np.array([0.08, 0.08]))
+    flare, contact = pad_flare(hands, np.arange(2), points, Hand())
+    assert flare[0] > TAPER_LIMIT and contact[0] <= FLARE_BIN + 1e-9
+    assert contact[1] > FLARE_BIN
+
+
+def test_a_bottle_taken_under_its_shoulder_is_grasped_on_its_wall():
+    """A 7 cm bottle (generated, bottle seed 37) at scene seed 2: the model's first grasp
+    closes the pads on the body's edge under the shoulder and the bottle slips out; ranked
+    after the others (``flare_last``), the first grasp lifts it in pybullet."""
+    import tempfile
+    from pathlib import Path
+
+    from boxgrasp.teacher import generated
+
+    folder = Path(tempfile.mkdtemp()) / "bottle"
+    generated.write_object(generated.bottle(np.random.default_rng(37)), folder, "bottle")
+    world, body = drop(str(folder / "model.urdf"), seed=2)
+    try:
+        prepared = prepare(**view_of(world), task="pick", max_results=3)[0]
+        model, result = prepared.select(flare_last=False), prepared.select()
+        first = result.pregrasps[0]
+        assert first.hypothesis != model.pregrasps[0].hypothesis
+        assert model.pregrasps[0].scores.flare > TAPER_LIMIT >= first.scores.flare
+        ridge, wall = executed(world, body, model.pregrasps[0], first)
+    finally:
+        world.close()
+    assert not ridge.success
+    assert wall.success, wall.reason
 
 
 def test_a_plan_that_grips_at_the_fitted_opening_is_not_widened():

@@ -61,10 +61,10 @@ def test_the_largest_box_rule_takes_the_largest_box_with_a_power_grasp(duck):
                  preshape="backup", hand=WIDE_HAND, whole_object=False)
     assert {g.box for g in parts.pregrasps} == {0}
     # With the whole object's box (the default) a hand that fits around it grasps it whole.
-    # (taper_last, which moves grasps on a narrowing flank after the others, off: it is
-    # tested in test_learning.)
+    # (taper_last and flare_last, which move grasps on a narrowing flank or a ridge after the
+    # others, off: they are tested in test_learning and test_parts.)
     result = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", box="largest",
-                  preshape="backup", hand=WIDE_HAND, taper_last=False)
+                  preshape="backup", hand=WIDE_HAND, taper_last=False, flare_last=False)
     assert len(result.boxes) == len(parts.boxes) + 1
     assert [b.whole for b in result.boxes] == [False] * len(parts.boxes) + [True]
     whole = result.boxes[-1]
@@ -86,7 +86,8 @@ def test_the_largest_box_rule_takes_the_largest_box_with_a_power_grasp(duck):
     assert ranks[0] == max(ranks)
     # The plain order on request: the same grasps, by the score alone.
     plain = plan(duck, viewpoint=CAMERA, up=[0, 0, 1], task="pick", box="largest",
-                 preshape="backup", hand=WIDE_HAND, twins_last=False, taper_last=False)
+                 preshape="backup", hand=WIDE_HAND, twins_last=False, taper_last=False,
+                 flare_last=False)
     success = [g.scores.success for g in plain.pregrasps]
     assert success == sorted(success, reverse=True)
     assert plain.pregrasps[0] == result.pregrasps[0]
@@ -183,7 +184,8 @@ def test_pick_ranks_the_grasps_of_every_box_together():
              shapes.cuboid([0, 0, 0.09], [0.03, 0.03, 0.06])]
     points, _ = shapes.union_surface(parts, 8000, np.random.default_rng(0))
     ask = {"viewpoint": [0.5, 0.4, 0.6], "up": [0, 0, 1], "task": "pick", "max_results": 200,
-           "twins_last": False, "pincher_first": False, "taper_last": False}
+           "twins_last": False, "pincher_first": False, "taper_last": False,
+           "flare_last": False}
     every = plan(points, **ask)
     largest = plan(points, box="largest", **ask)
     assert len({g.box for g in largest.pregrasps}) == 1
