@@ -4,8 +4,8 @@ that no decision has looked at.
 The 86 objects of the household corpus are all dealt to training, validation and
 confirmation, and a confirmation split is spent once it has been run. This module makes new
 objects of the same kinds (:data:`KINDS`, as many of each as :data:`COUNTS` says: the corpus's
-mix, halved) with their sizes drawn from the ranges such things have — a cup 5.6–9 cm across,
-a plate 18–27 cm, a marker 1.2–2.2 cm thick — so that every new seed is a new confirmation
+mix, halved) with their sizes drawn from the ranges such things have — a cup 5.6–10.6 cm across,
+a plate 16–27 cm, a marker 1.2–2.2 cm thick — so that every new seed is a new confirmation
 set::
 
     boxgrasp-sim eval --objects generated-7 ...   # the set of seed 7, made on first use
