@@ -472,41 +472,94 @@ def pad_flare(h: Hypotheses, which: np.ndarray, points: np.ndarray,
                          np.float32(hand.finger_width), np.float32(hand.finger_length))
 
 
+#: :func:`_flare_kernel`'s grid: cells of at least this size (m), at most this many per axis.
+FLARE_CELL = 0.01
+FLARE_CELLS = 64
+
+
 @compiled("UniTuple(f8[::1], 2)(f4[:, :, ::1], f4[:, ::1], f4[::1], f4[:, ::1], f4, f4)")
 def _flare_kernel(axes, position, half_open, points, pad,
                   finger):  # pragma: no cover - compiled; pad_flare
     """:func:`pad_flare` for hands at ``axes (R, 3, 3)`` (columns x across the pads, y the
     closing direction, z the approach) and TCP ``position (R, 3)``, opened ``2 *
-    half_open``; the pads ``pad`` wide, the fingers ``finger`` long."""
+    half_open``; the pads ``pad`` wide, the fingers ``finger`` long. The points are sorted
+    into a grid of cells (:data:`FLARE_CELL`) once; each hand looks only at the cells its
+    region's world bounds meet, so a plan of many survivors in a large cloud visits each
+    point a few times, not once per survivor."""
     count, total = axes.shape[0], points.shape[0]
     step, beyond = np.float32(FLARE_BIN), np.float32(FLARE_BEYOND)
     bins = int(np.ceil((beyond + finger) / step - 1e-6))
     flare, contact = np.zeros(count), np.zeros(count)
+    if total == 0:
+        return flare, contact
+    # The grid: each point's cell, the points in cell order, where each cell starts.
+    low = np.empty(3, dtype=np.float32)
+    size = np.empty(3, dtype=np.float32)
+    cells = np.empty(3, dtype=np.int64)
+    for i in range(3):
+        low[i], high = points[0, i], points[0, i]
+        for m in range(total):
+            low[i] = min(low[i], points[m, i])
+            high = max(high, points[m, i])
+        size[i] = max(np.float32(FLARE_CELL), (high - low[i]) / np.float32(FLARE_CELLS))
+        cells[i] = min(int((high - low[i]) / size[i]) + 1, FLARE_CELLS + 1)
+    cell = np.empty(total, dtype=np.int64)
+    starts = np.zeros(cells[0] * cells[1] * cells[2] + 1, dtype=np.int64)
+    for m in range(total):
+        c = 0
+        for i in range(3):
+            k = min(int((points[m, i] - low[i]) / size[i]), cells[i] - 1)
+            c = c * cells[i] + k
+        cell[m] = c
+        starts[c + 1] += 1
+    for c in range(len(starts) - 1):
+        starts[c + 1] += starts[c]
+    order = np.empty(total, dtype=np.int64)
+    filled = starts[:-1].copy()
+    for m in range(total):
+        order[filled[cell[m]]] = m
+        filled[cell[m]] += 1
     hi = np.empty(bins, dtype=np.float32)
     lo = np.empty(bins, dtype=np.float32)
     n = np.empty(bins, dtype=np.int64)
     across = np.float32(0.625) * pad
+    middle = (beyond - finger) / 2
+    span = (beyond + finger) / 2
+    first_cell = np.empty(3, dtype=np.int64)
+    last_cell = np.empty(3, dtype=np.int64)
     for r in range(count):
         hi[:] = -np.inf
         lo[:] = np.inf
         n[:] = 0
-        for m in range(total):
-            d0 = points[m, 0] - position[r, 0]
-            d1 = points[m, 1] - position[r, 1]
-            d2 = points[m, 2] - position[r, 2]
-            z = axes[r, 0, 2] * d0 + axes[r, 1, 2] * d1 + axes[r, 2, 2] * d2
-            if z > beyond or z < -finger:
-                continue
-            x = axes[r, 0, 0] * d0 + axes[r, 1, 0] * d1 + axes[r, 2, 0] * d2
-            if abs(x) > across:
-                continue
-            y = axes[r, 0, 1] * d0 + axes[r, 1, 1] * d1 + axes[r, 2, 1] * d2
-            if abs(y) > half_open[r]:
-                continue
-            k = min(max(int(np.floor((beyond - z) / step)), 0), bins - 1)
-            hi[k] = max(hi[k], y)
-            lo[k] = min(lo[k], y)
-            n[k] += 1
+        for i in range(3):  # the region's world bounds, in cells
+            centre = position[r, i] + axes[r, i, 2] * middle
+            radius = (abs(axes[r, i, 0]) * across + abs(axes[r, i, 1]) * half_open[r]
+                      + abs(axes[r, i, 2]) * span + np.float32(1e-4))  # past rounding
+            first_cell[i] = max(int(np.floor((centre - radius - low[i]) / size[i])), 0)
+            last_cell[i] = min(int(np.floor((centre + radius - low[i]) / size[i])),
+                               cells[i] - 1)
+        for c0 in range(first_cell[0], last_cell[0] + 1):
+            for c1 in range(first_cell[1], last_cell[1] + 1):
+                for c2 in range(first_cell[2], last_cell[2] + 1):
+                    c = (c0 * cells[1] + c1) * cells[2] + c2
+                    for q in range(starts[c], starts[c + 1]):
+                        m = order[q]
+                        d0 = points[m, 0] - position[r, 0]
+                        d1 = points[m, 1] - position[r, 1]
+                        d2 = points[m, 2] - position[r, 2]
+                        z = axes[r, 0, 2] * d0 + axes[r, 1, 2] * d1 + axes[r, 2, 2] * d2
+                        if z > beyond or z < -finger:
+                            continue
+                        x = axes[r, 0, 0] * d0 + axes[r, 1, 0] * d1 + axes[r, 2, 0] * d2
+                        if abs(x) > across:
+                            continue
+                        y = axes[r, 0, 1] * d0 + axes[r, 1, 1] * d1 + axes[r, 2, 1] * d2
+                        if abs(y) > half_open[r]:
+                            continue
+                        k = min(max(int(np.floor((beyond - z) / step)), 0), bins - 1)
+                        hi[k] = max(hi[k], y)
+                        lo[k] = min(lo[k], y)
+                        n[k] += 1
         top = -1.0
         for k in range(bins):
             if n[k] >= 2:

@@ -443,3 +443,47 @@ def test_an_empty_plan_is_not_made_again_on_bands_that_narrowing_leaves_as_long(
     bands.clear()
     again = plan_images(**view)
     assert again.pregrasps == [] and EDGE_BAND * planning.NARROW_BAND in bands
+
+
+def test_pad_flare_visits_the_points_each_hand_would_by_brute_force():
+    """``pad_flare`` sorts the points into a grid and looks at the cells each hand's region
+    meets; on random hands in a dense random cloud it gives what visiting every point for
+    every hand gives (a numpy computation of the same measure)."""
+    from types import SimpleNamespace
+
+    from boxgrasp.ranking import FLARE_BEHIND, FLARE_BEYOND, FLARE_BIN, FLARE_CONTACT, pad_flare
+
+    rng = np.random.default_rng(3)
+    points = (rng.normal(size=(20000, 3)) * [0.03, 0.02, 0.04]).astype(np.float32)
+    count = 40
+    hands = SimpleNamespace(rotation=Rotation.random(count, random_state=3).as_matrix(),
+                            position=rng.normal(size=(count, 3)) * 0.02,
+                            opening=rng.uniform(0.02, 0.08, count))
+    hand = Hand()
+    flare, contact = pad_flare(hands, np.arange(count), points, hand)
+    bins = int(np.ceil((FLARE_BEYOND + hand.finger_length) / FLARE_BIN - 1e-6))
+    expected_flare, expected_contact = np.zeros(count), np.zeros(count)
+    for r in range(count):
+        local = (points.astype(float) - hands.position[r]) @ hands.rotation[r]
+        inside = ((np.abs(local[:, 0]) <= 0.625 * hand.finger_width)
+                  & (np.abs(local[:, 1]) <= hands.opening[r] / 2)
+                  & (local[:, 2] <= FLARE_BEYOND) & (local[:, 2] >= -hand.finger_length))
+        k = np.clip(np.floor((FLARE_BEYOND - local[inside, 2]) / FLARE_BIN).astype(int), 0,
+                    bins - 1)
+        width = np.full(bins, np.nan)
+        for b in range(bins):
+            if (k == b).sum() >= 2:
+                width[b] = np.ptp(local[inside, 1][k == b])
+        if np.isnan(width).all():
+            continue
+        touching = np.flatnonzero(width >= np.nanmax(width) - FLARE_CONTACT)
+        expected_contact[r] = (touching.max() - touching.min() + 1) * FLARE_BIN
+        behind = [j for j in range(touching.max() + 1,
+                                   min(touching.max() + FLARE_BEHIND, bins - 1) + 1)
+                  if not np.isnan(width[j])]
+        if behind:
+            expected_flare[r] = ((np.nanmax(width) - width[behind[-1]])
+                                 / ((behind[-1] - touching.max()) * FLARE_BIN))
+    assert (expected_flare > 0).sum() >= 10  # the cloud reaches most hands' pads
+    np.testing.assert_allclose(flare, expected_flare, atol=1e-3)
+    np.testing.assert_allclose(contact, expected_contact)
