@@ -1,22 +1,22 @@
-"""Grasps, not speed: does the object narrow towards the palm where the pads close? A study
-for a ranking rule not yet made (``bench/results/household.md``, "Pads on a flank that narrows
-towards the palm").
+"""Grasps, not speed: does the object narrow towards the palm where the pads close? The study
+behind ``flare_last`` (``bench/results/household.md``, "Pads on a flank that narrows towards
+the palm").
 
     python bench/pad_profile.py generated-1,generated-2 5 /tmp/profile.jsonl
     python bench/pad_profile.py --summary /tmp/profile.jsonl
 
 Each scene (the simulated-hand client's, ``drop(name, seed)``, the table camera's depth
-image) is planned with the defaults, and each of its three first pre-grasps is executed from
-the same state. For each, the object's points between the open pads (within 0.625 of the pad
-width across, the opening along the closing direction, from 4 mm beyond the fingertips back a
-finger length) are binned every 4 mm along the fingers, and each bin's width along the
-closing direction taken. The pads close on the widest bins (within 2 mm of the widest): the
-contact's ``length`` along the fingers; ``flare`` is how fast the width falls from there
-towards the palm, over up to 12 mm of bins that hold points (metres of width per metre). A
-pad that closes on a short ridge with the object narrowing behind it (a bottle's body under
-its shoulder, a ball above its equator) pushes the object out past the fingertips. One JSON
-line per execution; ``--summary`` prints how often flagged executions held, for a few
-thresholds, and what ordering the flagged ones last among the three would have changed.
+image) is planned with the defaults but ``flare_last`` (the model's order, as the study saw
+it), and each of its three first pre-grasps is executed from the same state and measured by
+:func:`boxgrasp.ranking.pad_flare`: the object's points between the open pads binned every
+4 mm along the fingers, each bin's width along the closing direction; the pads close on the
+widest bins (within 2 mm of the widest: the contact's ``length`` along the fingers), and
+``flare`` is how fast the width falls from there towards the palm, over up to 12 mm of bins
+that hold points (metres of width per metre). A pad that closes on a short ridge with the
+object narrowing behind it (a bottle's body under its shoulder, a ball above its equator)
+pushes the object out past the fingertips. One JSON line per execution; ``--summary`` prints
+how often flagged executions held, for a few thresholds, and what ordering the flagged ones
+last among the three would have changed.
 """
 
 from __future__ import annotations
@@ -31,44 +31,24 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent.parent))
 
-#: Bin length (m) along the fingers.
-BIN = 0.004
 #: The thresholds the summary tries: (flare, the contact's longest length in m).
 FLAGS = ((1.5, 0.004), (2.0, 0.004), (2.0, 0.008), (3.0, 0.004), (3.0, 0.008))
 
 
-def widths(grasp, points: np.ndarray, finger: float = 0.05, pad: float = 0.02) -> np.ndarray:
-    """The width along the closing direction of the points between the open pads, in bins
-    of :data:`BIN` from 4 mm beyond the fingertips towards the palm (NaN: under 2 points)."""
+def measure(grasps, points: np.ndarray, hand) -> tuple[np.ndarray, np.ndarray]:
+    """``(flare, contact)`` of pre-grasps ``grasps``: :func:`boxgrasp.ranking.pad_flare`,
+    the measure ``flare_last`` ranks by."""
+    from types import SimpleNamespace
+
     from scipy.spatial.transform import Rotation
 
-    local = (points - np.asarray(grasp.position)) @ Rotation.from_quat(
-        grasp.quaternion).as_matrix()
-    local = local[(np.abs(local[:, 0]) <= 0.625 * pad)
-                  & (np.abs(local[:, 1]) <= grasp.opening / 2)
-                  & (local[:, 2] <= 0.004) & (local[:, 2] >= -finger)]
-    bins = int(round((0.004 + finger) / BIN))
-    k = np.clip(np.floor((0.004 - local[:, 2]) / BIN).astype(int), 0, bins - 1)
-    high, low = np.full(bins, -np.inf), np.full(bins, np.inf)
-    count = np.zeros(bins, int)
-    np.maximum.at(high, k, local[:, 1])
-    np.minimum.at(low, k, local[:, 1])
-    np.add.at(count, k, 1)
-    return np.where(count >= 2, high - low, np.nan)
+    from boxgrasp.ranking import pad_flare
 
-
-def flare(width: np.ndarray) -> tuple[float, float]:
-    """``(flare, length)`` of a width profile (see the module's text)."""
-    if np.all(np.isnan(width)):
-        return 0.0, 0.0
-    top = np.nanmax(width)
-    contact = np.flatnonzero(width >= top - 0.002)
-    length = float((contact.max() - contact.min() + 1) * BIN)
-    end = contact.max()
-    beyond = [j for j in range(end + 1, min(end + 4, len(width))) if not np.isnan(width[j])]
-    if not beyond:
-        return 0.0, length
-    return float((top - width[beyond[-1]]) / ((beyond[-1] - end) * BIN)), length
+    hands = SimpleNamespace(
+        rotation=Rotation.from_quat([g.quaternion for g in grasps]).as_matrix(),
+        position=np.array([g.position for g in grasps]),
+        opening=np.array([g.opening for g in grasps]))
+    return pad_flare(hands, np.arange(len(grasps)), points, hand)
 
 
 def scene(job: tuple[str, int]) -> list[dict]:
@@ -82,16 +62,19 @@ def scene(job: tuple[str, int]) -> list[dict]:
         prepared = prepare(depth=world.depth_image(TABLE_CAMERA), up=[0, 0, 1],
                            calibration=TABLE_CAMERA.world_calibration(), stereo=TABLE_RANGE,
                            task="pick", max_results=3)[0]
-        plan = prepared.select()
+        plan = prepared.select(flare_last=False)  # the model's order, as the study saw it
         hand = HANDS["panda"](world.client)
         state = world.p.saveState(physicsClientId=world.client)
+        flares, contacts = (measure(plan.pregrasps, prepared.points, prepared.request.hand)
+                            if plan.pregrasps else ([], []))
         rows = []
-        for rank, grasp in enumerate(plan.pregrasps):
+        for rank, (grasp, value, length) in enumerate(zip(plan.pregrasps, flares, contacts,
+                                                          strict=True)):
             world.p.restoreState(state, physicsClientId=world.client)
             outcome = execute(hand, body, grasp)
-            value, length = flare(widths(grasp, prepared.points))
             rows.append({"name": name, "seed": seed, "rank": rank, "preshape": grasp.preshape,
-                         "taper": grasp.scores.taper, "flare": value, "length": length,
+                         "taper": grasp.scores.taper, "flare": float(value),
+                         "length": float(length),
                          "code": outcome.code, "ok": outcome.success})
         return rows
     finally:

@@ -3,7 +3,6 @@
 import ast
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 BENCH = Path(__file__).parent.parent / "bench"
@@ -131,24 +130,25 @@ def test_a_jittered_pregrasp_is_the_same_grasp_off_by_a_bounded_seeded_error():
     assert again["quaternion"] == moved[7]["quaternion"]
 
 
-def test_the_pad_profile_flags_a_ridge_that_narrows_towards_the_palm():
-    """``bench/pad_profile.py``'s measure: pads on a wall (the width the same along them) or
-    on an object that ends behind the contact flare 0; pads on a short ridge with the object
-    narrowing behind it (a bottle's body under its shoulder) flare by the width lost per
-    metre towards the palm."""
+def test_the_pad_profile_summary_counts_the_flagged_and_what_ordering_them_last_changes(
+        tmp_path, capsys):
+    """``bench/pad_profile.py --summary``: how often the flagged executions held, and the
+    first tries had the flagged ones gone last among a scene's three (here one scene's
+    flagged first grasp dropped, its second held: 1 -> 2 of 2)."""
     import importlib.util
+    import json
 
     spec = importlib.util.spec_from_file_location("bench_pad_profile",
                                                   BENCH / "pad_profile.py")
     profile = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(profile)
-    nan = float("nan")
-    wall = [0.05] * 13
-    assert profile.flare(np.array(wall)) == (0.0, 13 * profile.BIN)
-    ends = [0.05, 0.05, 0.05, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan]
-    assert profile.flare(np.array(ends)) == (0.0, 3 * profile.BIN)
-    ridge = [nan, 0.07, 0.06, 0.05, 0.04, 0.03, 0.03, 0.03, 0.02, 0.02, 0.02, 0.02, 0.02]
-    value, length = profile.flare(np.array(ridge))
-    assert length == profile.BIN  # only the widest bin touches (within 2 mm)
-    assert value == pytest.approx((0.07 - 0.04) / (3 * profile.BIN))
-    assert profile.flare(np.full(13, nan)) == (0.0, 0.0)
+    rows = [{"name": "a", "seed": 0, "rank": 0, "flare": 3.5, "length": 0.004, "ok": False},
+            {"name": "a", "seed": 0, "rank": 1, "flare": 0.2, "length": 0.012, "ok": True},
+            {"name": "b", "seed": 0, "rank": 0, "flare": 0.0, "length": 0.02, "ok": True}]
+    path = tmp_path / "rows.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    profile.summary(str(path))
+    out = capsys.readouterr().out
+    assert out.splitlines()[0] == "3 executions, 0.667 held"
+    assert ("flare > 3.0, contact <= 4 mm: 1 flagged, 0.00 held (the rest 1.000); first tries "
+            "of 2 scenes with the flagged last among three: 1 -> 2") in out
