@@ -53,7 +53,7 @@ def measure(grasps, points: np.ndarray, hand) -> tuple[np.ndarray, np.ndarray]:
 
 def scene(job: tuple[str, int]) -> list[dict]:
     from boxgrasp.plan import prepare
-    from boxgrasp.teacher.hands import HANDS, execute
+    from boxgrasp.teacher.hands import HANDS, execute_each
     from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE, drop
 
     name, seed = job
@@ -63,15 +63,12 @@ def scene(job: tuple[str, int]) -> list[dict]:
                            calibration=TABLE_CAMERA.world_calibration(), stereo=TABLE_RANGE,
                            task="pick", max_results=3)[0]
         plan = prepared.select(flare_last=False)  # the model's order, as the study saw it
-        hand = HANDS["panda"](world.client)
-        state = world.p.saveState(physicsClientId=world.client)
         flares, contacts = (measure(plan.pregrasps, prepared.points, prepared.request.hand)
                             if plan.pregrasps else ([], []))
+        outcomes = execute_each(HANDS["panda"](world.client), body, plan.pregrasps)
         rows = []
-        for rank, (grasp, value, length) in enumerate(zip(plan.pregrasps, flares, contacts,
-                                                          strict=True)):
-            world.p.restoreState(state, physicsClientId=world.client)
-            outcome = execute(hand, body, grasp)
+        for rank, (grasp, value, length, outcome) in enumerate(zip(
+                plan.pregrasps, flares, contacts, outcomes, strict=True)):
             rows.append({"name": name, "seed": seed, "rank": rank, "preshape": grasp.preshape,
                          "taper": grasp.scores.taper, "flare": float(value),
                          "length": float(length),

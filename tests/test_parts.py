@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from boxgrasp.plan import plan_images, prepare
 from boxgrasp.ranking import TAPER_LIMIT
 from boxgrasp.schema import EDGE_BAND, Hand
-from boxgrasp.teacher.hands import PandaHand, execute
+from boxgrasp.teacher.hands import PandaHand, execute, execute_each
 from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE, drop
 from boxgrasp.teacher.render import Scene as World
 
@@ -28,18 +28,6 @@ def view_of(world) -> dict:
 def depth_plan(world, **options):
     """What the simulated robot's camera sees of ``world``, planned with `up` and the defaults."""
     return plan_images(**view_of(world), **options)
-
-
-def executed(world, body: int, *grasps) -> list:
-    """Each of ``grasps`` executed by the Panda hand on ``body``, each from the state
-    ``world`` is in now."""
-    hand = PandaHand(world.client)
-    state = world.p.saveState(physicsClientId=world.client)
-    outcomes = []
-    for grasp in grasps:
-        world.p.restoreState(state, physicsClientId=world.client)
-        outcomes.append(execute(hand, body, grasp))
-    return outcomes
 
 
 def one_view(name: str) -> dict:
@@ -111,14 +99,8 @@ def test_a_can_a_little_narrower_than_the_hand_is_grasped():
         first = result.pregrasps[0]
         assert 0.07 < first.width <= 0.08 - 2 * 0.002
         assert first.opening == pytest.approx(0.08)  # as far as it opens
-        hand = PandaHand(world.client)
-        state = world.p.saveState(physicsClientId=world.client)
-        outcomes = []
-        for grasp in result.pregrasps[:3]:
-            world.p.restoreState(state, physicsClientId=world.client)
-            outcomes.append(execute(hand, body, grasp))
-            if outcomes[-1].success:
-                break
+        outcomes = execute_each(PandaHand(world.client), body, result.pregrasps[:3],
+                                until_held=True)
     finally:
         world.close()
     assert outcomes[-1].success, [o.reason for o in outcomes]
@@ -348,7 +330,7 @@ def test_a_blob_squeezed_out_by_a_narrowing_flank_is_grasped_on_a_flat_one():
         first = result.pregrasps[0]
         assert first.scores.taper <= TAPER_LIMIT
         assert first.hypothesis != model.pregrasps[0].hypothesis
-        steep, flat = executed(world, body, model.pregrasps[0], first)
+        steep, flat = execute_each(PandaHand(world.client), body, [model.pregrasps[0], first])
     finally:
         world.close()
     assert not steep.success
@@ -397,7 +379,7 @@ def test_a_bottle_taken_under_its_shoulder_is_grasped_on_its_wall():
         first = result.pregrasps[0]
         assert first.hypothesis != model.pregrasps[0].hypothesis
         assert model.pregrasps[0].scores.flare > TAPER_LIMIT >= first.scores.flare
-        ridge, wall = executed(world, body, model.pregrasps[0], first)
+        ridge, wall = execute_each(PandaHand(world.client), body, [model.pregrasps[0], first])
     finally:
         world.close()
     assert not ridge.success

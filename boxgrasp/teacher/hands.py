@@ -525,3 +525,23 @@ def execute(hand: FloatingHand, body: int, pregrasp, *, lift: float = 0.15, hold
     reason = (f"the object rose {risen:.3f} m and stayed in the hand" if held else
               f"the object rose {risen:.3f} m (needs {0.5 * lift:.3f} m in the hand)")
     return Outcome(held, code, reason, quality, float(risen), width)
+
+
+def execute_each(hand: FloatingHand, body: int, pregrasps, *, until_held: bool = False,
+                 **options) -> list[Outcome]:
+    """Each of ``pregrasps`` executed on ``body`` (:func:`execute`, with ``options``), each
+    from the state the world is in now (saved once, restored before each); with
+    ``until_held``, none after the first that holds (a robot's retries). The world is left
+    as the last execution left it."""
+    p, client = hand.p, hand.client
+    state = p.saveState(physicsClientId=client)
+    outcomes: list[Outcome] = []
+    try:
+        for pregrasp in pregrasps:
+            p.restoreState(state, physicsClientId=client)
+            outcomes.append(execute(hand, body, pregrasp, **options))
+            if until_held and outcomes[-1].success:
+                break
+    finally:
+        p.removeState(state, physicsClientId=client)
+    return outcomes
