@@ -75,7 +75,7 @@ OBJECT_FRICTION = 0.5
 #: Procedural objects, each a list of parts ``(shape, size, offset, tilt)``: ``box`` (full
 #: extents), ``cylinder`` and ``capsule`` (radius, length), ``sphere`` (radius); the offset of
 #: the part's centre from the body's (m) and a tilt about the body's y axis (degrees). A scene
-#: draws each at a seeded scale in :data:`SIZE_RANGE`.
+#: draws each at the size given here: nothing is scaled.
 PRIMITIVES: dict[str, list[tuple]] = {
     "block": [("box", (0.05, 0.04, 0.06), (0, 0, 0), 0)],
     "bar": [("box", (0.12, 0.035, 0.035), (0, 0, 0), 0)],
@@ -100,8 +100,6 @@ PRIMITIVES: dict[str, list[tuple]] = {
     "hammer_like": [("box", (0.16, 0.025, 0.022), (-0.02, 0, -0.014), 0),
                     ("box", (0.03, 0.08, 0.05), (0.075, 0, 0), 0)],
 }
-#: The seeded scale of a procedural object.
-SIZE_RANGE = (0.85, 1.15)
 
 
 def random_dots(path: str, size: int = 512, seed: int = 0) -> str:
@@ -292,10 +290,10 @@ class Scene:
         """Drop a box of full ``extents`` (m)."""
         return self.add_parts(name, [("box", tuple(extents), (0, 0, 0), 0)], position, yaw)
 
-    def add_parts(self, name: str, parts: list[tuple], position=(0.0, 0.0), yaw: float = 0.0,
-                  scale: float = 1.0) -> int:
-        """Drop one rigid body made of primitive ``parts`` (see :data:`PRIMITIVES`), ``scale``
-        times their size, its lowest point 1 cm above the table."""
+    def add_parts(self, name: str, parts: list[tuple], position=(0.0, 0.0),
+                  yaw: float = 0.0) -> int:
+        """Drop one rigid body made of primitive ``parts`` (see :data:`PRIMITIVES`) at their
+        size, its lowest point 1 cm above the table."""
         p = self.p
         kinds = {"box": p.GEOM_BOX, "cylinder": p.GEOM_CYLINDER, "capsule": p.GEOM_CAPSULE,
                  "sphere": p.GEOM_SPHERE}
@@ -303,8 +301,6 @@ class Scene:
                   "collisionFramePositions": [], "collisionFrameOrientations": []}
         lowest = 0.0
         for kind, size, offset, tilt in parts:
-            size = [scale * v for v in size]
-            offset = [scale * v for v in offset]
             shapes["shapeTypes"].append(kinds[kind])
             shapes["halfExtents"].append([v / 2 for v in size] if kind == "box" else [0, 0, 0])
             shapes["radii"].append(size[0] if kind != "box" else 0.0)
@@ -398,14 +394,13 @@ class Scene:
 
     def add_object(self, name: str, position=(0.0, 0.0), yaw: float = 0.0) -> int:
         """An object of :mod:`boxgrasp.teacher.objects` at its true size — a primitive
-        (:data:`PRIMITIVES`, at a seeded scale of :data:`SIZE_RANGE`), a URDF
+        (:data:`PRIMITIVES`, at the size given there), a URDF
         (``household/<name>``, ``random/NNN``, a path) or a catalogue mesh (``duck``, ``mug``,
         …) — with the friction of :data:`OBJECT_FRICTION`."""
         from boxgrasp.teacher.objects import urdf_path
 
         if name in PRIMITIVES:
-            scale = float(self.rng.uniform(*SIZE_RANGE))
-            body = self.add_parts(name, PRIMITIVES[name], position, yaw, scale)
+            body = self.add_parts(name, PRIMITIVES[name], position, yaw)
         elif (path := urdf_path(name)) is not None:
             body = self.add_urdf(name, str(path), position, yaw)
         else:
