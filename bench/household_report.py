@@ -26,6 +26,14 @@ def first(trial: dict) -> bool:
     return bool(trial["outcomes"]) and trial["outcomes"][0]["success"]
 
 
+def short(name: str) -> str:
+    """An object's name in the table: a URDF by its folder (``data/scanned/milk/model.urdf``:
+    ``milk``), a named one without its group (``household/mug``: ``mug``)."""
+    if name.endswith(".urdf"):
+        return Path(name).parent.name if Path(name).stem == "model" else Path(name).stem
+    return name.split("/", 1)[-1]
+
+
 def load(path: Path) -> list[dict]:
     return json.loads(path.read_text())["trials"] if path.exists() else []
 
@@ -62,7 +70,7 @@ def main() -> None:
         unknown = sum((name, t["seed"]) not in searched for t in empty)
         fails = Counter(t["outcomes"][0]["code"] for t in trials
                         if t["outcomes"] and not t["outcomes"][0]["success"])
-        row = [name.split("/", 1)[-1], f"{sum(t['success'] for t in trials)}/{len(trials)}",
+        row = [short(name), f"{sum(t['success'] for t in trials)}/{len(trials)}",
                f"{sum(map(first, trials))}/{len(trials)}",
                f"{len(empty)} ({holds}{', ' + str(unknown) + ' not searched' if unknown else ''})",
                ", ".join(f"{k} {v}" for k, v in fails.most_common()) or "–"]

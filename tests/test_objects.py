@@ -250,3 +250,39 @@ def test_every_generated_object_settles_in_its_resting_pose_and_a_cup_is_open(tm
         turn = np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
         lowest = (np.asarray(mesh.vertices) @ turn.T + position)[:, 2].min()
         assert -0.004 < lowest < 0.003, (short, lowest)  # on the table top
+
+
+def test_an_imported_mesh_is_written_as_convex_parts_that_keep_a_cup_open(tmp_path):
+    """A one-shape cup (an imported object's visual mesh, as
+    :mod:`boxgrasp.teacher.imported` reads it) becomes the corpus's files: convex parts, one
+    ``o`` group each, mass 0.1 kg, at its size; dropped on the table it stands upright, and a
+    ray down its middle meets its floor, not a lid across its rim."""
+    import trimesh
+
+    from boxgrasp.teacher.generated import write_object
+    from boxgrasp.teacher.imported import convex_parts
+
+    outer, wall, height, floor = 0.04, 0.004, 0.09, 0.008
+    profile = [[0, 0], [outer, 0], [outer, height], [outer - wall, height],
+               [outer - wall, floor], [0, floor]]
+    cup = trimesh.creation.revolve(profile, sections=32)
+    assert cup.is_watertight and not cup.is_convex
+    parts = convex_parts(cup.vertices, cup.faces)
+    facts = write_object(parts, tmp_path / "cup", "cup")
+    assert len(parts) > 4 and facts["parts"] == len(parts)
+    assert np.allclose(sorted(facts["size"]), [0.08, 0.08, 0.09], atol=0.003)
+    text = (tmp_path / "cup" / "collision.obj").read_text()
+    assert sum(line.startswith("o ") for line in text.splitlines()) == len(parts)
+    assert '<mass value="0.1"/>' in (tmp_path / "cup" / "model.urdf").read_text()
+    scene, body = drop(str(tmp_path / "cup" / "model.urdf"), seed=0)
+    try:
+        p, client = scene.p, scene.client
+        low, high = p.getAABB(body, physicsClientId=client)
+        middle = np.add(low, high) / 2
+        hit = p.rayTest([middle[0], middle[1], high[2] + 0.05],
+                        [middle[0], middle[1], low[2] - 0.05], physicsClientId=client)[0]
+        orientation = p.getBasePositionAndOrientation(body, physicsClientId=client)[1]
+    finally:
+        scene.close()
+    assert np.degrees(np.arccos(np.array(p.getMatrixFromQuaternion(orientation))[8])) < 5
+    assert hit[0] == body and hit[3][2] < low[2] + floor + 0.006, hit  # the floor, not 9 cm up

@@ -162,15 +162,12 @@ def collision_mesh(path: str) -> str:
     out = cache_dir() / "collision" / name
     if out.exists():
         return str(out)
-    import coacd
     import trimesh
 
     mesh = trimesh.load(path, force="mesh")
     if mesh.is_convex:
         return path
-    coacd.set_log_level("error")
-    parts = coacd.run_coacd(coacd.Mesh(np.asarray(mesh.vertices, np.float64),
-                                       np.asarray(mesh.faces, np.int32)), **DECOMPOSITION)
+    parts = convex_decomposition(mesh.vertices, mesh.faces)
     lines, offset = [], 1
     for number, (vertices, faces) in enumerate(parts):
         lines.append(f"o part{number}")
@@ -184,6 +181,16 @@ def collision_mesh(path: str) -> str:
         file.write("\n".join(lines) + "\n")
     os.replace(file.name, out)
     return str(out)
+
+
+def convex_decomposition(vertices, faces) -> list[tuple[np.ndarray, np.ndarray]]:
+    """A mesh's ``vertices (V, 3)`` and ``faces (F, 3)`` as CoACD's convex parts
+    (:data:`DECOMPOSITION`), each ``(vertices, faces)``."""
+    import coacd
+
+    coacd.set_log_level("error")
+    return coacd.run_coacd(coacd.Mesh(np.asarray(vertices, np.float64),
+                                      np.asarray(faces, np.int32)), **DECOMPOSITION)
 
 
 def collision_urdf(path: str) -> str:
