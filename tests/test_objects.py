@@ -39,7 +39,7 @@ def test_the_household_split_is_written_down_and_keeps_families_whole():
     assert not any(is_validation(n) for n in split["training"])
 
 
-def test_objects_by_name_group_and_folder(tmp_path):
+def test_objects_by_name_group_and_folder(tmp_path, monkeypatch):
     split = written_splits()
     assert resolve("household-confirmation") == split["confirmation"]
     assert resolve("household/mug,duck,household/mug") == ["household/mug", "duck"]
@@ -47,6 +47,10 @@ def test_objects_by_name_group_and_folder(tmp_path):
     (folder / "a").mkdir(parents=True)
     (folder / "a" / "x.urdf").write_text("<robot/>")
     assert resolve(str(folder)) == [str(folder / "a" / "x.urdf")]
+    # A folder or a file named from the working directory is found from it, not from
+    # pybullet_data (where a scene looks for relative paths).
+    monkeypatch.chdir(tmp_path)
+    assert resolve("mine,mine/a/x.urdf") == [str(folder / "a" / "x.urdf")]
     assert urdf_path("household/mug").name == "model.urdf" and urdf_path("block") is None
     more = resolve("random-more")  # training shapes: none held out, none of the catalogue's
     assert len(more) == 360 and not any(is_validation(n) for n in more)

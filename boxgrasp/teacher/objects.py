@@ -202,7 +202,8 @@ def resolve(spec: str) -> list[str]:
     """The objects a comma-separated ``spec`` names: object names (``household/blue_cup``,
     ``random/010``, ``duck``, ``block``, ``generated-7/cup_0``), group names (:func:`groups`),
     a generated set (``generated-<seed>``: :mod:`boxgrasp.teacher.generated`), URDF files, or
-    folders (every URDF below them), in order, each once."""
+    folders (every URDF below them; both found from the working directory, given as absolute
+    paths), in order, each once."""
     from boxgrasp.teacher import generated
 
     named = groups()
@@ -212,8 +213,10 @@ def resolve(spec: str) -> list[str]:
             out.extend(named[item])
         elif (match := generated.NAME.match(item)) and not match.group(2):
             out.extend(generated.names(int(match.group(1))))
-        elif os.path.isdir(item):
-            out.extend(str(p) for p in sorted(Path(item).rglob("*.urdf")))
+        elif os.path.isdir(item):  # absolute: a scene finds relative paths in pybullet_data
+            out.extend(str(p) for p in sorted(Path(item).resolve().rglob("*.urdf")))
+        elif item.endswith(".urdf") and os.path.isfile(item):
+            out.append(str(Path(item).resolve()))
         else:
             out.append(item)
     return list(dict.fromkeys(out))
