@@ -1,7 +1,8 @@
 """The per-object table of a household run: what `boxgrasp-sim eval --json` wrote for the depth
 input (all methods), the object's own cloud and the camera's whole cloud, and what
 `python -m boxgrasp.teacher.search` found for the failed trials. Prints Markdown: one row per
-object (success and first try of the defaults, empty plans and how many of them had a grasp
+object (the trials that are infeasible — the independent search on the true geometry lifts
+nothing — in bold when all are; success and first try of the defaults, empty plans and how many of them had a grasp
 that holds, the first tries' failure classes, the other inputs and methods), the totals, and
 the pooled first-try rates with 95 % bootstrap intervals over objects (whole objects resampled
 with their trials).
@@ -55,13 +56,19 @@ def main() -> None:
     for s in searches:
         feasible[(s["name"], s["seed"])] |= s["feasible"]
     searched = {(s["name"], s["seed"]) for s in searches}
+    # Infeasible as the issue defines it: a failed trial whose independent search (on the
+    # true geometry) lifts nothing.
+    lifted: dict[tuple, bool] = defaultdict(bool)
+    for s in searches:
+        if s.get("how") == "independent":
+            lifted[(s["name"], s["seed"])] |= s["feasible"]
     names = sorted(by)
     others = [k for k in ("object cloud", "camera cloud", "backup", "largest_box", "by_vol",
                           "paper_rule", "random", "centroid", "root_box")
               if any(by[n][k] for n in names)]
-    print("| object | success | first try | empty (a grasp holds) | first-try failures | "
-          + " | ".join(f"{k} 1st" for k in others) + " |")
-    print("|---" * (5 + len(others)) + "|")
+    print("| object | infeasible trials | success | first try | empty (a grasp holds) | "
+          "first-try failures | " + " | ".join(f"{k} 1st" for k in others) + " |")
+    print("|---" * (6 + len(others)) + "|")
     totals = Counter()
     for name in names:
         trials = by[name]["boxgrasp"]
@@ -70,13 +77,19 @@ def main() -> None:
         unknown = sum((name, t["seed"]) not in searched for t in empty)
         fails = Counter(t["outcomes"][0]["code"] for t in trials
                         if t["outcomes"] and not t["outcomes"][0]["success"])
-        row = [short(name), f"{sum(t['success'] for t in trials)}/{len(trials)}",
+        hopeless = sum((name, t["seed"]) in lifted and not lifted[(name, t["seed"])]
+                       for t in trials)
+        marked = f"**{hopeless}/{len(trials)}**" if hopeless == len(trials) else (
+            f"{hopeless}/{len(trials)}" if hopeless else "–")
+        row = [short(name), marked, f"{sum(t['success'] for t in trials)}/{len(trials)}",
                f"{sum(map(first, trials))}/{len(trials)}",
                f"{len(empty)} ({holds}{', ' + str(unknown) + ' not searched' if unknown else ''})",
                ", ".join(f"{k} {v}" for k, v in fails.most_common()) or "–"]
         row += [f"{sum(map(first, by[name][k]))}/{len(by[name][k])}" for k in others]
         print("| " + " | ".join(row) + " |")
         totals["n"] += len(trials)
+        totals["infeasible"] += hopeless
+        totals["infeasible objects"] += hopeless == len(trials)
         totals["success"] += sum(t["success"] for t in trials)
         totals["empty"] += len(empty)
         totals["holds"] += holds
@@ -84,7 +97,8 @@ def main() -> None:
             totals[k] += sum(map(first, by[name][k]))
             totals[k + " n"] += len(by[name][k])
     n = totals["n"]
-    print(f"| **all ({len(names)} objects)** | {totals['success']}/{n} | "
+    print(f"| **all ({len(names)} objects)** | {totals['infeasible']} "
+          f"({totals['infeasible objects']} objects) | {totals['success']}/{n} | "
           f"{totals['boxgrasp']}/{n} | {totals['empty']} ({totals['holds']}) | | "
           + " | ".join(f"{totals[k]}/{totals[k + ' n']}" for k in others) + " |")
     print()
