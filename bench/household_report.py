@@ -2,8 +2,9 @@
 input (all methods), the object's own cloud and the camera's whole cloud, and what
 `python -m boxgrasp.teacher.search` found for the failed trials. Prints Markdown: one row per
 object (the trials that are infeasible — the independent search on the true geometry lifts
-nothing — in bold when all are; success and first try of the defaults, empty plans and how many of them had a grasp
-that holds, the first tries' failure classes, the other inputs and methods), the totals, and
+nothing — in bold when all are; success and first try of the defaults, empty plans and how
+many of them had a grasp that holds, the first tries' failure classes, the other inputs and
+methods), the totals, and
 the pooled first-try rates with 95 % bootstrap intervals over objects (whole objects resampled
 with their trials).
 
