@@ -127,9 +127,12 @@ class Context:
     parents: np.ndarray | None = None
     _hand_parts: tuple | None = None
     #: What :func:`clear_hand` found: each hypothesis's grip (m of material between the
-    #: fingers at its pose) and whether the object's own points stop the hand short of one.
+    #: fingers at its pose), whether the object's own points stop the hand short of one, and
+    #: of those, whether they do before it can come in at all (in the hand at its stand-off,
+    #: or on the way back to the stand-off it would be given).
     grip: np.ndarray | None = None
     stopped: np.ndarray | None = None
+    blocked: np.ndarray | None = None
     _widen_args: tuple | None = None
     #: :func:`_nudged`'s answer for the hypotheses :meth:`would_widen` asked about (their
     #: rows, the answer): the selection made again with ``widen: always`` moves the same
@@ -522,7 +525,9 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
     From its stand-off, the hand (palm and fingers opened to the hypothesis's opening) comes in
     along the approach until the palm or a finger would meet a point of the object (the
     object's own points, :attr:`Context.points`; without them, points on the faces of its
-    boxes) or the support plane, or until it reaches the planned grasp, whichever is first; it
+    boxes) or the support plane, or until it reaches the planned grasp, whichever is first
+    (the stand-off then moves with it, so the way back to it must hold no point either, nor
+    the hand at the stand-off: such a hand does not come in); it
     grasps there when at least :data:`MIN_GRIP` of the object (less on a thin box:
     :func:`grip_needed`) lies between its fingers — the rim of a cup, whose inner finger
     goes down into it, or a part the planned depth would have pushed the fingers into. A side
@@ -538,6 +543,7 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
     rows = np.arange(len(h)) if which is None else np.flatnonzero(which)
     ctx.grip = np.full(len(h), np.nan)
     ctx.stopped = np.zeros(len(h), dtype=bool)
+    ctx.blocked = np.zeros(len(h), dtype=bool)
     floor = None
     if s.support.enabled and ctx.up is not None and ctx.support_height is not None:
         floor = ctx.support_height + s.support.clearance
@@ -581,7 +587,11 @@ def clear_hand(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> 
     # object did (stopped there, for the collision filter).
     keep = ~good & by_floor
     advance[keep] = planned[rows[keep]]
+    # A hand the object keeps from coming in at all stays as planned (it is not moved to -inf).
+    walled = ~good & ~by_floor & ~np.isfinite(advance)
+    advance[walled] = planned[rows[walled]]
     ctx.stopped[rows[~good & ~by_floor]] = True
+    ctx.blocked[rows[walled]] = True
     moved = advance < planned[rows] - 1e-9
     shift = offset + h.approach[rows] * (advance - planned[rows])[:, None]
     h.position[rows] += shift
@@ -620,9 +630,11 @@ def _reach(h: Hypotheses, rows: np.ndarray, offset: np.ndarray, local: np.ndarra
            ctx: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For hypotheses ``rows`` (their stand-off moved by ``offset (R, 3)``): how far the hand
     comes in along the approach (at most as ``planned``; stopped :data:`STOP_SHORT` before
-    the first of ``points`` in its way, and above ``floor`` along ``up``), the grip there (m
-    of material between the fingers, measured from the fingertips back) and whether the
-    floor, not a point, was what stopped it; each ``(R,)``."""
+    the first of ``points`` in its way, and above ``floor`` along ``up``; -inf when a point
+    is in the hand at the stand-off, or on the way back to the stand-off it will be given,
+    ``planned`` behind where it stops), the grip there (m of material between the fingers,
+    measured from the fingertips back) and whether the floor, not a point, was what stopped
+    it; each ``(R,)``."""
     frames = h.rotation[rows]  # columns x, y (closing), z (approach)
     origin = h.standoff[rows] + offset
     limit = planned[rows].copy()
@@ -639,18 +651,42 @@ def _reach(h: Hypotheses, rows: np.ndarray, offset: np.ndarray, local: np.ndarra
     if len(points):
         # The hands of one face at a time (one approach), each group against the points in
         # the box around what its hands sweep (about a tenth of the object's, on one view).
-        low, high = _swept_bounds(frames, origin, local[rows], half[rows], h.opening[rows],
-                                  advance, ctx.hand)
         key = h.box[rows] * 6 + h.face[rows]
-        order = np.argsort(key, kind="stable")
-        starts = np.concatenate([[0], np.flatnonzero(np.diff(key[order])) + 1, [len(rows)]])
-        groups = (order, starts, np.minimum.reduceat(low[order], starts[:-1]),
-                  np.maximum.reduceat(high[order], starts[:-1]))
-        advance, grip = _reach_points(frames, origin, local[rows], half[rows], h.opening[rows],
-                                      advance, points, ctx.hand, groups)
+        advance, grip = _reach_grouped(frames, origin, local[rows], half[rows],
+                                       h.opening[rows], advance, points, ctx.hand, key)
+        # A hand stopped short keeps its stand-off ``planned`` behind where it stops
+        # (clear_hand moves both), so the way back there must be clear too: from that
+        # stand-off it must come in again as far as the one it had (the rest of the way was
+        # tested), or it does not come in at all.
+        short = np.flatnonzero(np.isfinite(advance) & (advance < planned[rows] - 1e-9))
+        if len(short):
+            way = planned[rows][short] - advance[short]
+            back = origin[short] - h.approach[rows][short] * way[:, None]
+            again, _ = _reach_grouped(frames[short], back, local[rows][short],
+                                      half[rows][short], h.opening[rows][short], way, points,
+                                      ctx.hand, key[short])
+            walled = short[again < way - REACH_AGAIN]
+            advance[walled], grip[walled] = -np.inf, 0.0
     by_floor = (to_floor <= advance + STOP_SHORT + 1e-9) & (to_floor < np.inf)
     grip = np.where(np.isfinite(advance), np.clip(grip, 0, None), 0.0)
     return advance, grip, by_floor
+
+
+#: How much short (m) of its planned approach a hand may come in again from the stand-off
+#: it is moved back to and still reach where it stopped (float32's rounding of the points).
+REACH_AGAIN = 1e-5
+
+
+def _reach_grouped(frames, origin, local, half, opening, advance, points, hand, key):
+    """:func:`_reach_points` for hands grouped by ``key (R,)`` (one approach: a box's face),
+    each group against the points in the box around what its hands sweep (about a tenth of
+    the object's, on one view)."""
+    low, high = _swept_bounds(frames, origin, local, half, opening, advance, hand)
+    order = np.argsort(key, kind="stable")
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(key[order])) + 1, [len(key)]])
+    groups = (order, starts, np.minimum.reduceat(low[order], starts[:-1]),
+              np.maximum.reduceat(high[order], starts[:-1]))
+    return _reach_points(frames, origin, local, half, opening, advance, points, hand, groups)
 
 
 def _lowest(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, half: np.ndarray,
@@ -700,7 +736,8 @@ def _reach_points(frames: np.ndarray, origin: np.ndarray, local: np.ndarray, hal
     and come in at most ``advance (R,)``: the advance the points leave and the grip there.
     ``groups`` ``(order (R,), starts (G + 1,), low, high (G, 3))``: the hands ``order[starts[g]:
     starts[g + 1]]`` look only at the points within ``low[g]``..``high[g]`` (the bounds of
-    everything they sweep, :func:`_swept_bounds`); default: every hand at every point."""
+    everything they sweep, :func:`_swept_bounds`); default: every hand at every point. A
+    hand with a point in it at the stand-off does not come in (advance -inf)."""
     count = len(frames)
     if groups is None:
         groups = (np.arange(count), np.array([0, count]), np.full((1, 3), -np.inf),
@@ -966,9 +1003,13 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
         stopped = rows[ctx.stopped[rows]]
         removed[stopped] = True
         grip, need = Listed(grip), Listed(need)
-        verdict.explain(stopped, "object_in_the_way", lambda i: (
+        blocked = ctx.blocked if ctx.blocked is not None else np.zeros(len(h), dtype=bool)
+        verdict.explain(stopped[~blocked[stopped]], "object_in_the_way", lambda i: (
             f"the hand meets the object itself with {max(grip[i], 0.0):.3f} m of it between "
             f"the fingers; a grip needs {need[i]:.3f} m"))
+        verdict.explain(stopped[blocked[stopped]], "object_in_the_way", lambda i: (
+            "the hand would start in the object itself: its points are in the palm or a "
+            "finger at the stand-off, or on the way back to it"))
     if ctx.obstacles:
         centers, half, rotations = ctx.hand_parts(h)
         none = np.zeros((len(rows), len(ctx.obstacles)), dtype=bool)
@@ -1087,7 +1128,9 @@ def _reach_kernel(axes, shift, parts, sizes, opening, advance, points, order, st
     columns x, y = closing, z = approach; the stand-off at ``shift[r]`` in it), in float32.
     The palm (part 0, centred on x and y) and the fingers (part 1, centred on x, mirrored in
     y) stop at the nearest point ahead of them within their cross-section: the advance is at
-    most ``stop_short`` before it. At that advance, the material between the fingers (within
+    most ``stop_short`` before it; a hand with a point in its palm or a finger at the
+    stand-off does not come in (advance -inf). At that advance, the material between the
+    fingers (within
     the pad's half width ``pad`` across, the half opening along the closing, from the tips a
     finger length back) begins at its third-nearest point (past two stray points; inf:
     fewer than three)."""
@@ -1133,6 +1176,9 @@ def _reach_kernel(axes, shift, parts, sizes, opening, advance, points, order, st
             # The gap of the nearest point ahead to each part's front (float32, as the points).
             gap = min(np.float64(nearest_palm - (parts[r, 0, 2] + sizes[r, 0, 2])),
                       np.float64(nearest_finger - (parts[r, 1, 2] + sizes[r, 1, 2])))
+            if gap < 0.0:  # a point in a part at the stand-off: no coming in from there
+                out[r] = -np.inf
+                continue
             out[r] = min(out[r], gap - stop_short)
             tips = np.float32(out[r])
             back = tips - finger

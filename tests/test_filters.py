@@ -267,7 +267,7 @@ def test_the_reach_test_against_the_points_near_each_face_equals_it_against_all(
     sweep: the advance and the grip are exactly those of every hand against every point,
     here for hands on three boxes among points spread well beyond them (and a hand that
     cannot come in at all)."""
-    from boxgrasp.filters import _hand_frame_parts, _reach, _reach_points
+    from boxgrasp.filters import _hand_frame_parts, _reach_grouped, _reach_points
 
     rng = np.random.default_rng(3)
     boxes = [Box(np.array([0.0, 0.0, 0.03]), EYE, np.array([0.05, 0.04, 0.06])),
@@ -283,8 +283,8 @@ def test_the_reach_test_against_the_points_near_each_face_equals_it_against_all(
     planned = np.einsum("ij,ij->i", h.position - h.standoff, h.approach)
     planned[5] = -np.inf  # it cannot come in: nothing is looked at for it
     points = points.astype(np.float32)
-    advance, grip, _ = _reach(h, rows, np.zeros((len(h), 3)), local, half, planned, points,
-                              None, ctx)
+    advance, grip = _reach_grouped(h.rotation, h.standoff, local, half, h.opening, planned,
+                                   points, ctx.hand, h.box[rows] * 6 + h.face[rows])
     every, held = _reach_points(h.rotation, h.standoff, local, half, h.opening, planned,
                                 points, ctx.hand)
     held = np.where(np.isfinite(every), np.clip(held, 0, None), 0.0)
@@ -293,22 +293,36 @@ def test_the_reach_test_against_the_points_near_each_face_equals_it_against_all(
     np.testing.assert_array_equal(grip, held)
 
 
-def reach_reference(h, local, half, planned, points, hand):
+def reach_reference(h, local, half, planned, points, hand, behind=None):
     """The reach test written out in float64 numpy, one hand at a time: the palm and the
-    fingers stop 2 mm before the nearest point ahead within their cross-section; the grip is
+    fingers stop 2 mm before the nearest point ahead within their cross-section, and do not
+    come in at all (-inf) with a point in them at the stand-off or, ``behind`` (default 0)
+    behind where they stop, on the way back to the stand-off they will be given; the grip is
     the depth of the material between the fingers there, from the tips to its third-nearest
     point (past two strays)."""
     from boxgrasp.filters import STOP_SHORT
 
+    behind = np.zeros(len(h)) if behind is None else behind
     advance, grip = planned.copy(), np.zeros(len(h))
     for r in range(len(h)):
         x, y, z = ((points - h.standoff[r]) @ h.rotation[r]).T
-        gaps = []
+        gaps, crossing = [], []
         for part, lateral in ((0, np.abs(y)), (1, np.abs(np.abs(y) - local[r, 1, 1]))):
             c, e = local[r, part], half[r, part]
-            ahead = (np.abs(x) <= e[0]) & (lateral <= e[1]) & (z >= c[2] - e[2])
+            inside = (np.abs(x) <= e[0]) & (lateral <= e[1])
+            ahead = inside & (z >= c[2] - e[2])
             gaps.append(z[ahead].min() - (c[2] + e[2]) if ahead.any() else np.inf)
+            crossing.append((inside, c[2] - e[2]))
+        if min(gaps) < 0:
+            advance[r] = -np.inf
+            continue
         advance[r] = min(advance[r], min(gaps) - STOP_SHORT)
+        back = advance[r] - behind[r]
+        if np.isfinite(advance[r]) and any(
+                (inside & (z >= start + back) & (z < start)).any() for inside, start in crossing):
+            advance[r] = -np.inf
+        if not np.isfinite(advance[r]):
+            continue
         between = ((np.abs(x) <= hand.finger_width / 2) & (np.abs(y) <= h.opening[r] / 2)
                    & (z <= advance[r]) & (z >= advance[r] - hand.finger_length))
         if between.sum() >= 3:
@@ -319,25 +333,100 @@ def reach_reference(h, local, half, planned, points, hand):
 def test_the_compiled_reach_test_against_the_same_test_in_numpy():
     """The compiled reach test (float32, as the points are) against a float64 one written
     out with numpy, hand by hand: the same advance and grip to float32's rounding."""
-    from boxgrasp.filters import _hand_frame_parts, _reach_points
+    from boxgrasp.filters import _hand_frame_parts, _reach, _reach_points
 
     rng = np.random.default_rng(7)
     boxes = [Box(np.array([0.0, 0.0, 0.04]), EYE, np.array([0.06, 0.04, 0.08])),
              Box(np.array([0.15, 0.05, 0.02]), EYE, np.array([0.03, 0.1, 0.04]))]
     points = np.concatenate([b.center + (rng.random((500, 3)) - 0.5) * b.extents
                              for b in boxes]).astype(np.float32)
+    # A lid over the second box, behind the palms of its top-down hands at their stand-off:
+    # they stop on the box short of their planned approach, and their way back meets it.
+    lid = np.array([0.15, 0.05, 0.23]) + (rng.random((200, 3)) - 0.5) * [0.04, 0.04, 0.01]
+    points = np.concatenate([points, lid]).astype(np.float32)
     ctx = context(boxes, up=(0.0, 0.0, 1.0))
     h = generate(boxes, finger_length=0.05, preshape="backup", max_opening=0.08,
                  clearance=0.005, standoff=0.1)
     local, half = _hand_frame_parts(h, ctx.hand)
     planned = np.einsum("ij,ij->i", h.position - h.standoff, h.approach)
+    # One pass from the stand-off, and the filters' reach test (a hand stopped short must
+    # come in again from the stand-off it will be given, the planned distance behind).
     advance, grip = _reach_points(h.rotation, h.standoff, local, half, h.opening, planned,
                                   points, ctx.hand)
-    expected_advance, expected_grip = reach_reference(h, local, half, planned,
-                                                      points.astype(float), ctx.hand)
-    assert (advance < planned - 0.01).sum() > 10 and (grip > 0.005).sum() > 10  # not empty
-    np.testing.assert_allclose(advance, expected_advance, atol=1e-6)
-    np.testing.assert_allclose(grip, expected_grip, atol=1e-6)
+    rows = np.arange(len(h))
+    ctx.points = points
+    settled, held, _ = _reach(h, rows, np.zeros((len(h), 3)), local, half, planned, points,
+                              None, ctx)
+    for got, kept, behind in ((advance, grip, None), (settled, held, planned)):
+        expected_advance, expected_grip = reach_reference(h, local, half, planned,
+                                                          points.astype(float), ctx.hand,
+                                                          behind)
+        come = np.isfinite(got)
+        assert (got[come] < planned[come] - 0.01).sum() > 3 and (kept > 0.005).sum() > 10
+        np.testing.assert_array_equal(come, np.isfinite(expected_advance))
+        np.testing.assert_allclose(got[come], expected_advance[come], atol=1e-6)
+        np.testing.assert_allclose(kept, expected_grip, atol=1e-6)
+    assert (~np.isfinite(advance)).sum() > 3  # the other box in the hand at the stand-off
+    assert (~np.isfinite(settled)).sum() > (~np.isfinite(advance)).sum()  # or on the way back
+
+
+def test_a_hand_comes_in_only_from_a_stand_off_clear_of_the_object_and_a_clear_way_back():
+    """A hand stopped short keeps its stand-off the planned distance behind where it stops,
+    so the way back there must hold no point of the object (the frying pan of the scanned
+    confirmation: its palm at the stand-off in the pan's far wall); nor may the hand hold a
+    point at the stand-off itself. In the hand's frame (z along the approach, the fingertips
+    at 0, the palm from -0.11 to -0.05): a stopper 3 cm ahead of a fingertip, and a wall
+    behind the palm."""
+    from boxgrasp.filters import STOP_SHORT, _hand_frame_parts, _reach, _reach_points
+
+    box = Box(np.array([0.0, 0.0, 0.04]), EYE, np.array([0.04, 0.04, 0.08]))
+    ctx = context([box], up=(0.0, 0.0, 1.0))
+    h = generate([box], finger_length=0.05, preshape="backup", max_opening=0.08,
+                 clearance=0.005, standoff=0.1).take([0])
+    local, half = _hand_frame_parts(h, ctx.hand)
+    finger = local[0, 1, 1]  # a finger's centre across the closing
+
+    planned = np.array([0.1])
+
+    def reach(*where, back=True):
+        frame = np.array([[0.0, finger, 0.03], *where])  # the stopper first
+        world = (h.standoff[0] + frame @ h.rotation[0].T).astype(np.float32)
+        if not back:  # one pass from the stand-off
+            return _reach_points(h.rotation, h.standoff, local, half, h.opening, planned,
+                                 world, ctx.hand)[0][0]
+        return _reach(h, np.array([0]), np.zeros((1, 3)), local, half, planned, world, None,
+                      ctx)[0][0]
+
+    stop = 0.03 - STOP_SHORT
+    assert np.isclose(reach(), stop, atol=1e-6)  # the stopper alone
+    # The new stand-off is 0.1 - 0.028 behind the old one: a wall 4 cm behind the palm is in
+    # the way back, one 8 cm behind is not.
+    assert reach([0.0, 0.0, -0.15]) == -np.inf
+    assert np.isclose(reach([0.0, 0.0, -0.19]), stop, atol=1e-6)
+    assert np.isclose(reach([0.0, 0.0, -0.15], back=False), stop, atol=1e-6)  # not asked
+    assert reach([0.0, 0.0, -0.08], back=False) == -np.inf  # in the palm at the stand-off
+    assert np.isclose(reach([0.2, 0.0, -0.15]), stop, atol=1e-6)  # beside the palm: clear
+
+    # In a plan's filters: a 3 cm box's side grasps from +x, with a wall of the object where
+    # their palms are at the stand-off (as the pan's far side was), are the collision
+    # filter's, and say why; without the wall they are kept.
+    rng = np.random.default_rng(5)
+    part = Box(np.array([0.0, 0.0, 0.08]), EYE, np.array([0.03, 0.04, 0.06]))
+    own = part.center + (rng.random((3000, 3)) - 0.5) * part.extents
+    wall = np.c_[rng.uniform(0.15, 0.16, 3000), rng.uniform(-0.1, 0.1, 3000),
+                 rng.uniform(0.0, 0.15, 3000)]  # the palms at the stand-off: x 0.135-0.195
+    for points, blocked in ((own, False), (np.concatenate([own, wall]), True)):
+        ctx = context([part], viewpoint=(1.0, 0.0, 0.5), up=(0, 0, 1), support=0.0)
+        ctx.points = points.astype(np.float32)
+        h = hypotheses([part], ctx)
+        found, _ = run_all(h, ctx)
+        # (those whose palm, upright, would reach under the table are the support filter's)
+        side = np.flatnonzero((h.approach[:, 0] < -0.99) & ~found["support"].removed)
+        assert len(side) and found["collision"].removed[side].all() == blocked
+        if blocked:
+            assert "would start in the object itself" in found["collision"].reasons[side[0]]
+        else:
+            assert not found["collision"].removed[side].any()
 
 
 def test_a_pincher_on_a_thin_box_keeps_its_grip_through_the_noise_of_the_top():
