@@ -269,17 +269,15 @@ def write_object(parts: list[Part], folder: Path, name: str) -> dict:
     in metres, parts)."""
     import trimesh
 
+    from boxgrasp.teacher.render import parts_obj
+
     meshes = hulls(parts)
     whole = trimesh.util.concatenate(meshes)
     shift = -whole.center_mass  # the link's frame at the centre of mass, as the corpus's
     folder.mkdir(parents=True, exist_ok=True)
-    lines, offset = [f"# {name}: made by boxgrasp.teacher.generated"], 1
-    for number, mesh in enumerate(meshes):
-        lines.append(f"o part{number}")
-        lines.extend(f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertices + shift)
-        lines.extend(f"f {a + offset} {b + offset} {c + offset}" for a, b, c in mesh.faces)
-        offset += len(mesh.vertices)
-    (folder / "collision.obj").write_text("\n".join(lines) + "\n")
+    (folder / "collision.obj").write_text(parts_obj(
+        [(m.vertices + shift, m.faces) for m in meshes],
+        f"{name}: made by boxgrasp.teacher.generated"))
     whole.apply_translation(shift)
     whole.density = MASS / whole.volume
     inertia = whole.moment_inertia

@@ -167,20 +167,27 @@ def collision_mesh(path: str) -> str:
     mesh = trimesh.load(path, force="mesh")
     if mesh.is_convex:
         return path
-    parts = convex_decomposition(mesh.vertices, mesh.faces)
-    lines, offset = [], 1
+    text = parts_obj(convex_decomposition(mesh.vertices, mesh.faces))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # Written whole, then renamed: workers decomposing the same mesh at once never read half.
+    with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".part", delete=False) as file:
+        file.write(text)
+    os.replace(file.name, out)
+    return str(out)
+
+
+def parts_obj(parts, header: str | None = None) -> str:
+    """The text of an OBJ file of convex ``parts`` (each ``(vertices, faces)``), one ``o``
+    group each, which pybullet collides as a compound: the collision meshes of
+    :func:`collision_mesh` and of the corpus's format (``collision.obj``)."""
+    lines, offset = [f"# {header}"] if header else [], 1
     for number, (vertices, faces) in enumerate(parts):
         lines.append(f"o part{number}")
         lines.extend(f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices)
         lines.extend(f"f {a + offset} {b + offset} {c + offset}"
                      for a, b, c in np.asarray(faces).reshape(-1, 3))
         offset += len(vertices)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    # Written whole, then renamed: workers decomposing the same mesh at once never read half.
-    with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".part", delete=False) as file:
-        file.write("\n".join(lines) + "\n")
-    os.replace(file.name, out)
-    return str(out)
+    return "\n".join(lines) + "\n"
 
 
 def convex_decomposition(vertices, faces) -> list[tuple[np.ndarray, np.ndarray]]:
