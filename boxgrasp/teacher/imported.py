@@ -51,10 +51,7 @@ def visual_mesh(xml: Path, scale: float | None = None) -> tuple[np.ndarray, np.n
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     vertices, faces, offset, scales = [], [], 0, set()
-    for g in range(model.ngeom):
-        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH or model.geom_group[g] != 1:
-            continue
-        mesh = model.geom_dataid[g]
+    for g, mesh in _visual_geoms(model):
         start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
         local = model.mesh_vert[start:start + count].astype(float)
         scales.add(tuple(np.round(model.mesh_scale[mesh], 9)))
@@ -71,6 +68,15 @@ def visual_mesh(xml: Path, scale: float | None = None) -> tuple[np.ndarray, np.n
             raise ValueError(f"{xml}: meshes at scales {sorted(scales)}: give no scale")
         vertices = vertices * (scale / next(iter(scales))[0])
     return vertices, np.concatenate(faces)
+
+
+def _visual_geoms(model):
+    """``(geom, mesh)`` of each visual mesh geom (MuJoCo geom group 1) of a compiled model."""
+    import mujoco
+
+    for g in range(model.ngeom):
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and model.geom_group[g] == 1:
+            yield g, int(model.geom_dataid[g])
 
 
 def convex_parts(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
@@ -95,15 +101,19 @@ def convert(xml: Path, folder: Path, name: str, scale: float | None = None) -> d
 
 # -- the LIBERO asset packages -------------------------------------------------------------
 
-#: How the LIBERO asset packages' objects are taken, decided before any was planned on (the
-#: page that registers their confirmation, ``bench/results/scanned_confirmation.md``, says
-#: why): each folder's scale (None: the model's own), the names left out, and the rule that
-#: colour and size variants are one object.
+#: How the LIBERO asset packages' objects are taken (the page that registers their
+#: confirmation, ``bench/results/scanned_confirmation.md``, says why): each folder's scale
+#: to metres, the source's own units (None: none known, and a model is taken only where
+#: LIBERO gives its meshes scale 1, as it does to the mugs; one it sizes for its scenes,
+#: a book at 0.4, a bottle at 0.5, has no true size and is left out), the names left out,
+#: and the rule that colour and size variants are one object. The size rule was tightened
+#: after the confirmation's results (it first took modelled objects at LIBERO's scale);
+#: the page reports the figures at true size.
 LIBERO_RULES = {
     "folders": {
         "stable_hope_objects": 0.01,      # the HOPE scans, in centimetres
         "stable_scanned_objects": 1.0,    # the Google scanned objects, in metres
-        "turbosquid_objects": None,       # modelled, no units of their own: the model's
+        "turbosquid_objects": None,       # modelled, no units of their own
         "custom_objects": None,
     },
     # fixtures and furniture, several objects in one, a flat sticker
@@ -127,19 +137,14 @@ def _mesh_shapes(model) -> frozenset[tuple]:
     """What makes two models one object: their visual meshes' vertex and face counts, which
     a colour or a size variant of a model keeps (even scaled unevenly, as LIBERO's
     ``bigger_milk``)."""
-    import mujoco
-
-    shapes = set()
-    for g in range(model.ngeom):
-        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and model.geom_group[g] == 1:
-            mesh = model.geom_dataid[g]
-            shapes.add((int(model.mesh_vertnum[mesh]), int(model.mesh_facenum[mesh])))
-    return frozenset(shapes)
+    return frozenset((int(model.mesh_vertnum[mesh]), int(model.mesh_facenum[mesh]))
+                     for _, mesh in _visual_geoms(model))
 
 
 def libero_objects(assets: Path) -> tuple[list[tuple[str, Path, float | None]], dict[str, str]]:
     """The objects of a LIBERO asset folder by :data:`LIBERO_RULES`: ``(name, xml, scale)``,
-    one per distinct set of visual mesh shapes (of variants, the shortest name, then the
+    at their true size (a modelled one only at scale 1), one per distinct set of visual mesh
+    shapes (of variants, the shortest name, then the
     first in order), with the models whose meshes are a part of another's in the same folder
     left out; and why each other model was left out."""
     kept: dict[frozenset, tuple[str, Path, float | None]] = {}
@@ -157,6 +162,12 @@ def libero_objects(assets: Path) -> tuple[list[tuple[str, Path, float | None]], 
             if not shapes:
                 why[name] = ("MuJoCo cannot compile it" if model is None
                              else "no visual mesh")
+                continue
+            sized = {float(v) for _, mesh in _visual_geoms(model)
+                     for v in model.mesh_scale[mesh]}
+            if scale is None and sized != {1.0}:
+                why[name] = (f"sized by LIBERO (mesh scale {', '.join(map(str, sorted(sized)))})"
+                             ": no true size of its own")
                 continue
             if shapes in kept:
                 first = kept[shapes][0]
