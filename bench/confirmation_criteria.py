@@ -1,6 +1,6 @@
 """The pre-registered criteria of ``household_confirmation.md``, computed from its runs.
 
-    python bench/confirmation_criteria.py bench/results/household_confirmation
+    python bench/confirmation_criteria.py bench/results/household_confirmation [--only a,b]
 
 Reads ``<prefix>.json`` (depth: boxgrasp, centroid, random), ``<prefix>_object.json`` (the
 object's own points) and ``<prefix>_feasibility.json`` (the searches). A trial is infeasible
@@ -11,6 +11,7 @@ bootstrap over objects (:func:`boxgrasp.teacher.evaluate.mean_interval`, seed 0)
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -18,14 +19,23 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent.parent))
+sys.path.insert(0, str(Path(__file__).parent))
+from household_report import ONLY_HELP, name_set, short  # noqa: E402
+
 from boxgrasp.teacher.evaluate import mean_interval  # noqa: E402
 
 
 def main() -> None:
-    prefix = Path(sys.argv[1])
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("prefix", type=Path)
+    parser.add_argument("--only", type=name_set, default=None, help=ONLY_HELP)
+    args = parser.parse_args()
+    prefix = args.prefix
     read = lambda suffix: json.loads(prefix.with_name(prefix.name + suffix).read_text())  # noqa: E731
     by = {(t["method"], t["object"], t["seed"]): t for t in read(".json")["trials"]}
     by |= {("object", t["object"], t["seed"]): t for t in read("_object.json")["trials"]}
+    if args.only is not None:
+        by = {k: t for k, t in by.items() if short(k[1]) in args.only}
     independent, exhaustive = {}, {}
     for s in read("_feasibility.json")["searches"]:
         (independent if s["how"] == "independent" else exhaustive)[(s["name"], s["seed"])] = (

@@ -8,7 +8,7 @@ methods), the totals, and
 the pooled first-try rates with 95 % bootstrap intervals over objects (whole objects resampled
 with their trials).
 
-    python bench/household_report.py bench/results/household_validation
+    python bench/household_report.py bench/results/household_validation [--only a,b]
 
 reads ``<prefix>.json``, ``<prefix>_object.json``, ``<prefix>_cloud.json`` and
 ``<prefix>_feasibility.json`` (those that exist).
@@ -36,6 +36,15 @@ def short(name: str) -> str:
     return name.split("/", 1)[-1]
 
 
+#: ``--only``'s help, this script's and ``confirmation_criteria.py``'s.
+ONLY_HELP = "comma-separated object names as the table gives them: only these objects"
+
+
+def name_set(text: str) -> set[str]:
+    """``--only``'s names."""
+    return set(filter(None, (n.strip() for n in text.split(","))))
+
+
 def load(path: Path) -> list[dict]:
     return json.loads(path.read_text())["trials"] if path.exists() else []
 
@@ -43,6 +52,7 @@ def load(path: Path) -> list[dict]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("prefix", type=Path)
+    parser.add_argument("--only", type=name_set, default=None, help=ONLY_HELP)
     args = parser.parse_args()
     prefix = args.prefix
     by: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
@@ -50,6 +60,8 @@ def main() -> None:
         for t in load(prefix.with_name(prefix.name + suffix + ".json")):
             if tag and t["method"] != "boxgrasp":
                 continue  # the other inputs' columns are the defaults'
+            if args.only is not None and short(t["object"]) not in args.only:
+                continue
             by[t["object"]][tag or t["method"]].append(t)
     feasible: dict[tuple, bool] = defaultdict(bool)
     path = prefix.with_name(prefix.name + "_feasibility.json")
