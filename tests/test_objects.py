@@ -290,3 +290,46 @@ def test_an_imported_mesh_is_written_as_convex_parts_that_keep_a_cup_open(tmp_pa
         scene.close()
     assert np.degrees(np.arccos(np.array(p.getMatrixFromQuaternion(orientation))[8])) < 5
     assert hit[0] == body and hit[3][2] < low[2] + floor + 0.006, hit  # the floor, not 9 cm up
+
+
+def test_object_sim_objects_are_its_household_objects_in_one_body_each(tmp_path):
+    """MyoSuite's ``object_sim`` folders become objects by the rules written down before
+    their confirmation: a folder with its two fragments is one object, in metres, in one body
+    of the set's ``grab`` class, its includes and meshes named from the set's folder; the
+    geometric shapes, the bunny pybullet_data ships too, a folder with another's meshes and a
+    folder without fragments are left out, each with why."""
+    from boxgrasp.teacher.imported import object_sim_model, object_sim_objects
+
+    (tmp_path / "common.xml").write_text("<mujoco/>")
+    for name in ("mug", "coffeemug", "cubesmall", "torusmedium", "stanfordbunny"):
+        (tmp_path / name).mkdir()
+        for part in ("assets.xml", "body.xml"):
+            (tmp_path / name / part).write_text("<mujocoinclude/>")
+        (tmp_path / name / f"{name}.stl").write_bytes(b"solid the same mesh")
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "README").write_text("")
+    objects, why = object_sim_objects(tmp_path)
+    assert [(name, scale, folder) for name, _, scale, folder in objects] == [
+        ("mug", None, tmp_path / "mug")]
+    assert objects[0][1] == object_sim_model(tmp_path / "mug")
+    assert set(why) == {"coffeemug", "cubesmall", "torusmedium", "stanfordbunny", "notes"}
+    assert why["coffeemug"] == "the meshes of mug"
+    assert "geometric" in why["cubesmall"] and "body.xml" in why["notes"]
+    assert "pybullet_data" in why["stanfordbunny"]
+    text = objects[0][1]
+    assert f'meshdir="{tmp_path}"' in text and 'childclass="grab"' in text
+    for included in (tmp_path / "common.xml", tmp_path / "mug" / "assets.xml",
+                     tmp_path / "mug" / "body.xml"):
+        assert f'<include file="{included}"/>' in text
+
+
+def test_an_import_whose_process_dies_is_reported_not_waited_for():
+    """A conversion runs in a process of its own: one that dies (as CoACD aborts on some
+    meshes) comes back as None, and one that returns comes back with its result."""
+    import math
+    import os
+
+    from boxgrasp.teacher.imported import isolated
+
+    assert isolated((), os.abort) is None
+    assert isolated((16.0,), math.sqrt) == 4.0
