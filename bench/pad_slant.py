@@ -1,0 +1,120 @@
+"""Grasps, not speed: do a parallel jaw's pre-grasps hold less where the object between the
+pads is slanted across them? An exploratory study, kept as the record of one (household.md,
+"Pads on a slanted flank: a study, no change").
+
+    python bench/pad_slant.py "data/grab;sim-validation" 5 OUT.jsonl
+
+For every scene of the groups (seeds 0 to N-1; groups split by ``;``) the tree's plan is made
+as ``bench/paired.py`` makes it, and each of its first three pre-grasps is executed. Across
+the pads of each, the object's points between the open fingers (the rendered object's own
+points of the depth image; the bins of ``ranking.pad_taper``: 5 across the pad in 3 bands
+along the fingers) give each flank's line across the pad, the largest and the smallest
+offset along the closing direction: the taper is the difference of the two flanks' slopes,
+the slant their mean. One JSON line per executed pre-grasp; then the share that held, by
+slant, among those the taper rule keeps (``scores.taper`` ≤ 1.5).
+"""
+import json
+import multiprocessing as mp
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
+
+def measures(g, points: np.ndarray, pad: float, finger: float) -> dict:
+    """The steepest band's taper, slant and flank slope of pre-grasp ``g`` (see above)."""
+    from scipy.spatial.transform import Rotation
+
+    axes = Rotation.from_quat(g.quaternion).as_matrix()  # x across, y closing, z approach
+    local = (points - np.asarray(g.position)) @ axes
+    across, closing, along = local[:, 0], local[:, 1], local[:, 2] / finger
+    step = pad / 4
+    column = np.floor(across / step + 2.5).astype(int)
+    between = (column >= 0) & (column <= 4) & (np.abs(closing) <= g.opening / 2)
+    bands = (0.1, -0.3, -0.6, -1.0)
+    best = {"taper": 0.0, "slant": 0.0, "flank": 0.0}
+    for top, bottom in zip(bands[:-1], bands[1:], strict=True):
+        band = between & (along <= top) & (along > bottom)
+        offsets, highs, lows = [], [], []
+        for k in range(5):
+            here = closing[band & (column == k)]
+            if len(here) >= 2:
+                offsets.append((k - 2) * step)
+                highs.append(here.max())
+                lows.append(here.min())
+        if len(offsets) >= 2:
+            high = np.polyfit(offsets, highs, 1)[0]
+            low = np.polyfit(offsets, lows, 1)[0]
+            best["taper"] = max(best["taper"], abs(high - low))
+            best["slant"] = max(best["slant"], abs(high + low) / 2)
+            best["flank"] = max(best["flank"], abs(high), abs(low))
+    return best
+
+
+def job(args: tuple) -> list[dict]:
+    """The first three pre-grasps of one scene, executed, with their measures."""
+    name, seed = args
+    from paired import plan_view
+
+    from boxgrasp.plan import prepare
+    from boxgrasp.schema import Hand
+    from boxgrasp.stereo import points_from_depth
+    from boxgrasp.teacher.hands import HANDS, execute
+    from boxgrasp.teacher.render import TABLE_CAMERA, drop
+    hand_spec = Hand()
+    scene, body = drop(name, seed, 0)
+    hand = HANDS["panda"](scene.client)
+    out = []
+    try:
+        depth = scene.depth_image(TABLE_CAMERA)
+        state = scene.p.saveState(physicsClientId=scene.client)
+        try:
+            result = plan_view(prepare, depth)
+        except Exception:
+            return out
+        c = TABLE_CAMERA.calibration()
+        cloud = points_from_depth(depth, c["fx"], c["fy"], c["cx"], c["cy"], depth_scale=0.001,
+                                  camera_to_world=TABLE_CAMERA.camera_to_world())
+        _, _, mask = scene.render(TABLE_CAMERA)
+        pts = cloud.points[mask.ravel()[cloud.pixels] == body].astype(float)
+        for g in result.pregrasps[:3]:
+            scene.p.restoreState(state, physicsClientId=scene.client)
+            code = execute(hand, body, g).code
+            out.append({"object": name, "seed": seed, "rank": g.rank, "code": code,
+                        "score_taper": g.scores.taper, "success": g.scores.success,
+                        **measures(g, pts, hand_spec.finger_width, hand_spec.finger_length)})
+    finally:
+        scene.close()
+    return out
+
+
+def table(rows: list[dict]) -> None:
+    """The share held by slant, among the pre-grasps the taper rule keeps."""
+    held = np.array([r["code"] == "lifted" for r in rows])
+    slant = np.array([r["slant"] for r in rows])
+    kept = np.array([r["score_taper"] <= 1.5 for r in rows])
+    first = np.array([r["rank"] == 0 for r in rows])
+    print(f"{len(rows)} pre-grasps of {len({(r['object'], r['seed']) for r in rows})} scenes")
+    for low, high in ((0, 0.5), (0.5, 0.75), (0.75, 1.0), (1.0, np.inf)):
+        m = kept & (slant > low) & (slant <= high) if low else kept & (slant <= high)
+        if m.sum():
+            print(f"slant ({low}, {high}]: {held[m].sum()} of {m.sum()} held "
+                  f"({100 * held[m].mean():.1f} %); first-ranked {held[m & first].sum()} of "
+                  f"{(m & first).sum()}")
+
+
+if __name__ == "__main__":
+    from boxgrasp.teacher.objects import resolve
+
+    sets, seeds, out = sys.argv[1].split(";"), int(sys.argv[2]), sys.argv[3]
+    jobs = [(n, s) for group in sets for n in resolve(group) for s in range(seeds)]
+    rows = []
+    with mp.get_context("spawn").Pool(2) as pool, open(out, "w") as f:
+        for found in pool.imap_unordered(job, jobs):
+            for r in found:
+                f.write(json.dumps(r) + "\n")
+                rows.append(r)
+    table(rows)
