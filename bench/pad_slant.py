@@ -85,6 +85,8 @@ def job(args: tuple) -> list[dict]:
             code = execute(hand, body, g).code
             out.append({"object": name, "seed": seed, "rank": g.rank, "code": code,
                         "score_taper": g.scores.taper, "success": g.scores.success,
+                        "fit": g.scores.fit, "fill": g.scores.fill, "view": g.scores.view,
+                        "flare": g.scores.flare, "width": g.width, "opening": g.opening,
                         **measures(g, pts, hand_spec.finger_width, hand_spec.finger_length)})
     finally:
         scene.close()
