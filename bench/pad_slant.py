@@ -10,8 +10,11 @@ the pads of each, the object's points between the open fingers (the rendered obj
 points of the depth image; the bins of ``ranking.pad_taper``: 5 across the pad in 3 bands
 along the fingers) give each flank's line across the pad, the largest and the smallest
 offset along the closing direction: the taper is the difference of the two flanks' slopes,
-the slant their mean. One JSON line per executed pre-grasp; then the share that held, by
-slant, among those the taper rule keeps (``scores.taper`` ≤ 1.5).
+the slant their mean. Also where each pad first touches the points as the fingers close, the
+surface normal there, and the larger angle between a normal and the line joining the two
+contacts (the antipodal angle). One JSON line per executed pre-grasp; then the share that
+held, by slant and by antipodal angle, among those the taper rule keeps
+(``scores.taper`` ≤ 1.5).
 """
 import json
 import multiprocessing as mp
@@ -23,6 +26,43 @@ import numpy as np
 HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
+
+def antipodal(g, points: np.ndarray, pad: float, finger: float) -> dict:
+    """Where each pad first touches the object's points as the fingers close, the surface
+    normal there (PCA of the points within 8 mm), and the angle between each normal and the
+    line joining the two contacts (the larger of the two), in degrees."""
+    from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
+
+    axes = Rotation.from_quat(g.quaternion).as_matrix()
+    local = (points - np.asarray(g.position)) @ axes
+    x, y, z = local[:, 0], local[:, 1], local[:, 2]
+    between = (np.abs(x) <= pad / 2) & (np.abs(y) <= g.opening / 2) & (z <= 0.1 * finger) \
+        & (z >= -finger)
+    if between.sum() < 6:
+        return {"angle": 90.0, "contact_points": int(between.sum())}
+    tree = cKDTree(local)
+    contacts, normals = [], []
+    for side in (1, -1):
+        ys = side * y[between]
+        first = np.flatnonzero(between)[ys >= ys.max() - 0.002]
+        c = local[first].mean(axis=0)
+        near = local[tree.query_ball_point(c, 0.008)]
+        if len(near) < 5:
+            return {"angle": 90.0, "contact_points": int(between.sum())}
+        _, _, vt = np.linalg.svd(near - near.mean(axis=0), full_matrices=False)
+        n = vt[2] * np.sign(vt[2][1] * side or 1)  # outward: towards the pad
+        contacts.append(c)
+        normals.append(n)
+    line = contacts[0] - contacts[1]
+    length = np.linalg.norm(line)
+    if length < 1e-6:
+        return {"angle": 90.0, "contact_points": int(between.sum())}
+    line /= length
+    a0 = np.degrees(np.arccos(np.clip(normals[0] @ line, -1, 1)))
+    a1 = np.degrees(np.arccos(np.clip(-normals[1] @ line, -1, 1)))
+    return {"angle": float(max(a0, a1)), "contact_points": int(between.sum())}
+
 
 def measures(g, points: np.ndarray, pad: float, finger: float) -> dict:
     """The steepest band's taper, slant and flank slope of pre-grasp ``g`` (see above)."""
@@ -87,7 +127,8 @@ def job(args: tuple) -> list[dict]:
                         "score_taper": g.scores.taper, "success": g.scores.success,
                         "fit": g.scores.fit, "fill": g.scores.fill, "view": g.scores.view,
                         "flare": g.scores.flare, "width": g.width, "opening": g.opening,
-                        **measures(g, pts, hand_spec.finger_width, hand_spec.finger_length)})
+                        **measures(g, pts, hand_spec.finger_width, hand_spec.finger_length),
+                        **antipodal(g, pts, hand_spec.finger_width, hand_spec.finger_length)})
     finally:
         scene.close()
     return out
@@ -106,6 +147,14 @@ def table(rows: list[dict]) -> None:
             print(f"slant ({low}, {high}]: {held[m].sum()} of {m.sum()} held "
                   f"({100 * held[m].mean():.1f} %); first-ranked {held[m & first].sum()} of "
                   f"{(m & first).sum()}")
+    if not all("angle" in r for r in rows):
+        return
+    angle = np.array([r["angle"] for r in rows])
+    for low, high in ((0, 30), (30, 45), (45, 89.9), (89.9, 180)):
+        m = kept & (angle > low) & (angle <= high) if low else kept & (angle <= high)
+        if m.sum():
+            print(f"antipodal angle ({low}, {high}]°: {held[m].sum()} of {m.sum()} held "
+                  f"({100 * held[m].mean():.1f} %)")
 
 
 if __name__ == "__main__":
