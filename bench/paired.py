@@ -2,7 +2,7 @@
 by scene in one process, for a change that alters plans.
 
     python bench/paired.py REF --objects sim-validation --seeds 0 10 [--jobs 2] [--out F.jsonl]
-        [--jitter K [--jitter-mm 3] [--jitter-deg 3]] [--timeout S]
+        [--jitter K [--jitter-mm 3] [--jitter-deg 3]] [--clutter N] [--timeout S]
 
 Each scene is the simulated-hand client's (``drop(name, seed, 0)``, the table camera's depth
 image); both trees plan the same image as the client asks (``up``, the task ``pick``, three
@@ -16,6 +16,10 @@ JSON line per scene (an interrupted run resumes from it). With ``--jitter K`` ea
 pre-grasp is executed K more times, each off by a seeded error of a robot's calibration (the
 same errors for both trees' grasps of a scene), and the share that held is a graded outcome:
 a grasp near its limit lands either way in one execution, and the share says how near.
+With ``--clutter N`` each scene has N other objects
+around the target (``drop``'s distractors), and each record also says whether each tree's
+first pre-grasp, the hand moved from its stand-off to its grasp, passes through another
+object (``ref_crossed``/``this_crossed``: a robot's arm would run into it on the way in).
 A rule for adopting the change is
 written down before the run (e.g. ``views.md``, "A compiled hull, PCA frame and scene").
 """
@@ -68,6 +72,24 @@ def jittered(g, scene: str, k: int, mm: float, deg: float) -> dict:
             "preshape": g.preshape, "opening": g.opening}
 
 
+def crosses(scene, hand, body: int, g, steps: int = 20) -> bool:
+    """Whether the hand, teleported along pre-grasp ``g``'s way in (from its stand-off to its
+    grasp, ``steps`` poses), meets any body but the hand, the object ``body`` and the table
+    (no physics step: the geometry only)."""
+    import numpy as np
+
+    p, client = scene.p, scene.client
+    others = [p.getBodyUniqueId(i, physicsClientId=client)
+              for i in range(p.getNumBodies(physicsClientId=client))]
+    others = [o for o in others if o not in (hand.body, body, scene.table)]
+    start, end = np.asarray(g.standoff), np.asarray(g.position)
+    for t in np.linspace(0, 1, steps):
+        hand.reset(start + t * (end - start), list(g.quaternion), g.preshape, g.opening)
+        if any(p.getClosestPoints(hand.body, o, 0.0, physicsClientId=client) for o in others):
+            return True
+    return False
+
+
 def _scene(job: tuple) -> dict:
     folder, name, seed, jitter = job
     import numpy as np
@@ -79,7 +101,8 @@ def _scene(job: tuple) -> dict:
 
     sys.path.insert(0, folder)
     trees = {"ref": importlib.import_module(f"{OLD}.plan").prepare, "this": prepare}
-    scene, body = drop(name, seed, 0)
+    clutter = jitter.get("clutter", 0)
+    scene, body = drop(name, seed, clutter)
     hand = HANDS["panda"](scene.client)
     record: dict = {"object": name, "seed": seed}
     try:
@@ -102,6 +125,9 @@ def _scene(job: tuple) -> dict:
             g = result.pregrasps[0]
             key = (tuple(np.round(g.position, 5)), tuple(np.round(g.quaternion, 5)),
                    g.preshape, round(g.opening, 5))
+            if clutter:
+                scene.p.restoreState(state, physicsClientId=scene.client)
+                record[f"{label}_crossed"] = crosses(scene, hand, body, g)
             if key not in done:
                 scene.p.restoreState(state, physicsClientId=scene.client)
                 code = execute(hand, body, g).code
@@ -140,6 +166,12 @@ def summary(records: list[dict]) -> str:
                      f"of {len(ruled)} planned scenes; the rule differs in {len(differ)}"
                      + (f" ({', '.join(differ[:12])}{', …' if len(differ) > 12 else ''})"
                         if differ else ""))
+    crossed = [r for r in records if "ref_crossed" in r or "this_crossed" in r]
+    if crossed:
+        counts = {label: sum(r.get(f"{label}_crossed", False) for r in crossed)
+                  for label in ("ref", "this")}
+        lines.append(f"the first grasp's way in passes through another object: ref "
+                     f"{counts['ref']}, this {counts['this']} of {len(crossed)} planned scenes")
     held = [r for r in records if "ref_held" in r or "this_held" in r]
     if held:
         import numpy as np
@@ -184,6 +216,9 @@ def main() -> None:
                              "report the share that held: a graded outcome per scene")
     parser.add_argument("--jitter-mm", type=float, default=3.0)
     parser.add_argument("--jitter-deg", type=float, default=3.0)
+    parser.add_argument("--clutter", type=int, default=0, metavar="N",
+                        help="N other objects around each target (and whether each first "
+                             "pre-grasp's way in passes through one)")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--timeout", type=float, default=SCENE_TIMEOUT,
                         help="seconds one scene may take before its worker is stopped (it is "
@@ -200,7 +235,8 @@ def main() -> None:
     done = {(r["object"], r["seed"]) for r in records}
     jobs = [(n, s) for n in resolve(args.objects) for s in range(*args.seeds)
             if (n, s) not in done]
-    jitter = {"count": args.jitter, "mm": args.jitter_mm, "deg": args.jitter_deg}
+    jitter = {"count": args.jitter, "mm": args.jitter_mm, "deg": args.jitter_deg,
+              "clutter": args.clutter}
     unfinished = []
     with tempfile.TemporaryDirectory() as folder:
         export(args.ref, Path(folder))
