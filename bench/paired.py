@@ -85,6 +85,7 @@ def crosses(scene, hand, body: int, g, steps: int = 20) -> bool:
     start, end = np.asarray(g.standoff), np.asarray(g.position)
     for t in np.linspace(0, 1, steps):
         hand.reset(start + t * (end - start), list(g.quaternion), g.preshape, g.opening)
+        p.performCollisionDetection(physicsClientId=client)  # the bodies' bounds, updated
         if any(p.getClosestPoints(hand.body, o, 0.0, physicsClientId=client) for o in others):
             return True
     return False
@@ -98,6 +99,7 @@ def _scene(job: tuple) -> dict:
     from boxgrasp.plan import prepare
     from boxgrasp.teacher.hands import HANDS, execute
     from boxgrasp.teacher.render import TABLE_CAMERA, drop
+    from clients.sim import nearest_object
 
     sys.path.insert(0, folder)
     trees = {"ref": importlib.import_module(f"{OLD}.plan").prepare, "this": prepare}
@@ -125,17 +127,22 @@ def _scene(job: tuple) -> dict:
             g = result.pregrasps[0]
             key = (tuple(np.round(g.position, 5)), tuple(np.round(g.quaternion, 5)),
                    g.preshape, round(g.opening, 5))
+            # In clutter the service plans for the object it chooses: a grasp counts for the
+            # object nearest its target (in the scene as the camera saw it), as the
+            # simulated-hand client counts it.
+            target = body
             if clutter:
                 scene.p.restoreState(state, physicsClientId=scene.client)
-                record[f"{label}_crossed"] = crosses(scene, hand, body, g)
+                target = nearest_object(scene, g)
+                record[f"{label}_crossed"] = crosses(scene, hand, target, g)
             if key not in done:
                 scene.p.restoreState(state, physicsClientId=scene.client)
-                code = execute(hand, body, g).code
+                code = execute(hand, target, g).code
                 held = [code == "lifted"]
                 for k in range(jitter["count"]):
                     scene.p.restoreState(state, physicsClientId=scene.client)
                     moved = jittered(g, f"{name}:{seed}", k, jitter["mm"], jitter["deg"])
-                    held.append(execute(hand, body, moved).success)
+                    held.append(execute(hand, target, moved).success)
                 done[key] = (code, float(np.mean(held)))
             record[label] = done[key][0]
             if jitter["count"]:
