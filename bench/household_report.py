@@ -66,15 +66,14 @@ def main() -> None:
     feasible: dict[tuple, bool] = defaultdict(bool)
     path = prefix.with_name(prefix.name + "_feasibility.json")
     searches = json.loads(path.read_text())["searches"] if path.exists() else []
-    for s in searches:
-        feasible[(s["name"], s["seed"])] |= s["feasible"]
-    searched = {(s["name"], s["seed"]) for s in searches}
     # Infeasible as the issue defines it: a failed trial whose independent search (on the
     # true geometry) lifts nothing.
     lifted: dict[tuple, bool] = defaultdict(bool)
     for s in searches:
+        feasible[(s["name"], s["seed"])] |= s["feasible"]
         if s.get("how") == "independent":
             lifted[(s["name"], s["seed"])] |= s["feasible"]
+    searched = {(s["name"], s["seed"]) for s in searches}
     names = sorted(by)
     others = [k for k in ("object cloud", "camera cloud", "backup", "largest_box", "by_vol",
                           "paper_rule", "random", "centroid", "root_box")

@@ -26,6 +26,8 @@ import numpy as np
 HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
+from boxgrasp.ranking import TAPER_BANDS, TAPER_LIMIT  # noqa: E402
+
 
 def antipodal(g, points: np.ndarray, pad: float, finger: float) -> dict:
     """Where each pad first touches the object's points as the fingers close, the surface
@@ -74,7 +76,7 @@ def measures(g, points: np.ndarray, pad: float, finger: float) -> dict:
     step = pad / 4
     column = np.floor(across / step + 2.5).astype(int)
     between = (column >= 0) & (column <= 4) & (np.abs(closing) <= g.opening / 2)
-    bands = (0.1, -0.3, -0.6, -1.0)
+    bands = TAPER_BANDS
     best = {"taper": 0.0, "slant": 0.0, "flank": 0.0}
     for top, bottom in zip(bands[:-1], bands[1:], strict=True):
         band = between & (along <= top) & (along > bottom)
@@ -138,7 +140,7 @@ def table(rows: list[dict]) -> None:
     """The share held by slant, among the pre-grasps the taper rule keeps."""
     held = np.array([r["code"] == "lifted" for r in rows])
     slant = np.array([r["slant"] for r in rows])
-    kept = np.array([r["score_taper"] <= 1.5 for r in rows])
+    kept = np.array([r["score_taper"] <= TAPER_LIMIT for r in rows])
     first = np.array([r["rank"] == 0 for r in rows])
     print(f"{len(rows)} pre-grasps of {len({(r['object'], r['seed']) for r in rows})} scenes")
     for low, high in ((0, 0.5), (0.5, 0.75), (0.75, 1.0), (1.0, np.inf)):

@@ -92,7 +92,7 @@ def crosses(scene, hand, body: int, g, steps: int = 20) -> bool:
 
 
 def _scene(job: tuple) -> dict:
-    folder, name, seed, jitter = job
+    folder, name, seed, settings = job
     import numpy as np
     from against import OLD
 
@@ -103,7 +103,7 @@ def _scene(job: tuple) -> dict:
 
     sys.path.insert(0, folder)
     trees = {"ref": importlib.import_module(f"{OLD}.plan").prepare, "this": prepare}
-    clutter = jitter.get("clutter", 0)
+    clutter = settings["clutter"]
     scene, body = drop(name, seed, clutter)
     hand = HANDS["panda"](scene.client)
     record: dict = {"object": name, "seed": seed}
@@ -139,13 +139,13 @@ def _scene(job: tuple) -> dict:
                 scene.p.restoreState(state, physicsClientId=scene.client)
                 code = execute(hand, target, g).code
                 held = [code == "lifted"]
-                for k in range(jitter["count"]):
+                for k in range(settings["count"]):
                     scene.p.restoreState(state, physicsClientId=scene.client)
-                    moved = jittered(g, f"{name}:{seed}", k, jitter["mm"], jitter["deg"])
+                    moved = jittered(g, f"{name}:{seed}", k, settings["mm"], settings["deg"])
                     held.append(execute(hand, target, moved).success)
                 done[key] = (code, float(np.mean(held)))
             record[label] = done[key][0]
-            if jitter["count"]:
+            if settings["count"]:
                 record[f"{label}_held"] = done[key][1]
         record["same_grasp"] = len(done) <= 1
     finally:
@@ -242,15 +242,15 @@ def main() -> None:
     done = {(r["object"], r["seed"]) for r in records}
     jobs = [(n, s) for n in resolve(args.objects) for s in range(*args.seeds)
             if (n, s) not in done]
-    jitter = {"count": args.jitter, "mm": args.jitter_mm, "deg": args.jitter_deg,
-              "clutter": args.clutter}
+    settings = {"count": args.jitter, "mm": args.jitter_mm, "deg": args.jitter_deg,
+                "clutter": args.clutter}
     unfinished = []
     with tempfile.TemporaryDirectory() as folder:
         export(args.ref, Path(folder))
         sys.modules.pop("boxgrasp_against", None)
         # Supervised workers: a scene that hangs, raises or kills its worker is listed, not
         # written (a rerun with --out tries it again), and the others go on.
-        for job, status, result in supervise([(folder, n, s, jitter) for n, s in jobs], _scene,
+        for job, status, result in supervise([(folder, n, s, settings) for n, s in jobs], _scene,
                                              args.jobs, args.timeout):
             if status != "done":
                 unfinished.append(f"{job[1]} seed {job[2]}: {status} ({str(result)[:200]})")

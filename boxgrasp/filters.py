@@ -1003,7 +1003,7 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
         stopped = rows[ctx.stopped[rows]]
         removed[stopped] = True
         grip, need = Listed(grip), Listed(need)
-        blocked = ctx.blocked if ctx.blocked is not None else np.zeros(len(h), dtype=bool)
+        blocked = ctx.blocked  # set with ctx.stopped, by clear_hand
         verdict.explain(stopped[~blocked[stopped]], "object_in_the_way", lambda i: (
             f"the hand meets the object itself with {max(grip[i], 0.0):.3f} m of it between "
             f"the fingers; a grip needs {need[i]:.3f} m"))
