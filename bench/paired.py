@@ -2,7 +2,7 @@
 by scene in one process, for a change that alters plans.
 
     python bench/paired.py REF --objects sim-validation --seeds 0 10 [--jobs 2] [--out F.jsonl]
-        [--jitter K [--jitter-mm 3] [--jitter-deg 3]] [--clutter N] [--timeout S]
+        [--jitter K [--jitter-mm 3] [--jitter-deg 3]] [--clutter N] [--shelf] [--timeout S]
 
 Each scene is the simulated-hand client's (``drop(name, seed, 0)``, the table camera's depth
 image); both trees plan the same image as the client asks (``up``, the task ``pick``, three
@@ -20,6 +20,14 @@ With ``--clutter N`` each scene has N other objects
 around the target (``drop``'s distractors), and each record also says whether each tree's
 first pre-grasp, the hand moved from its stand-off to its grasp, passes through another
 object (``ref_crossed``/``this_crossed``: a robot's arm would run into it on the way in).
+With ``--shelf`` a shelf board is over each target (:func:`add_shelf`), in the camera's
+image where the camera sees it and in the request's ``scene_boxes`` (a robot knows its
+furniture), the request asks for the object nearest the target's centre
+(``segmentation.object`` ``nearest``, as a controller that knows where its object stands),
+the records say whether each first pre-grasp's way in passes through the
+board, and the board is taken away before the grasps are executed (the lift and shake
+measure the grip, not the shelf): a first try counts for a robot where it lifted and did not
+cross (the summary's "lifted, not crossing").
 A rule for adopting the change is
 written down before the run (e.g. ``views.md``, "A compiled hull, PCA frame and scene").
 """
@@ -39,13 +47,57 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
 
-def plan_view(prepare, depth):
+def plan_view(prepare, depth, **more):
     """One tree's plan (its ``prepare``) of the table camera's ``depth`` image, as the
-    simulated-hand client asks for it; an empty plan may raise that tree's InputError."""
+    simulated-hand client asks for it (and ``more`` of the request's fields); an empty plan
+    may raise that tree's InputError."""
     from boxgrasp.teacher.render import TABLE_CAMERA, TABLE_RANGE
 
     return prepare(depth=depth, calibration=TABLE_CAMERA.world_calibration(), up=[0, 0, 1],
-                   stereo=TABLE_RANGE, task="pick", max_results=3)[0].select()
+                   stereo=TABLE_RANGE, task="pick", max_results=3, **more)[0].select()
+
+
+#: The shelf board over a target (``--shelf``): full extents (m) away from the camera, across
+#: and up; the range of its underside's height over the target's top (m; a cupboard's shelf
+#: a little above what stands under it); how far its front edge reaches past the target's
+#: centre towards the camera (m; the camera, 37 degrees above the table, still sees the
+#: object under it).
+SHELF = {"extents": (0.30, 0.40, 0.02), "gap": (0.08, 0.20), "front": 0.03}
+
+
+def add_shelf(scene, body: int, scene_name: str) -> tuple[int, dict]:
+    """A static board over object ``body`` (:data:`SHELF`), its underside a height over the
+    object's top drawn for ``scene_name`` and its long side across the table camera's line of
+    sight; and the request's fields for it: the object nearest the object's centre (its
+    bounds' middle), and the board as a scene box (a robot knows its furniture; the camera
+    does not see a board above its own height)."""
+    import zlib
+
+    import numpy as np
+
+    from boxgrasp.teacher.render import TABLE_CAMERA
+
+    p, client = scene.p, scene.client
+    low, high = (np.asarray(v) for v in p.getAABB(body, physicsClientId=client))
+    centre = (low + high) / 2
+    toward = np.asarray(TABLE_CAMERA.eye[:2]) - centre[:2]
+    toward /= np.linalg.norm(toward)
+    rng = np.random.default_rng(zlib.crc32(f"shelf:{scene_name}".encode()))
+    depth, width, thick = SHELF["extents"]
+    middle = centre[:2] + toward * (SHELF["front"] - depth / 2)
+    z = high[2] + rng.uniform(*SHELF["gap"]) + thick / 2
+    half = [depth / 2, width / 2, thick / 2]
+    shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
+    look = p.createVisualShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
+    yaw = float(np.arctan2(toward[1], toward[0]))
+    turn = p.getQuaternionFromEuler([0, 0, yaw])
+    shelf = p.createMultiBody(0, shape, look, basePosition=[*middle, z],
+                              baseOrientation=turn, physicsClientId=client)
+    box = {"center": [*middle.tolist(), float(z)],
+           "rotation": np.reshape(p.getMatrixFromQuaternion(turn), (3, 3)).tolist(),
+           "extents": [depth, width, thick]}
+    return shelf, {"segmentation": {"object": "nearest", "object_point": centre.tolist()},
+                   "scene_boxes": [box]}
 
 
 def jittered(g, scene: str, k: int, mm: float, deg: float) -> dict:
@@ -108,12 +160,15 @@ def _scene(job: tuple) -> dict:
     hand = HANDS["panda"](scene.client)
     record: dict = {"object": name, "seed": seed}
     try:
-        depth = scene.depth_image(TABLE_CAMERA)
         state = scene.p.saveState(physicsClientId=scene.client)
-        done: dict = {}
+        shelf, more = None, {}
+        if settings.get("shelf"):
+            shelf, more = add_shelf(scene, body, f"{name}:{seed}")
+        depth = scene.depth_image(TABLE_CAMERA)
+        firsts: dict = {}
         for label, plan in trees.items():
             try:
-                result = plan_view(plan, depth)
+                result = plan_view(plan, depth, **more)
             except Exception as error:  # an InputError: the service's 422, an empty plan
                 record[label], record[f"{label}_error"] = "empty", str(error)[:200]
                 continue
@@ -125,8 +180,6 @@ def _scene(job: tuple) -> dict:
             # field has none.
             record[f"{label}_rule"] = getattr(result, "quality_rule", None)
             g = result.pregrasps[0]
-            key = (tuple(np.round(g.position, 5)), tuple(np.round(g.quaternion, 5)),
-                   g.preshape, round(g.opening, 5))
             # In clutter the service plans for the object it chooses: a grasp counts for the
             # object nearest its target (in the scene as the camera saw it), as the
             # simulated-hand client counts it.
@@ -134,7 +187,15 @@ def _scene(job: tuple) -> dict:
             if clutter:
                 scene.p.restoreState(state, physicsClientId=scene.client)
                 target = nearest_object(scene, g)
+            if clutter or shelf is not None:
                 record[f"{label}_crossed"] = crosses(scene, hand, target, g)
+            firsts[label] = (g, target)
+        if shelf is not None:  # the grip is measured without it (the way in is, above)
+            scene.p.removeBody(shelf, physicsClientId=scene.client)
+        done: dict = {}
+        for label, (g, target) in firsts.items():
+            key = (tuple(np.round(g.position, 5)), tuple(np.round(g.quaternion, 5)),
+                   g.preshape, round(g.opening, 5))
             if key not in done:
                 scene.p.restoreState(state, physicsClientId=scene.client)
                 code = execute(hand, target, g).code
@@ -179,6 +240,10 @@ def summary(records: list[dict]) -> str:
                   for label in ("ref", "this")}
         lines.append(f"the first grasp's way in passes through another object: ref "
                      f"{counts['ref']}, this {counts['this']} of {len(crossed)} planned scenes")
+        clear = {label: sum(r[label] == "lifted" and not r.get(f"{label}_crossed", False)
+                            for r in records) for label in ("ref", "this")}
+        lines.append(f"lifted, not crossing: ref {clear['ref']}, this {clear['this']} of "
+                     f"{len(records)}")
     held = [r for r in records if "ref_held" in r or "this_held" in r]
     if held:
         import numpy as np
@@ -226,6 +291,9 @@ def main() -> None:
     parser.add_argument("--clutter", type=int, default=0, metavar="N",
                         help="N other objects around each target (and whether each first "
                              "pre-grasp's way in passes through one)")
+    parser.add_argument("--shelf", action="store_true",
+                        help="a shelf board over each target (add_shelf): the camera sees it, "
+                             "and each first pre-grasp's way in is tested against it")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--timeout", type=float, default=SCENE_TIMEOUT,
                         help="seconds one scene may take before its worker is stopped (it is "
@@ -243,7 +311,7 @@ def main() -> None:
     jobs = [(n, s) for n in resolve(args.objects) for s in range(*args.seeds)
             if (n, s) not in done]
     settings = {"count": args.jitter, "mm": args.jitter_mm, "deg": args.jitter_deg,
-                "clutter": args.clutter}
+                "clutter": args.clutter, "shelf": args.shelf}
     unfinished = []
     with tempfile.TemporaryDirectory() as folder:
         export(args.ref, Path(folder))
