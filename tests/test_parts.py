@@ -318,10 +318,11 @@ def test_a_rounded_end_is_grasped_on_a_narrower_edge_band():
 
 
 def test_a_blob_squeezed_out_by_a_narrowing_flank_is_grasped_on_a_flat_one():
-    """random/120 at seed 0: the model's first grasp closes the pads on a flank that narrows
-    across them (taper 2.9) and the blob slips out; ranked after the grasps on flat flanks
-    (``taper_last``), the first is one of those, and it lifts the blob in pybullet."""
-    world, body = drop("random/120", seed=0)
+    """random/145 at seed 0: the model's first grasp closes the pads on a flank that narrows
+    across them (a taper over 1.5) and the blob slips out; ranked after the grasps on flat
+    flanks (``taper_last``), the first is one of those, and it lifts the blob in pybullet.
+    (random/120 was this scene until the model learnt to put it last itself.)"""
+    world, body = drop("random/145", seed=0)
     try:
         view = view_of(world)
         model = plan_images(**view, task="pick", max_results=3, taper_last=False)
@@ -362,16 +363,17 @@ def test_pads_on_a_ridge_under_a_shoulder_flare_and_on_a_wall_do_not():
 
 
 def test_a_bottle_taken_under_its_shoulder_is_grasped_on_its_wall():
-    """A 7 cm bottle (generated, bottle seed 37) at scene seed 2: the model's first grasp
-    closes the pads on the body's edge under the shoulder and the bottle slips out; ranked
-    after the others (``flare_last``), the first grasp lifts it in pybullet."""
+    """A bottle (generated, bottle seed 41) at scene seed 2: the model's first grasp closes
+    the pads on the body's edge under the shoulder and the bottle slips out; ranked after the
+    others (``flare_last``), the first grasp lifts it in pybullet. (Bottle seed 37 was this
+    scene until the model learnt to put it last itself.)"""
     import tempfile
     from pathlib import Path
 
     from boxgrasp.teacher import generated
 
     folder = Path(tempfile.mkdtemp()) / "bottle"
-    generated.write_object(generated.bottle(np.random.default_rng(37)), folder, "bottle")
+    generated.write_object(generated.bottle(np.random.default_rng(41)), folder, "bottle")
     world, body = drop(str(folder / "model.urdf"), seed=2)
     try:
         prepared = prepare(**view_of(world), task="pick", max_results=3)[0]
