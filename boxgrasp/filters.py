@@ -436,6 +436,20 @@ def _finger_boxes(h: Hypotheses, hand: Hand,
     return centers, half, rotations
 
 
+def swept_parts(h: Hypotheses, centers: np.ndarray, half: np.ndarray,
+                rotations: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The palm and fingers (as from :func:`_finger_boxes`) swept along the approach from the
+    stand-off to the grasp: each part's box lengthened along the approach (its z axis, the
+    hand's) by the way in and centred half of it back, so that one box test covers every pose
+    on the way in, the stand-off's and the grasp's included."""
+    way = row_norm(h.position - h.standoff)  # (H,)
+    back = h.position - h.standoff
+    swept_centers = centers - 0.5 * back[:, None, :]
+    swept_half = half.copy()
+    swept_half[:, :, 2] += 0.5 * way[:, None]
+    return swept_centers, swept_half, rotations
+
+
 def _hand_frame_parts(h: Hypotheses, hand: Hand,
                       palm_clearance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The palm's and the fingers' centres ``(H, 3, 3)`` in the hand frame (from the tool
@@ -879,11 +893,13 @@ def _first_grip(h: Hypotheses, rows: np.ndarray, tried: np.ndarray, opening: np.
 
 def _withdraw_from_obstacles(h: Hypotheses, rows: np.ndarray, need: np.ndarray,
                              ctx: Context) -> np.ndarray:
-    """Hypotheses ``rows`` whose hand meets another object's box, withdrawn along the
-    approach by :data:`SHIFT_STEPS` fractions of the grip they can spare, the least that
-    clears winning; returns which of ``rows`` moved."""
+    """Hypotheses ``rows`` whose hand meets another object's box at the grasp or on its way
+    in from the stand-off (:func:`swept_parts`), withdrawn along the approach by
+    :data:`SHIFT_STEPS` fractions of the grip they can spare, the least that clears winning
+    (the stand-off moves back with the grasp, and its way in is tested from there); returns
+    which of ``rows`` moved."""
     moved = np.zeros(len(rows), dtype=bool)
-    centers, half, rotations = ctx.hand_parts(h)
+    centers, half, rotations = swept_parts(h, *ctx.hand_parts(h))
     clearance = ctx.settings.collision.clearance
     none = np.zeros((len(h), len(ctx.obstacles)), dtype=bool)
     hit = _collides(centers[rows], half[rows], rotations[rows], ctx.obstacles, clearance,
@@ -990,7 +1006,8 @@ def _obb_overlap(ca, ha, ra, cb, hb, rb) -> np.ndarray:
 def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> Verdict:
     """The hand (palm and fingers as boxes, fingers opened to the hypothesis's opening) must
     get to a grip without running into the object itself (:func:`clear_hand`: its points, or
-    its parts' faces) and must not intersect another object's box at the grasp pose.
+    its parts' faces) and must not intersect another object's box at the grasp pose or on
+    its way in from the stand-off (:func:`swept_parts`).
     ``which (H,)`` bool: the hypotheses to test (default all; :func:`run_all` tests those the
     pose-free filters keep)."""
     removed = np.zeros(len(h), dtype=bool)
@@ -1011,7 +1028,7 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
             "the hand would start in the object itself: its points are in the palm or a "
             "finger at the stand-off, or on the way back to it"))
     if ctx.obstacles:
-        centers, half, rotations = ctx.hand_parts(h)
+        centers, half, rotations = swept_parts(h, *ctx.hand_parts(h))
         none = np.zeros((len(rows), len(ctx.obstacles)), dtype=bool)
         hit = _collides(centers[rows], half[rows], rotations[rows], ctx.obstacles,
                         ctx.settings.collision.clearance, none)
@@ -1024,7 +1041,8 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
         def reason(i: int) -> str:
             part, box = np.argwhere(hit[row[i]])[0]  # the first part, and the first box it meets
             return (f"{names[part]} would intersect scene box {box} (another object) at the "
-                    f"grasp pose, even withdrawn to {least:.3f} m of grip")
+                    f"grasp pose or on the way in from the stand-off, even withdrawn to "
+                    f"{least:.3f} m of grip")
 
         verdict.explain(rows[met], "hand_collision", reason)
     verdict.removed = removed

@@ -31,6 +31,7 @@ from boxgrasp.points import (
     column_max,
     column_mean,
     column_min,
+    greatest_at,
     least_at,
     pick,
     row_norm,
@@ -40,6 +41,10 @@ from boxgrasp.points import (
 #: Clusters whose footprints overlap by this share of the smaller one's are one object (see
 #: :func:`merge_stacked`).
 STACKED = 0.25
+#: A cluster whose lowest point is more than this (m) above the support does not stand on it;
+#: within :data:`ATTACHED` (m) of a cluster that does, it is a part of that one.
+FLOATING = 0.02
+ATTACHED = 0.03
 #: Grids of at most this many cells number their occupied cells densely (see :func:`cluster`).
 DENSE_CELLS = 1 << 24
 #: A cluster this share of a cloud's points is an object even under ``min_cluster``: an
@@ -415,11 +420,16 @@ def _components(count, first, second):  # pragma: no cover - compiled; see clust
 
 
 def merge_stacked(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
-                  cell: float = 0.01, share: float = STACKED) -> np.ndarray:
+                  cell: float = 0.01, share: float = STACKED, floor: float | None = None,
+                  lift: float = FLOATING, reach: float = ATTACHED) -> np.ndarray:
     """Cluster ``labels (N,)`` with those merged whose footprints — the cells of side ``cell``
     (m) they cover seen along ``normal`` (up) — overlap by at least ``share`` of the smaller
     one's: parts one above the other are one object (a duck's head over its body, which the
-    camera sees apart where the body hides the neck), or a stack grasped as one."""
+    camera sees apart where the body hides the neck), or a stack grasped as one. Not where
+    one of the two floats (its lowest point more than ``lift`` above the support at height
+    ``floor`` along ``normal``; default: the lowest point of all) and in every cell they share
+    it is more than ``reach`` above or below the other: a shelf over the object, not a part
+    of it."""
     count = int(labels.max()) + 1 if len(labels) else 0
     if count < 2:
         return labels  # one cluster (an object's own points): nothing to merge
@@ -429,22 +439,36 @@ def merge_stacked(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
     pairs = np.unique(cells * count + labels)  # (cell, cluster), sorted by cell
     cell_of, label_of = np.divmod(pairs, count)
     footprint = np.bincount(label_of, minlength=count)
-    # Clusters sharing a cell: consecutive pairs of the same cell, all combinations.
+    # Clusters sharing a cell: consecutive pairs of the same cell, all combinations (``at``:
+    # the two pairs' rows of ``pairs``).
     starts = np.flatnonzero(np.r_[True, cell_of[1:] != cell_of[:-1]])
     sizes = np.diff(np.r_[starts, len(cell_of)])
-    a, b = [], []
+    first, second = [], []
     for k in range(2, int(sizes.max()) + 1 if len(sizes) else 0):
         for i in range(k):
             for j in range(i + 1, k):
                 rows = starts[sizes == k]
-                a.append(label_of[rows + i])
-                b.append(label_of[rows + j])
-    if not a:
+                first.append(rows + i)
+                second.append(rows + j)
+    if not first:
         return labels
-    a, b = np.concatenate(a), np.concatenate(b)
-    edge, shared = np.unique(a * count + b, return_counts=True)
+    first, second = np.concatenate(first), np.concatenate(second)
+    a, b = label_of[first], label_of[second]
+    edge, which, shared = np.unique(a * count + b, return_inverse=True, return_counts=True)
     a, b = np.divmod(edge, count)
     keep = shared >= share * np.minimum(footprint[a], footprint[b])
+    height = points @ normal
+    lowest = least_at(labels, height, count)
+    floats = lowest - (float(lowest.min()) if floor is None else floor) > lift
+    if (keep & (floats[a] | floats[b])).any():
+        # Each shared cell's gap between the two (negative where they overlap in height),
+        # the least over the cells each pair shares.
+        _, inverse = np.unique(cells * count + labels, return_inverse=True)
+        low, high = least_at(inverse, height, len(pairs)), greatest_at(inverse, height,
+                                                                      len(pairs))
+        gap = np.maximum(low[second] - high[first], low[first] - high[second])
+        apart = least_at(which, gap, len(edge)) > reach
+        keep &= ~((floats[a] | floats[b]) & apart)
     return _components(count, np.ascontiguousarray(a[keep], dtype=np.int64),
                        np.ascontiguousarray(b[keep], dtype=np.int64))[labels]
 
@@ -511,12 +535,6 @@ def _extent(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
     return high - low
 
 
-#: A cluster whose lowest point is more than this (m) above the support does not stand on it;
-#: within :data:`ATTACHED` (m) of a cluster that does, it is a part of that one.
-FLOATING = 0.02
-ATTACHED = 0.03
-
-
 def merge_floating(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
                    floor: float | None, least: int, lift: float = FLOATING,
                    reach: float = ATTACHED) -> np.ndarray:
@@ -553,13 +571,14 @@ def _objects(points: np.ndarray, keep: np.ndarray, tolerance: float, normal, lea
     """The clusters of the ``keep`` points of at least ``least`` points (index arrays, largest
     first), the labels of the smaller ones and every cluster's size. With ``normal`` (up),
     clusters one above the other (:func:`merge_stacked`) and parts that float beside one
-    that stands on the support at height ``floor`` (:func:`merge_floating`) are joined."""
+    that stands on the support at height ``floor`` (:func:`merge_floating`) are joined (not a
+    shelf over an object: see :func:`merge_stacked`)."""
     index = np.flatnonzero(keep)
     points = pick(points, index)
     labels = cluster(points, tolerance)
     if normal is not None:
         normal = np.asarray(normal, float)
-        labels = merge_stacked(points, labels, normal)
+        labels = merge_stacked(points, labels, normal, floor=floor)
         labels = merge_floating(points, labels, normal, floor, least)
     sizes = np.bincount(labels) if len(labels) else np.zeros(0, dtype=np.int64)
     big = np.flatnonzero(sizes >= least)

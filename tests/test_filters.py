@@ -148,6 +148,35 @@ def test_collision_with_a_neighbour():
     assert "scene box 0 (another object)" in v["collision"].reasons[squeezed]
 
 
+def test_another_object_on_the_way_in_from_the_stand_off_removes_the_grasp():
+    """A shelf above a block, clear of the top-down hand at its grasp but across its way down
+    from the stand-off, removes the grasp (the hand would pass through it); the same shelf
+    above the stand-off does not. The swept hand is the hand at every pose on the way in."""
+    from boxgrasp.filters import swept_parts
+
+    block = [Box([0, 0, 0.03], EYE, [0.04, 0.04, 0.06])]
+    above = (0.3, 0.0, 1.0)
+    ctx = context(block, viewpoint=above)
+    h = hypotheses(block, ctx)
+    top = pick(h, 0, 4, 90)  # top-down, closing along y
+    assert np.allclose(h.approach[top], [0, 0, -1])
+    run_all(h, ctx)  # the hand as the filters leave it (moved to its grip)
+    centers, half, rotations = ctx.hand_parts(h)
+    highest = (centers[top, :, 2] + half[top, :, 2]).max()  # the palm's top at the grasp
+    way = float(np.linalg.norm(h.position[top] - h.standoff[top]))
+    swept_centers, swept_half, _ = swept_parts(h, centers, half, rotations)
+    assert np.isclose((swept_centers[top, :, 2] + swept_half[top, :, 2]).max(), highest + way)
+    assert np.allclose(swept_centers[top, :, 2] - swept_half[top, :, 2],
+                       centers[top, :, 2] - half[top, :, 2])  # the grasp's bottom
+    for gap, removed in ((way / 2, True), (way + 0.02, False)):
+        shelf = Box([0, 0, highest + gap + 0.01], EYE, [0.3, 0.3, 0.02])
+        h, v = verdicts(block, obstacles=[shelf], viewpoint=above)
+        assert v["collision"].removed[top] == removed, gap
+        if removed:
+            assert v["collision"].codes[top] == "hand_collision"
+            assert "on the way in from the stand-off" in v["collision"].reasons[top]
+
+
 def test_a_side_grasp_of_a_low_object_is_lifted_clear_of_the_table():
     # 4.5 cm tall: at its middle height the 6.5 cm thick palm would reach under the table.
     low = [Box([0, 0, 0.0225], EYE, [0.05, 0.05, 0.045])]

@@ -242,6 +242,22 @@ def test_a_handle_seen_apart_from_its_body_is_the_bodys():
     assert sorted(len(o) for o in without.objects) == [1500, 6000]
 
 
+def test_a_shelf_over_an_object_is_not_part_of_it():
+    """A shelf board 10 cm over a box covers the box's whole footprint; it floats, far above
+    the box in every cell they share: two objects, not one 40 cm box. A head 1.5 cm over its
+    body (its neck hidden, a gap over the clustering tolerance) is still the body's."""
+    rng = np.random.default_rng(2)
+    table = np.c_[rng.uniform(-0.4, 0.4, (30000, 2)), rng.normal(scale=0.001, size=30000)]
+    box = np.c_[rng.uniform(-0.03, 0.03, (3000, 2)), rng.uniform(0.005, 0.08, 3000)]
+    shelf = np.c_[rng.uniform(-0.2, 0.2, 8000), rng.uniform(-0.15, 0.15, 8000),
+                  rng.uniform(0.18, 0.20, 8000)]
+    result = segment(np.concatenate([table, box, shelf]), up=[0, 0, 1], min_cluster=100)
+    assert sorted(len(o) for o in result.objects) == [3000, 8000]
+    head = np.c_[rng.uniform(-0.02, 0.02, (600, 2)), rng.uniform(0.095, 0.12, 600)]
+    result = segment(np.concatenate([table, box, head]), up=[0, 0, 1], min_cluster=100)
+    assert [len(o) for o in result.objects] == [3600]
+
+
 def test_a_plain_checkered_floor_leaves_no_streaks():
     """pybullet's plain checkered floor, no texture added (a real table is that plain): the
     matcher carries the duck's disparity along its rows over the floor. Without the texture
