@@ -120,7 +120,9 @@ class Hand(Model):
     finger_length: float = Field(0.05, gt=0, le=0.3, description="palm to fingertip, m")
     finger_width: float = Field(0.02, gt=0, le=0.1, description="finger size across, m")
     palm_width: float = Field(0.2, gt=0, le=0.5, description="palm size across the fingers, m")
-    palm_depth: float = Field(0.06, gt=0, le=0.3, description="palm size along the approach, m")
+    palm_depth: float = Field(0.092, gt=0, le=0.3, description=(
+        "palm size along the approach, m (the Panda hand's, from its flange mount to the "
+        "fingers' joints)"))
     palm_thickness: float = Field(0.065, gt=0, le=0.3, description=(
         "palm size across both the approach and the closing direction, m"))
 
