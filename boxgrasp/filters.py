@@ -437,17 +437,26 @@ def _finger_boxes(h: Hypotheses, hand: Hand,
 
 
 def swept_parts(h: Hypotheses, centers: np.ndarray, half: np.ndarray,
-                rotations: np.ndarray) -> tuple[np.ndarray, ...]:
+                rotations: np.ndarray, back: np.ndarray | None = None
+                ) -> tuple[np.ndarray, ...]:
     """The palm and fingers (as from :func:`_finger_boxes`) swept along the approach from the
     stand-off to the grasp: each part's box lengthened along the approach (its z axis, the
     hand's) by the way in and centred half of it back, so that one box test covers every pose
-    on the way in, the stand-off's and the grasp's included."""
-    way = row_norm(h.position - h.standoff)  # (H,)
-    back = h.position - h.standoff
+    on the way in, the stand-off's and the grasp's included. ``back (H, 3)``: the way in,
+    grasp less stand-off (default each hypothesis's own)."""
+    back = h.position - h.standoff if back is None else back
+    way = row_norm(back)  # (H,)
     swept_centers = centers - 0.5 * back[:, None, :]
     swept_half = half.copy()
     swept_half[:, :, 2] += 0.5 * way[:, None]
     return swept_centers, swept_half, rotations
+
+
+#: Where the hand clears other objects' boxes at its grasp but not on its whole way in (a
+#: shelf over the object), the stand-off is brought in to these fractions of its distance,
+#: the farthest that clears winning (a robot's pre-grasp this close still comes in along the
+#: approach).
+STANDOFF_FRACTIONS = (0.5, 0.25)
 
 
 def _hand_frame_parts(h: Hypotheses, hand: Hand,
@@ -922,6 +931,26 @@ def _withdraw_from_obstacles(h: Hypotheses, rows: np.ndarray, need: np.ndarray,
     ctx.grip[stuck[fixed]] -= spare[fixed] * steps[best[fixed]]
     ctx._hand_parts = None
     moved[np.flatnonzero(hit)[fixed]] = True
+    # Clear at the grasp, not on the way in: the stand-off brought in (the way between is
+    # the way in already tested against the object's own points).
+    still = np.flatnonzero(hit)[~fixed]  # positions in ``rows``
+    if len(still):
+        centers, half, rotations = ctx.hand_parts(h)
+        which = rows[still]
+        open_ = ~_collides(centers[which], half[which], rotations[which], ctx.obstacles,
+                           clearance, none[which]).any(axis=(1, 2))  # clear at the grasp
+        for fraction in STANDOFF_FRACTIONS:
+            near = which[open_]
+            if not len(near):
+                break
+            way = (h.position[near] - h.standoff[near]) * fraction
+            clear = ~_collides(*swept_parts(h, centers[near], half[near], rotations[near],
+                                            way),
+                               ctx.obstacles, clearance, none[near]).any(axis=(1, 2))
+            h.standoff[near[clear]] = h.position[near[clear]] - way[clear]
+            done = np.flatnonzero(open_)[clear]
+            moved[still[done]] = True
+            open_[done] = False
     return moved
 
 
@@ -1040,9 +1069,10 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
 
         def reason(i: int) -> str:
             part, box = np.argwhere(hit[row[i]])[0]  # the first part, and the first box it meets
+            near = STANDOFF_FRACTIONS[-1] * float(np.linalg.norm(h.position[i] - h.standoff[i]))
             return (f"{names[part]} would intersect scene box {box} (another object) at the "
                     f"grasp pose or on the way in from the stand-off, even withdrawn to "
-                    f"{least:.3f} m of grip")
+                    f"{least:.3f} m of grip or with the stand-off brought in to {near:.3f} m")
 
         verdict.explain(rows[met], "hand_collision", reason)
     verdict.removed = removed

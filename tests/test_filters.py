@@ -148,11 +148,13 @@ def test_collision_with_a_neighbour():
     assert "scene box 0 (another object)" in v["collision"].reasons[squeezed]
 
 
-def test_another_object_on_the_way_in_from_the_stand_off_removes_the_grasp():
+def test_another_object_on_the_way_in_from_the_stand_off_brings_it_in_or_removes_the_grasp():
     """A shelf above a block, clear of the top-down hand at its grasp but across its way down
-    from the stand-off, removes the grasp (the hand would pass through it); the same shelf
-    above the stand-off does not. The swept hand is the hand at every pose on the way in."""
-    from boxgrasp.filters import swept_parts
+    from the stand-off: the stand-off is brought in to half or a quarter of its distance,
+    the farthest that clears the shelf (a robot's pre-grasp under it); a shelf that even a
+    quarter meets removes the grasp (the hand would pass through it); a shelf above the
+    stand-off changes nothing. The swept hand is the hand at every pose on the way in."""
+    from boxgrasp.filters import STANDOFF_FRACTIONS, swept_parts
 
     block = [Box([0, 0, 0.03], EYE, [0.04, 0.04, 0.06])]
     above = (0.3, 0.0, 1.0)
@@ -168,13 +170,19 @@ def test_another_object_on_the_way_in_from_the_stand_off_removes_the_grasp():
     assert np.isclose((swept_centers[top, :, 2] + swept_half[top, :, 2]).max(), highest + way)
     assert np.allclose(swept_centers[top, :, 2] - swept_half[top, :, 2],
                        centers[top, :, 2] - half[top, :, 2])  # the grasp's bottom
-    for gap, removed in ((way / 2, True), (way + 0.02, False)):
+    assert STANDOFF_FRACTIONS == (0.5, 0.25)
+    for gap, kept_at in ((way + 0.02, way), (0.6 * way, way / 2), (0.35 * way, way / 4),
+                         (0.1 * way, None)):
         shelf = Box([0, 0, highest + gap + 0.01], EYE, [0.3, 0.3, 0.02])
         h, v = verdicts(block, obstacles=[shelf], viewpoint=above)
-        assert v["collision"].removed[top] == removed, gap
-        if removed:
+        assert v["collision"].removed[top] == (kept_at is None), gap
+        if kept_at is None:
             assert v["collision"].codes[top] == "hand_collision"
             assert "on the way in from the stand-off" in v["collision"].reasons[top]
+            assert f"brought in to {way / 4:.3f} m" in v["collision"].reasons[top]
+        else:
+            assert np.isclose(np.linalg.norm(h.position[top] - h.standoff[top]), kept_at)
+            assert np.allclose(h.standoff[top] - h.position[top], [0, 0, kept_at])
 
 
 def test_a_side_grasp_of_a_low_object_is_lifted_clear_of_the_table():
