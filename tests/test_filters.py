@@ -379,9 +379,10 @@ def test_the_compiled_reach_test_against_the_same_test_in_numpy():
                              for b in boxes]).astype(np.float32)
     # A lid over the second box, behind the palms of its top-down hands at their stand-off:
     # they stop on the box short of their planned approach, and their way back meets it.
+    # (A 6 cm palm, as the lid's height is chosen for.)
     lid = np.array([0.15, 0.05, 0.23]) + (rng.random((200, 3)) - 0.5) * [0.04, 0.04, 0.01]
     points = np.concatenate([points, lid]).astype(np.float32)
-    ctx = context(boxes, up=(0.0, 0.0, 1.0))
+    ctx = context(boxes, up=(0.0, 0.0, 1.0), hand=Hand(palm_depth=0.06))
     h = generate(boxes, finger_length=0.05, preshape="backup", max_opening=0.08,
                  clearance=0.005, standoff=0.1)
     local, half = _hand_frame_parts(h, ctx.hand)
@@ -412,12 +413,12 @@ def test_a_hand_comes_in_only_from_a_stand_off_clear_of_the_object_and_a_clear_w
     so the way back there must hold no point of the object (the frying pan of the scanned
     confirmation: its palm at the stand-off in the pan's far wall); nor may the hand hold a
     point at the stand-off itself. In the hand's frame (z along the approach, the fingertips
-    at 0, the palm from -0.11 to -0.05): a stopper 3 cm ahead of a fingertip, and a wall
+    at 0, a 6 cm palm from -0.11 to -0.05): a stopper 3 cm ahead of a fingertip, and a wall
     behind the palm."""
     from boxgrasp.filters import STOP_SHORT, _hand_frame_parts, _reach, _reach_points
 
     box = Box(np.array([0.0, 0.0, 0.04]), EYE, np.array([0.04, 0.04, 0.08]))
-    ctx = context([box], up=(0.0, 0.0, 1.0))
+    ctx = context([box], up=(0.0, 0.0, 1.0), hand=Hand(palm_depth=0.06))
     h = generate([box], finger_length=0.05, preshape="backup", max_opening=0.08,
                  clearance=0.005, standoff=0.1).take([0])
     local, half = _hand_frame_parts(h, ctx.hand)
