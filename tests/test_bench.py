@@ -152,3 +152,37 @@ def test_the_pad_profile_summary_counts_the_flagged_and_what_ordering_them_last_
     assert out.splitlines()[0] == "3 executions, 0.667 held"
     assert ("flare > 3.0, contact <= 4 mm: 1 flagged, 0.00 held (the rest 1.000); first tries "
             "of 2 scenes with the flagged last among three: 1 -> 2") in out
+
+
+def test_an_object_under_a_shelf_is_grasped_from_a_stand_off_that_clears_it():
+    """``bench/paired.py --shelf``: a tea box with a board 12.6 cm over its top (seen by the
+    camera and sent as a scene box). The plan is made for the box alone (the shelf is an
+    object of its own, not joined to it), its first grasp comes from above with the stand-off
+    brought in under the board, the hand meets the board nowhere on its way in, and with the
+    board taken away the grasp lifts the box in pybullet."""
+    import numpy as np
+
+    from boxgrasp.plan import prepare
+    from boxgrasp.teacher.hands import HANDS, execute
+    from boxgrasp.teacher.render import TABLE_CAMERA, drop
+
+    paired = _paired()
+    name, seed = "household/lipton_tea", 1
+    scene, body = drop(name, seed)
+    try:
+        hand = HANDS["panda"](scene.client)
+        state = scene.p.saveState(physicsClientId=scene.client)
+        shelf, more = paired.add_shelf(scene, body, f"{name}:{seed}")
+        assert more["scene_boxes"][0]["extents"] == list(paired.SHELF["extents"])
+        plan = paired.plan_view(prepare, scene.depth_image(TABLE_CAMERA), **more)
+        assert plan.scene["objects"] == 2
+        first = plan.pregrasps[0]
+        assert np.allclose(first.approach, [0, 0, -1], atol=0.05)
+        assert np.linalg.norm(np.subtract(first.standoff, first.position)) < 0.1 - 1e-6
+        assert not paired.crosses(scene, hand, body, first)
+        scene.p.removeBody(shelf, physicsClientId=scene.client)
+        scene.p.restoreState(state, physicsClientId=scene.client)
+        outcome = execute(hand, body, first)
+    finally:
+        scene.close()
+    assert outcome.success, outcome.reason
