@@ -12,11 +12,13 @@ from boxgrasp.box import FACE_NAMES
 from boxgrasp.decompose import Decomposition, Part
 from boxgrasp.filters import (
     ORDER,
+    STANDOFF_FRACTIONS,
     Context,
     Selection,
     Verdict,
     cone_angles,
     lowest_point,
+    meets_obstacles,
     view_cos,
 )
 from boxgrasp.hypotheses import Hypotheses
@@ -185,6 +187,16 @@ def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str
         hint = (f"the hand runs into the object before it grips, or into another object, at "
                 f"every remaining pose{most}; a smaller hand or filters.collision.clearance "
                 "would change that")
+        blocked = meets_obstacles(h, seen, ctx)
+        if blocked.any():
+            # Another object's box (a shelf over the object) is the cause for these: say so.
+            way = np.linalg.norm(h.position[seen[blocked]] - h.standoff[seen[blocked]], axis=1)
+            hint = (f"{int(blocked.sum())} of them would meet another object's box (the "
+                    f"request's scene_boxes or another object the camera sees) at the grasp or "
+                    f"on the way in from the stand-off, even withdrawn or with the stand-off "
+                    f"brought in to {STANDOFF_FRACTIONS[-1] * way.min():.3f} m"
+                    + (f"; the other {int((~blocked).sum())} run into the object before they "
+                       f"grip{most}" if (~blocked).any() else ""))
     return f"{head}; {hint}"
 
 

@@ -954,6 +954,19 @@ def _withdraw_from_obstacles(h: Hypotheses, rows: np.ndarray, need: np.ndarray,
     return moved
 
 
+def meets_obstacles(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarray:
+    """``(len(which),)`` bool: the hypotheses ``which`` whose hand, at its pose now, meets
+    another object's box (:attr:`Context.obstacles`) at the grasp or on its way in from the
+    stand-off (:func:`swept_parts`), as the collision filter tests it."""
+    which = np.asarray(which, int)
+    if not ctx.obstacles or not len(which):
+        return np.zeros(len(which), dtype=bool)
+    centers, half, rotations = swept_parts(h, *ctx.hand_parts(h))
+    none = np.zeros((len(which), len(ctx.obstacles)), dtype=bool)
+    return _collides(centers[which], half[which], rotations[which], ctx.obstacles,
+                     ctx.settings.collision.clearance, none).any(axis=(1, 2))
+
+
 def support(h: Hypotheses, ctx: Context) -> Verdict:
     """With ``up`` known: no approach from below the support plane, and no part of the hand
     below it (the paper's hand would go into the table). Hypotheses that only go too deep are

@@ -186,3 +186,25 @@ def test_an_object_under_a_shelf_is_grasped_from_a_stand_off_that_clears_it():
     finally:
         scene.close()
     assert outcome.success, outcome.reason
+
+
+def test_an_empty_plan_under_a_shelf_says_the_shelf_is_in_the_way():
+    """A marker lying under a board 11.9 cm over it: from above the hand meets the board even
+    with its stand-off brought in to a quarter, and from the side it would go under the table.
+    The empty plan's explanation says another object's box is in the way, not only that the
+    hand runs into something."""
+    from boxgrasp.plan import prepare
+    from boxgrasp.teacher.render import TABLE_CAMERA, drop
+
+    paired = _paired()
+    name, seed = "household/large_marker", 0
+    scene, body = drop(name, seed)
+    try:
+        _, more = paired.add_shelf(scene, body, f"{name}:{seed}")
+        plan = paired.plan_view(prepare, scene.depth_image(TABLE_CAMERA), **more)
+    finally:
+        scene.close()
+    assert not plan.pregrasps
+    assert "the collision filter removed the last" in plan.explanation
+    assert "would meet another object's box" in plan.explanation
+    assert "brought in to 0.025 m" in plan.explanation
