@@ -905,8 +905,9 @@ def _withdraw_from_obstacles(h: Hypotheses, rows: np.ndarray, need: np.ndarray,
     """Hypotheses ``rows`` whose hand meets another object's box at the grasp or on its way
     in from the stand-off (:func:`swept_parts`), withdrawn along the approach by
     :data:`SHIFT_STEPS` fractions of the grip they can spare, the least that clears winning
-    (the stand-off moves back with the grasp, and its way in is tested from there); returns
-    which of ``rows`` moved."""
+    (the stand-off moves back with the grasp, and its way in is tested from there); those
+    that clear at the grasp but no withdrawal clears on the way in get their stand-off
+    brought in (:data:`STANDOFF_FRACTIONS`); returns which of ``rows`` moved."""
     moved = np.zeros(len(rows), dtype=bool)
     centers, half, rotations = swept_parts(h, *ctx.hand_parts(h))
     clearance = ctx.settings.collision.clearance

@@ -439,8 +439,8 @@ def merge_stacked(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
     pairs = np.unique(cells * count + labels)  # (cell, cluster), sorted by cell
     cell_of, label_of = np.divmod(pairs, count)
     footprint = np.bincount(label_of, minlength=count)
-    # Clusters sharing a cell: consecutive pairs of the same cell, all combinations (``at``:
-    # the two pairs' rows of ``pairs``).
+    # Clusters sharing a cell: consecutive pairs of the same cell, all combinations (``first``,
+    # ``second``: the two pairs' rows of ``pairs``).
     starts = np.flatnonzero(np.r_[True, cell_of[1:] != cell_of[:-1]])
     sizes = np.diff(np.r_[starts, len(cell_of)])
     first, second = [], []
