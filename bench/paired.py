@@ -2,7 +2,8 @@
 by scene in one process, for a change that alters plans.
 
     python bench/paired.py REF --objects sim-validation --seeds 0 10 [--jobs 2] [--out F.jsonl]
-        [--jitter K [--jitter-mm 3] [--jitter-deg 3]] [--clutter N] [--shelf] [--timeout S]
+        [--jitter K [--jitter-mm 3] [--jitter-deg 3]] [--clutter N] [--shelf | --wall]
+        [--timeout S]
 
 Each scene is the simulated-hand client's (``drop(name, seed, 0)``, the table camera's depth
 image); both trees plan the same image as the client asks (``up``, the task ``pick``, three
@@ -27,7 +28,8 @@ furniture), the request asks for the object nearest the target's centre
 the records say whether each first pre-grasp's way in passes through the
 board, and the board is taken away before the grasps are executed (the lift and shake
 measure the grip, not the shelf): a first try counts for a robot where it lifted and did not
-cross (the summary's "lifted, not crossing").
+cross (the summary's "lifted, not crossing"). ``--wall`` does the same with a wall standing
+behind each target (:func:`add_board`).
 A rule for adopting the change is
 written down before the run (e.g. ``views.md``, "A compiled hull, PCA frame and scene").
 """
@@ -63,14 +65,20 @@ def plan_view(prepare, depth, **more):
 #: centre towards the camera (m; the camera, 37 degrees above the table, still sees the
 #: object under it).
 SHELF = {"extents": (0.30, 0.40, 0.02), "gap": (0.08, 0.20), "front": 0.03}
+#: The wall behind a target (``--wall``): full extents (m) away from the camera, across and
+#: up, standing on the table; the range of the gap between the target's far side (from the
+#: camera) and the wall (m; an object put down near a backsplash).
+WALL = {"extents": (0.02, 0.40, 0.30), "gap": (0.02, 0.10)}
 
 
-def add_shelf(scene, body: int, scene_name: str) -> tuple[int, dict]:
-    """A static board over object ``body`` (:data:`SHELF`), its underside a height over the
-    object's top drawn for ``scene_name`` and its long side across the table camera's line of
-    sight; and the request's fields for it: the object nearest the object's centre (its
-    bounds' middle), and the board as a scene box (a robot knows its furniture; the camera
-    does not see a board above its own height)."""
+def add_board(scene, body: int, scene_name: str, kind: str = "shelf") -> tuple[int, dict]:
+    """A static board by object ``body``: a shelf over it (:data:`SHELF`: its underside a
+    height over the object's top drawn for ``scene_name``, its long side across the table
+    camera's line of sight) or a wall behind it (:data:`WALL`: standing on the table beyond
+    the object's far side from the camera, a gap drawn for ``scene_name``); and the
+    request's fields for it: the object nearest the object's centre (its bounds' middle), and
+    the board as a scene box (a robot knows its furniture; the camera does not see a board
+    above its own height)."""
     import zlib
 
     import numpy as np
@@ -82,22 +90,34 @@ def add_shelf(scene, body: int, scene_name: str) -> tuple[int, dict]:
     centre = (low + high) / 2
     toward = np.asarray(TABLE_CAMERA.eye[:2]) - centre[:2]
     toward /= np.linalg.norm(toward)
-    rng = np.random.default_rng(zlib.crc32(f"shelf:{scene_name}".encode()))
-    depth, width, thick = SHELF["extents"]
-    middle = centre[:2] + toward * (SHELF["front"] - depth / 2)
-    z = high[2] + rng.uniform(*SHELF["gap"]) + thick / 2
+    rng = np.random.default_rng(zlib.crc32(f"{kind}:{scene_name}".encode()))
+    if kind == "shelf":
+        depth, width, thick = SHELF["extents"]
+        middle = centre[:2] + toward * (SHELF["front"] - depth / 2)
+        z = high[2] + rng.uniform(*SHELF["gap"]) + thick / 2
+    else:
+        depth, width, thick = WALL["extents"]
+        corners = np.array([[x, y] for x in (low[0], high[0]) for y in (low[1], high[1])])
+        far = float(((corners - centre[:2]) @ toward).min())  # the far side, along toward
+        middle = centre[:2] + toward * (far - rng.uniform(*WALL["gap"]) - depth / 2)
+        z = thick / 2
     half = [depth / 2, width / 2, thick / 2]
     shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
     look = p.createVisualShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
     yaw = float(np.arctan2(toward[1], toward[0]))
     turn = p.getQuaternionFromEuler([0, 0, yaw])
-    shelf = p.createMultiBody(0, shape, look, basePosition=[*middle, z],
+    board = p.createMultiBody(0, shape, look, basePosition=[*middle, z],
                               baseOrientation=turn, physicsClientId=client)
     box = {"center": [*middle.tolist(), float(z)],
            "rotation": np.reshape(p.getMatrixFromQuaternion(turn), (3, 3)).tolist(),
            "extents": [depth, width, thick]}
-    return shelf, {"segmentation": {"object": "nearest", "object_point": centre.tolist()},
+    return board, {"segmentation": {"object": "nearest", "object_point": centre.tolist()},
                    "scene_boxes": [box]}
+
+
+def add_shelf(scene, body: int, scene_name: str) -> tuple[int, dict]:
+    """:func:`add_board`'s shelf over object ``body``."""
+    return add_board(scene, body, scene_name, "shelf")
 
 
 def jittered(g, scene: str, k: int, mm: float, deg: float) -> dict:
@@ -162,8 +182,8 @@ def _scene(job: tuple) -> dict:
     try:
         state = scene.p.saveState(physicsClientId=scene.client)
         shelf, more = None, {}
-        if settings.get("shelf"):
-            shelf, more = add_shelf(scene, body, f"{name}:{seed}")
+        if settings.get("board"):
+            shelf, more = add_board(scene, body, f"{name}:{seed}", settings["board"])
         depth = scene.depth_image(TABLE_CAMERA)
         firsts: dict = {}
         for label, plan in trees.items():
@@ -294,6 +314,8 @@ def main() -> None:
     parser.add_argument("--shelf", action="store_true",
                         help="a shelf board over each target (add_shelf): the camera sees it, "
                              "and each first pre-grasp's way in is tested against it")
+    parser.add_argument("--wall", action="store_true",
+                        help="a wall behind each target (add_board), as --shelf tests a shelf")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--timeout", type=float, default=SCENE_TIMEOUT,
                         help="seconds one scene may take before its worker is stopped (it is "
@@ -311,7 +333,8 @@ def main() -> None:
     jobs = [(n, s) for n in resolve(args.objects) for s in range(*args.seeds)
             if (n, s) not in done]
     settings = {"count": args.jitter, "mm": args.jitter_mm, "deg": args.jitter_deg,
-                "clutter": args.clutter, "shelf": args.shelf}
+                "clutter": args.clutter,
+                "board": "shelf" if args.shelf else "wall" if args.wall else None}
     unfinished = []
     with tempfile.TemporaryDirectory() as folder:
         export(args.ref, Path(folder))
