@@ -2,7 +2,7 @@
 by scene in one process, for a change that alters plans.
 
     python bench/paired.py REF --objects sim-validation --seeds 0 10 [--jobs 2] [--out F.jsonl]
-        [--jitter K [--jitter-mm 3] [--jitter-deg 3]] [--clutter N] [--shelf | --wall]
+        [--jitter K [--jitter-mm 3] [--jitter-deg 3]] [--clutter N] [--shelf | --wall | --tray]
         [--timeout S]
 
 Each scene is the simulated-hand client's (``drop(name, seed, 0)``, the table camera's depth
@@ -29,7 +29,8 @@ the records say whether each first pre-grasp's way in passes through the
 board, and the board is taken away before the grasps are executed (the lift and shake
 measure the grip, not the shelf): a first try counts for a robot where it lifted and did not
 cross (the summary's "lifted, not crossing"). ``--wall`` does the same with a wall standing
-behind each target (:func:`add_board`).
+behind each target (:func:`add_board`); ``--tray`` puts each target in a tray
+(:func:`drop_in_tray`), which stays for the grasp.
 A rule for adopting the change is
 written down before the run (e.g. ``views.md``, "A compiled hull, PCA frame and scene").
 """
@@ -115,6 +116,43 @@ def add_board(scene, body: int, scene_name: str, kind: str = "shelf") -> tuple[i
                    "scene_boxes": [box]}
 
 
+#: The tray a target stands in (``--tray``): its inner side and wall height (m) and its
+#: bottom's and walls' thickness (m); a kitchen tray or a shallow bin.
+TRAY = {"inner": 0.34, "wall": 0.06, "thick": 0.01}
+
+
+def drop_in_tray(name: str, seed: int):
+    """:func:`~boxgrasp.teacher.render.drop`'s scene with a static tray (:data:`TRAY`)
+    centred where the object is dropped, the object in it on its bottom; returns the scene,
+    the object's body and the request's fields (the object nearest its centre: the camera
+    sees the tray, nothing else is sent)."""
+    import numpy as np
+
+    from boxgrasp.teacher.render import Scene
+
+    scene = Scene(seed=seed)
+    rng = np.random.default_rng(seed)  # drop()'s draws, in drop()'s order
+    position, yaw = tuple(rng.uniform(-0.03, 0.03, 2)), float(rng.uniform(0, np.pi))
+    p, client = scene.p, scene.client
+    inner, wall, thick = TRAY["inner"], TRAY["wall"], TRAY["thick"]
+    side = inner + 2 * thick
+    parts = [((0.0, 0.0, thick / 2), (side / 2, side / 2, thick / 2))]
+    for x, y in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        along = (inner + thick) / 2
+        half = (thick / 2, side / 2, wall / 2) if x else (side / 2, thick / 2, wall / 2)
+        parts.append(((x * along, y * along, thick + wall / 2), half))
+    for (dx, dy, z), half in parts:
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
+        look = p.createVisualShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
+        p.createMultiBody(0, shape, look, basePosition=[position[0] + dx, position[1] + dy, z],
+                          physicsClientId=client)
+    body = scene.add_object(name, position, yaw)  # its lowest point 1 cm up: on the bottom
+    scene.settle()
+    low, high = (np.asarray(v) for v in p.getAABB(body, physicsClientId=client))
+    return scene, body, {"segmentation": {"object": "nearest",
+                                          "object_point": ((low + high) / 2).tolist()}}
+
+
 def add_shelf(scene, body: int, scene_name: str) -> tuple[int, dict]:
     """:func:`add_board`'s shelf over object ``body``."""
     return add_board(scene, body, scene_name, "shelf")
@@ -176,13 +214,14 @@ def _scene(job: tuple) -> dict:
     sys.path.insert(0, folder)
     trees = {"ref": importlib.import_module(f"{OLD}.plan").prepare, "this": prepare}
     clutter = settings["clutter"]
-    scene, body = drop(name, seed, clutter)
+    tray = settings.get("board") == "tray"
+    scene, body, more = drop_in_tray(name, seed) if tray else (*drop(name, seed, clutter), {})
     hand = HANDS["panda"](scene.client)
     record: dict = {"object": name, "seed": seed}
     try:
         state = scene.p.saveState(physicsClientId=scene.client)
-        shelf, more = None, {}
-        if settings.get("board"):
+        shelf = None
+        if settings.get("board") and not tray:
             shelf, more = add_board(scene, body, f"{name}:{seed}", settings["board"])
         depth = scene.depth_image(TABLE_CAMERA)
         firsts: dict = {}
@@ -207,7 +246,7 @@ def _scene(job: tuple) -> dict:
             if clutter:
                 scene.p.restoreState(state, physicsClientId=scene.client)
                 target = nearest_object(scene, g)
-            if clutter or shelf is not None:
+            if clutter or shelf is not None or tray:
                 record[f"{label}_crossed"] = crosses(scene, hand, target, g)
             firsts[label] = (g, target)
         if shelf is not None:  # the grip is measured without it (the way in is, above)
@@ -316,6 +355,9 @@ def main() -> None:
                              "and each first pre-grasp's way in is tested against it")
     parser.add_argument("--wall", action="store_true",
                         help="a wall behind each target (add_board), as --shelf tests a shelf")
+    parser.add_argument("--tray", action="store_true",
+                        help="each target in a tray (drop_in_tray), seen by the camera; the "
+                             "way in tested against it, the grasp executed in it")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--timeout", type=float, default=SCENE_TIMEOUT,
                         help="seconds one scene may take before its worker is stopped (it is "
@@ -334,7 +376,8 @@ def main() -> None:
             if (n, s) not in done]
     settings = {"count": args.jitter, "mm": args.jitter_mm, "deg": args.jitter_deg,
                 "clutter": args.clutter,
-                "board": "shelf" if args.shelf else "wall" if args.wall else None}
+                "board": ("shelf" if args.shelf else "wall" if args.wall
+                          else "tray" if args.tray else None)}
     unfinished = []
     with tempfile.TemporaryDirectory() as folder:
         export(args.ref, Path(folder))
