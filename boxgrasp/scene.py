@@ -264,6 +264,11 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
     # another chosen object's obstacle are fitted).
     others = {i: fit_columns(np.ascontiguousarray(points.T))
               for i, points in enumerate(objects) if any(i != c for c in chosen)}
+    # A tray an object stands in holds it: its one box would too. For the objects it carries
+    # it is the columns of its walls (:func:`column_boxes`), its bottom their support.
+    walls = {i: column_boxes(objects[i], segmentation.plane, segmentation.support_of(c),
+                             threshold)
+             for c in chosen if (i := segmentation.carrier_of(c)) is not None}
     report = segmentation.report()
     if view.shape is not None:
         report["pixels"] = int(np.prod(view.shape))
@@ -271,15 +276,23 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
     out = []
     for index in chosen:
         points = objects[index]
+        carrier = segmentation.carrier_of(index)
         scene = [SceneBox(center=b.center.tolist(), rotation=b.rotation.tolist(),
-                          extents=b.extents.tolist()) for i, b in others.items() if i != index]
+                          extents=b.extents.tolist())
+                 for i, b in others.items() if i != index and i != carrier]
+        if carrier is not None:
+            scene += walls[carrier]
         filters = request.filters
         floor = filters.support.height
         if up is not None and floor is None:
             plane = segmentation.plane
             if plane is not None:  # the table found under it, not the object's own bottom
+                # (or what carries it: a tray's bottom, a board; at its height along the
+                # plane's normal)
+                carried = segmentation.support_of(index)
+                level = plane.offset if carried is None else carried
                 center = column_mean(points)
-                foot = center - (plane.normal @ center - plane.offset) * plane.normal
+                foot = center - (plane.normal @ center - level) * plane.normal
                 floor = float(foot @ up)
             else:
                 floor = float((points @ up).min())
@@ -317,6 +330,44 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
                      "scene": sample(view.points[rest], request.return_points)}
         out.append(Target(filled, one, box, counts, {**report, **detail}, cloud))
     return out
+
+
+#: The side (m) of the columns a tray's walls are cut into as obstacles (:func:`column_boxes`).
+WALL_CELL = 0.02
+
+
+def column_boxes(points: np.ndarray, plane, level: float, threshold) -> list[SceneBox]:
+    """Obstacle boxes of a tray (``points``: its walls and bottom) for an object standing in
+    it on its bottom at ``level`` (along the plane's normal): its points above the bottom
+    (by the plane ``threshold``) in columns of :data:`WALL_CELL` seen along the normal, each
+    column the box of its points (its bottom left to the support filter)."""
+    from boxgrasp.box import plane_basis
+
+    normal = plane.normal
+    limit = float(np.median(threshold))
+    height = points @ normal
+    walls = points[height >= level + limit]
+    if not len(walls):
+        return []
+    basis = plane_basis(normal)
+    flat = walls @ basis
+    up_ = walls @ normal
+    cells = np.floor(flat / WALL_CELL).astype(np.int64)
+    _, column = np.unique(cells, axis=0, return_inverse=True)
+    column = column.ravel()
+    count = int(column.max()) + 1
+    rotation = np.column_stack([basis, normal])  # columns: the box's axes
+    boxes = []
+    for k in range(count):
+        mine = column == k
+        if mine.sum() < 3:
+            continue
+        low = np.r_[flat[mine].min(axis=0), up_[mine].min()]
+        high = np.r_[flat[mine].max(axis=0), up_[mine].max()]
+        center = rotation @ ((low + high) / 2)
+        boxes.append(SceneBox(center=center.tolist(), rotation=rotation.tolist(),
+                              extents=np.maximum(high - low, 1e-3).tolist()))
+    return boxes
 
 
 def hidden_share(points: np.ndarray, viewpoint, tolerance: float = 0.015,

@@ -80,6 +80,20 @@ class Segmentation:
     small_cluster_points: int
     #: The plane found was an object's top face, not a support (see :func:`segment`).
     top_face: bool = False
+    #: Per object, the height along the plane's normal of what it stands on where that is not
+    #: the plane (a tray's bottom, a board: :func:`split_carried`), else None.
+    supports: list[float | None] | None = None
+    #: Per object, the index of the object that carries it (:func:`split_carried`), else None.
+    carriers: list[int | None] | None = None
+
+    def support_of(self, index: int) -> float | None:
+        """The height (along the plane's normal) object ``index`` stands on, where it is not
+        the plane; None for the plane's (or no support known)."""
+        return None if self.supports is None else self.supports[index]
+
+    def carrier_of(self, index: int) -> int | None:
+        """The object that carries object ``index`` (a tray it stands in), else None."""
+        return None if self.carriers is None else self.carriers[index]
 
     def report(self) -> dict:
         report = {
@@ -515,13 +529,18 @@ def segment(points: np.ndarray, *, up=None, viewpoint=None,
         found = _objects(points, (on | under) & inside, tolerance, plane.normal, least)
         if found[0]:
             (objects, small, sizes), top_face, plane = found, True, None
+    supports = carriers = None
+    if objects and plane is not None:
+        objects, supports, carriers = split_carried(points, objects, plane.normal,
+                                                    plane.offset, float(np.median(threshold)),
+                                                    tolerance, least)
     if not objects:
         raise InputError(
             f"no object left after segmentation: {plane_points} plane points, {below} below "
             f"the plane, {outside} outside the workspace, {len(small)} clusters under "
             f"min_cluster {least} points", field="points", code="nothing_left")
     return Segmentation(objects, plane, plane_points, below, outside, int(len(small)),
-                        int(sizes[small].sum()), top_face)
+                        int(sizes[small].sum()), top_face, supports, carriers)
 
 
 #: A plane no wider than this (m, its smaller extent) with points hanging under it and nothing
@@ -533,6 +552,109 @@ def _extent(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """The 2–98 % extents (2,) of ``points`` in the plane of ``normal``."""
     low, high = np.percentile(points @ plane_basis(normal), [2, 98], axis=0)
     return high - low
+
+
+#: A level layer this low in a cluster (m over its lowest point), this wide (m, its smaller
+#: 2–98 % extent) and this share of its points may carry what else is in the cluster (a
+#: tray's bottom, a board): see :func:`split_carried`.
+CARRIER_DEPTH = 0.03
+CARRIER_WIDTH = 0.12
+CARRIER_SHARE = 0.1
+#: What it carries is an object of its own where its footprint's larger extent is at most this
+#: share of the layer's smaller one (a tray's walls, as wide as the layer, stay the tray's).
+CARRIED_SIZE = 0.6
+
+
+def split_carried(points: np.ndarray, objects: list[np.ndarray], normal: np.ndarray,
+                  floor: float, threshold: float, tolerance: float, least: int
+                  ) -> tuple[list[np.ndarray], list[float | None], list[int | None]]:
+    """Objects standing on another one rather than on the support: in each cluster, a level
+    layer low in it (:data:`CARRIER_DEPTH`), wide (:data:`CARRIER_WIDTH`) and a share of its
+    points (:data:`CARRIER_SHARE`) — a tray's bottom, a board — and, clustered again above
+    it, the parts much smaller than the layer (:data:`CARRIED_SIZE`) that the rest above it
+    stands around (:func:`_surrounded`: a tray's walls, a bowl's): each of those is an
+    object of its own standing on the layer (its support height, returned per object), and
+    the rest (the layer, the tray's walls) stays one object, an obstacle to the others. A
+    part on a bare layer is not split (a clamp's screw over its jaw; a board's cup too). A
+    book's top face leaves its sides, a plate's its rim, a bowl's bottom its walls: as wide as
+    the layer, nothing is split. Returns the objects (largest first), each one's support
+    height along ``normal`` (None: the plane's, at ``floor``) and the index of the object
+    that carries it (None: none)."""
+    out: list[tuple[np.ndarray, float | None, int]] = []  # (points, support, group)
+    basis = plane_basis(normal)
+    for members in objects:
+        height = points[members] @ normal
+        low = float(height.min())
+        layer = _carrier_level(height, low, threshold)
+        split = None
+        if layer is not None and layer - floor > threshold:
+            on = np.abs(height - layer) < threshold
+            flat = points[members] @ basis
+            extent = (np.percentile(flat[on], 98, axis=0) - np.percentile(flat[on], 2, axis=0)
+                      if on.sum() >= max(3, CARRIER_SHARE * len(members)) else np.zeros(2))
+            if extent.min() >= CARRIER_WIDTH:
+                above = np.flatnonzero(height >= layer + threshold)
+                if len(above) >= least:
+                    labels = cluster(points[members[above]], tolerance)
+                    labels = merge_stacked(points[members[above]], labels, normal, floor=layer)
+                    sizes = np.bincount(labels)
+                    small = [label for label in np.flatnonzero(sizes >= least)
+                             if np.ptp(flat[above[labels == label]], axis=0).max()
+                             <= CARRIED_SIZE * extent.min()]
+                    # The rest above the layer (a tray's walls) must stand around each part:
+                    # a part on a bare layer is the same object's (a clamp's jaw and screw).
+                    rim = above[~np.isin(labels, small)]
+                    parts = [above[labels == label] for label in small
+                             if _surrounded(flat[above[labels == label]], flat[rim])]
+                    if parts:
+                        split = parts
+        if split is None:
+            out.append((members, None, -1))
+            continue
+        taken = np.zeros(len(members), dtype=bool)
+        group = len(out)  # the carrier's place in ``out``, before the sort
+        out.append((members, None, -1))  # the carrier, its points set below
+        for part in split:
+            taken[part] = True
+            out.append((members[part], layer, group))
+        out[group] = (members[~taken], None, -1)
+    order = sorted(range(len(out)), key=lambda k: -len(out[k][0]))
+    where = {k: rank for rank, k in enumerate(order)}
+    return ([out[k][0] for k in order], [out[k][1] for k in order],
+            [where[out[k][2]] if out[k][2] >= 0 else None for k in order])
+
+
+#: A part is surrounded where the points around it fill this many of :data:`RIM_SECTORS`
+#: sectors about its centre (seen along up), each with :data:`RIM_POINTS` points at least.
+RIM_SECTORS = 8
+RIM_FILLED = 6
+RIM_POINTS = 5
+
+
+def _surrounded(part: np.ndarray, around: np.ndarray) -> bool:
+    """Whether the points ``around (M, 2)`` stand around ``part (P, 2)`` (in-plane
+    coordinates): they fill :data:`RIM_FILLED` of :data:`RIM_SECTORS` sectors about the
+    part's centre, beyond its own extent."""
+    if len(around) < RIM_FILLED * RIM_POINTS:
+        return False
+    offset = around - column_mean(part)
+    reach = np.ptp(part, axis=0).max() / 2
+    out = offset[np.hypot(offset[:, 0], offset[:, 1]) > reach]
+    sector = np.floor((np.arctan2(out[:, 1], out[:, 0]) + np.pi) / (2 * np.pi)
+                      * RIM_SECTORS).astype(np.int64) % RIM_SECTORS
+    return int((np.bincount(sector, minlength=RIM_SECTORS) >= RIM_POINTS).sum()) >= RIM_FILLED
+
+
+def _carrier_level(height: np.ndarray, low: float, threshold: float) -> float | None:
+    """The height of the most populated level within :data:`CARRIER_DEPTH` of ``low`` (bins of
+    twice ``threshold``), the median of its points; None without points there."""
+    near = height[height <= low + CARRIER_DEPTH]
+    if not len(near):
+        return None
+    width = 2 * threshold
+    bins = np.floor((near - low) / width).astype(np.int64)
+    best = int(np.argmax(np.bincount(bins)))
+    return float(np.median(near[bins == best]))
 
 
 def merge_floating(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,

@@ -208,3 +208,29 @@ def test_an_empty_plan_under_a_shelf_says_the_shelf_is_in_the_way():
     assert "the collision filter removed the last" in plan.explanation
     assert "would meet another object's box" in plan.explanation
     assert "brought in to 0.025 m" in plan.explanation
+
+
+def test_an_object_in_a_tray_is_planned_for_alone_and_lifted_out_of_it():
+    """``bench/paired.py --tray``: a tea box in a 34 cm tray, the camera seeing both. The
+    plan is made for the box alone (the tray carries it: an object of its own, its walls the
+    obstacles), the box's support is the tray's bottom, the first grasp's way in meets no
+    wall, and it lifts the box out of the tray in pybullet."""
+    from boxgrasp.plan import prepare
+    from boxgrasp.teacher.hands import HANDS, execute
+    from boxgrasp.teacher.render import TABLE_CAMERA
+
+    paired = _paired()
+    scene, body, more = paired.drop_in_tray("household/lipton_tea", 1)
+    try:
+        hand = HANDS["panda"](scene.client)
+        state = scene.p.saveState(physicsClientId=scene.client)
+        plan = paired.plan_view(prepare, scene.depth_image(TABLE_CAMERA), **more)
+        assert plan.scene["objects"] == 2
+        assert abs(plan.scene["support_height"] - paired.TRAY["thick"]) < 0.003
+        first = plan.pregrasps[0]
+        assert not paired.crosses(scene, hand, body, first)
+        scene.p.restoreState(state, physicsClientId=scene.client)
+        outcome = execute(hand, body, first)
+    finally:
+        scene.close()
+    assert outcome.success, outcome.reason

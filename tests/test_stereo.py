@@ -258,6 +258,46 @@ def test_a_shelf_over_an_object_is_not_part_of_it():
     assert [len(o) for o in result.objects] == [3600]
 
 
+def test_an_object_in_a_tray_is_an_object_of_its_own_standing_on_the_trays_bottom():
+    """A box standing in a tray (a 30 cm bottom 1 cm over the table, 6 cm walls): the
+    clustering joins them (the box rests on the bottom); the bottom carries it, so the box is
+    an object of its own, its support the bottom's height, the tray the object that carries
+    it, and the tray's obstacle boxes for it are columns of its walls, none holding the box.
+    A book lying on the table (its top face is as wide, but nothing stands on it) is not
+    split."""
+    from boxgrasp.scene import column_boxes
+
+    rng = np.random.default_rng(3)
+    table = np.c_[rng.uniform(-0.4, 0.4, (30000, 2)), rng.normal(scale=0.001, size=30000)]
+    bottom = np.c_[rng.uniform(-0.15, 0.15, (12000, 2)), rng.normal(0.01, 0.001, 12000)]
+    angle = rng.uniform(0, 2 * np.pi, 6000)
+    ring = np.c_[0.15 * np.sign(np.cos(angle)) * np.minimum(1, np.abs(np.cos(angle)) * 2),
+                 0.15 * np.sign(np.sin(angle)) * np.minimum(1, np.abs(np.sin(angle)) * 2),
+                 rng.uniform(0.01, 0.07, 6000)]
+    box = np.c_[rng.uniform(-0.03, 0.03, 2000), rng.uniform(-0.02, 0.02, 2000),
+                rng.uniform(0.012, 0.09, 2000)]
+    result = segment(np.concatenate([table, bottom, ring, box]), up=[0, 0, 1],
+                     min_cluster=100)
+    assert len(result.objects) == 2
+    inner = next(i for i, o in enumerate(result.objects) if len(o) < 3000)
+    assert len(result.objects[inner]) >= 1900  # the box, less what lies on the bottom's layer
+    assert abs(result.support_of(inner) - 0.01) < 0.002
+    carrier = result.carrier_of(inner)
+    assert carrier == 1 - inner and result.carrier_of(carrier) is None
+    points = np.concatenate([table, bottom, ring, box])
+    walls = column_boxes(points[result.objects[carrier]], result.plane,
+                         result.support_of(inner), 0.004)
+    assert len(walls) > 20
+    for wall in walls:  # none holds the box's centre
+        local = (np.array([0.0, 0.0, 0.05]) - wall.center) @ np.array(wall.rotation)
+        assert (np.abs(local) > np.array(wall.extents) / 2).any()
+    book = np.c_[rng.uniform(-0.1, 0.1, (8000, 2)) * [1, 0.75], rng.normal(0.03, 0.001, 8000)]
+    sides = np.c_[rng.uniform(-0.1, 0.1, 1500), np.full(1500, -0.075),
+                  rng.uniform(0.0, 0.03, 1500)]
+    alone = segment(np.concatenate([table, book, sides]), up=[0, 0, 1], min_cluster=100)
+    assert len(alone.objects) == 1 and alone.support_of(0) is None
+
+
 def test_a_plain_checkered_floor_leaves_no_streaks():
     """pybullet's plain checkered floor, no texture added (a real table is that plain): the
     matcher carries the duck's disparity along its rows over the floor. Without the texture
