@@ -287,7 +287,7 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
         if up is not None and floor is None:
             plane = segmentation.plane
             if plane is not None:  # the table found under it, not the object's own bottom
-                # (or what carries it: a tray's bottom, a board; at its height along the
+                # (or what carries it: a tray's or a bowl's bottom; at its height along the
                 # plane's normal)
                 carried = segmentation.support_of(index)
                 level = plane.offset if carried is None else carried

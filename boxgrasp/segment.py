@@ -81,7 +81,7 @@ class Segmentation:
     #: The plane found was an object's top face, not a support (see :func:`segment`).
     top_face: bool = False
     #: Per object, the height along the plane's normal of what it stands on where that is not
-    #: the plane (a tray's bottom, a board: :func:`split_carried`), else None.
+    #: the plane (a tray's or a bowl's bottom: :func:`split_carried`), else None.
     supports: list[float | None] | None = None
     #: Per object, the index of the object that carries it (:func:`split_carried`), else None.
     carriers: list[int | None] | None = None
@@ -556,7 +556,7 @@ def _extent(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
 
 #: A level layer this low in a cluster (m over its lowest point), this wide (m, its smaller
 #: 2–98 % extent) and this share of its points may carry what else is in the cluster (a
-#: tray's bottom, a board): see :func:`split_carried`.
+#: tray's or a bowl's bottom): see :func:`split_carried`.
 CARRIER_DEPTH = 0.03
 CARRIER_WIDTH = 0.12
 CARRIER_SHARE = 0.1
@@ -570,7 +570,7 @@ def split_carried(points: np.ndarray, objects: list[np.ndarray], normal: np.ndar
                   ) -> tuple[list[np.ndarray], list[float | None], list[int | None]]:
     """Objects standing on another one rather than on the support: in each cluster, a level
     layer low in it (:data:`CARRIER_DEPTH`), wide (:data:`CARRIER_WIDTH`) and a share of its
-    points (:data:`CARRIER_SHARE`) — a tray's bottom, a board — and, clustered again above
+    points (:data:`CARRIER_SHARE`) — a tray's or a bowl's bottom — and, clustered again above
     it, the parts much smaller than the layer (:data:`CARRIED_SIZE`) that the rest above it
     stands around (:func:`_surrounded`: a tray's walls, a bowl's): each of those is an
     object of its own standing on the layer (its support height, returned per object), and
