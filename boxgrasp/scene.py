@@ -340,7 +340,8 @@ def column_boxes(points: np.ndarray, plane, level: float, threshold) -> list[Sce
     """Obstacle boxes of a tray (``points``: its walls and bottom) for an object standing in
     it on its bottom at ``level`` (along the plane's normal): its points above the bottom
     (by the plane ``threshold``) in columns of :data:`WALL_CELL` seen along the normal, each
-    column the box of its points (its bottom left to the support filter)."""
+    column a box filling its cell, as high as its points (its bottom left to the support
+    filter)."""
     from boxgrasp.box import plane_basis
 
     normal = plane.normal
@@ -362,8 +363,10 @@ def column_boxes(points: np.ndarray, plane, level: float, threshold) -> list[Sce
         mine = column == k
         if mine.sum() < 3:
             continue
-        low = np.r_[flat[mine].min(axis=0), up_[mine].min()]
-        high = np.r_[flat[mine].max(axis=0), up_[mine].max()]
+        # The whole cell along the plane (a wall seen from one side gives its face, not its
+        # thickness), the points' height.
+        low = np.r_[cells[mine][0] * WALL_CELL, up_[mine].min()]
+        high = np.r_[(cells[mine][0] + 1) * WALL_CELL, up_[mine].max()]
         center = rotation @ ((low + high) / 2)
         boxes.append(SceneBox(center=center.tolist(), rotation=rotation.tolist(),
                               extents=np.maximum(high - low, 1e-3).tolist()))
