@@ -357,19 +357,19 @@ def column_boxes(points: np.ndarray, plane, level: float, threshold) -> list[Sce
     _, column = np.unique(cells, axis=0, return_inverse=True)
     column = column.ravel()
     count = int(column.max()) + 1
+    cell = np.zeros((count, 2), dtype=np.int64)
+    cell[column] = cells  # each column's cell
+    # The whole cell along the plane (a wall seen from one side gives its face, not its
+    # thickness), the points' height; columns of fewer than 3 points are noise.
+    low = np.column_stack([cell * WALL_CELL, least_at(column, up_, count)])
+    high = np.column_stack([(cell + 1) * WALL_CELL, greatest_at(column, up_, count)])
+    keep = np.bincount(column, minlength=count) >= 3
     rotation = np.column_stack([basis, normal])  # columns: the box's axes
-    boxes = []
-    for k in range(count):
-        mine = column == k
-        if mine.sum() < 3:
-            continue
-        # The whole cell along the plane (a wall seen from one side gives its face, not its
-        # thickness), the points' height.
-        low = np.r_[cells[mine][0] * WALL_CELL, up_[mine].min()]
-        high = np.r_[(cells[mine][0] + 1) * WALL_CELL, up_[mine].max()]
-        center = rotation @ ((low + high) / 2)
-        boxes.append(SceneBox(center=center.tolist(), rotation=rotation.tolist(),
-                              extents=np.maximum(high - low, 1e-3).tolist()))
+    centers = ((low + high) / 2)[keep] @ rotation.T
+    extents = np.maximum(high - low, 1e-3)[keep]
+    axes = rotation.tolist()
+    boxes = [SceneBox(center=c, rotation=axes, extents=e)
+             for c, e in zip(centers.tolist(), extents.tolist(), strict=True)]
     return boxes
 
 
