@@ -128,11 +128,16 @@ def drop_in_tray(name: str, seed: int):
     sees the tray, nothing else is sent)."""
     import numpy as np
 
-    from boxgrasp.teacher.render import Scene
+    from boxgrasp.teacher.render import drop
 
-    scene = Scene(seed=seed)
-    rng = np.random.default_rng(seed)  # drop()'s draws, in drop()'s order
-    position, yaw = tuple(rng.uniform(-0.03, 0.03, 2)), float(rng.uniform(0, np.pi))
+    scene, body = drop(name, seed, under=_tray)  # its lowest point 1 cm up: on the bottom
+    low, high = (np.asarray(v) for v in scene.p.getAABB(body, physicsClientId=scene.client))
+    return scene, body, {"segmentation": {"object": "nearest",
+                                          "object_point": ((low + high) / 2).tolist()}}
+
+
+def _tray(scene, position) -> None:
+    """A static tray (:data:`TRAY`: a bottom and four walls) centred at ``position (x, y)``."""
     p, client = scene.p, scene.client
     inner, wall, thick = TRAY["inner"], TRAY["wall"], TRAY["thick"]
     side = inner + 2 * thick
@@ -146,11 +151,6 @@ def drop_in_tray(name: str, seed: int):
         look = p.createVisualShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
         p.createMultiBody(0, shape, look, basePosition=[position[0] + dx, position[1] + dy, z],
                           physicsClientId=client)
-    body = scene.add_object(name, position, yaw)  # its lowest point 1 cm up: on the bottom
-    scene.settle()
-    low, high = (np.asarray(v) for v in p.getAABB(body, physicsClientId=client))
-    return scene, body, {"segmentation": {"object": "nearest",
-                                          "object_point": ((low + high) / 2).tolist()}}
 
 
 def add_shelf(scene, body: int, scene_name: str) -> tuple[int, dict]:
@@ -220,9 +220,9 @@ def _scene(job: tuple) -> dict:
     record: dict = {"object": name, "seed": seed}
     try:
         state = scene.p.saveState(physicsClientId=scene.client)
-        shelf = None
+        board = None
         if settings.get("board") and not tray:
-            shelf, more = add_board(scene, body, f"{name}:{seed}", settings["board"])
+            board, more = add_board(scene, body, f"{name}:{seed}", settings["board"])
         depth = scene.depth_image(TABLE_CAMERA)
         firsts: dict = {}
         for label, plan in trees.items():
@@ -246,11 +246,11 @@ def _scene(job: tuple) -> dict:
             if clutter:
                 scene.p.restoreState(state, physicsClientId=scene.client)
                 target = nearest_object(scene, g)
-            if clutter or shelf is not None or tray:
+            if clutter or board is not None or tray:
                 record[f"{label}_crossed"] = crosses(scene, hand, target, g)
             firsts[label] = (g, target)
-        if shelf is not None:  # the grip is measured without it (the way in is, above)
-            scene.p.removeBody(shelf, physicsClientId=scene.client)
+        if board is not None:  # the grip is measured without it (the way in is, above)
+            scene.p.removeBody(board, physicsClientId=scene.client)
         done: dict = {}
         for label, (g, target) in firsts.items():
             key = (tuple(np.round(g.position, 5)), tuple(np.round(g.quaternion, 5)),

@@ -18,7 +18,7 @@ from boxgrasp.filters import (
     Verdict,
     cone_angles,
     lowest_point,
-    meets_obstacles,
+    obstacle_hits,
     view_cos,
 )
 from boxgrasp.hypotheses import Hypotheses
@@ -187,7 +187,8 @@ def explain(h: Hypotheses, selection: Selection, ctx: Context, criterion) -> str
         hint = (f"the hand runs into the object before it grips, or into another object, at "
                 f"every remaining pose{most}; a smaller hand or filters.collision.clearance "
                 "would change that")
-        blocked = meets_obstacles(h, seen, ctx)
+        blocked = (obstacle_hits(h, seen, ctx).any(axis=(1, 2)) if ctx.obstacles
+                   else np.zeros(len(seen), dtype=bool))
         if blocked.any():
             # Another object's box (a shelf over the object) is the cause for these: say so.
             way = np.linalg.norm(h.position[seen[blocked]] - h.standoff[seen[blocked]], axis=1)

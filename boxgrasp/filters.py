@@ -912,8 +912,7 @@ def _withdraw_from_obstacles(h: Hypotheses, rows: np.ndarray, need: np.ndarray,
     centers, half, rotations = swept_parts(h, *ctx.hand_parts(h))
     clearance = ctx.settings.collision.clearance
     none = np.zeros((len(h), len(ctx.obstacles)), dtype=bool)
-    hit = _collides(centers[rows], half[rows], rotations[rows], ctx.obstacles, clearance,
-                    none[rows]).any(axis=(1, 2))
+    hit = obstacle_hits(h, rows, ctx).any(axis=(1, 2))
     stuck = rows[hit]
     if not len(stuck):
         return moved
@@ -936,18 +935,15 @@ def _withdraw_from_obstacles(h: Hypotheses, rows: np.ndarray, need: np.ndarray,
     # the way in already tested against the object's own points).
     still = np.flatnonzero(hit)[~fixed]  # positions in ``rows``
     if len(still):
-        centers, half, rotations = ctx.hand_parts(h)
         which = rows[still]
-        open_ = ~_collides(centers[which], half[which], rotations[which], ctx.obstacles,
-                           clearance, none[which]).any(axis=(1, 2))  # clear at the grasp
+        at_grasp = np.zeros((len(which), 3))  # no way in: the hand at its grasp alone
+        open_ = ~obstacle_hits(h, which, ctx, at_grasp).any(axis=(1, 2))
         for fraction in STANDOFF_FRACTIONS:
             near = which[open_]
             if not len(near):
                 break
             way = (h.position[near] - h.standoff[near]) * fraction
-            clear = ~_collides(*swept_parts(h, centers[near], half[near], rotations[near],
-                                            way),
-                               ctx.obstacles, clearance, none[near]).any(axis=(1, 2))
+            clear = ~obstacle_hits(h, near, ctx, way).any(axis=(1, 2))
             h.standoff[near[clear]] = h.position[near[clear]] - way[clear]
             done = np.flatnonzero(open_)[clear]
             moved[still[done]] = True
@@ -955,17 +951,19 @@ def _withdraw_from_obstacles(h: Hypotheses, rows: np.ndarray, need: np.ndarray,
     return moved
 
 
-def meets_obstacles(h: Hypotheses, which: np.ndarray, ctx: Context) -> np.ndarray:
-    """``(len(which),)`` bool: the hypotheses ``which`` whose hand, at its pose now, meets
-    another object's box (:attr:`Context.obstacles`) at the grasp or on its way in from the
-    stand-off (:func:`swept_parts`), as the collision filter tests it."""
+def obstacle_hits(h: Hypotheses, which: np.ndarray, ctx: Context,
+                  back: np.ndarray | None = None) -> np.ndarray:
+    """``(len(which), 3, K)`` bool: which part of the hand (palm, fingers) of each of the
+    hypotheses ``which``, at its pose now and swept along its way in from the stand-off
+    (:func:`swept_parts`; ``back (len(which), 3)`` another way in, zeros for the grasp pose
+    alone), meets which of the :attr:`Context.obstacles` (other objects' boxes) grown by the
+    collision filter's clearance."""
     which = np.asarray(which, int)
-    if not ctx.obstacles or not len(which):
-        return np.zeros(len(which), dtype=bool)
-    centers, half, rotations = swept_parts(h, *ctx.hand_parts(h))
-    none = np.zeros((len(which), len(ctx.obstacles)), dtype=bool)
-    return _collides(centers[which], half[which], rotations[which], ctx.obstacles,
-                     ctx.settings.collision.clearance, none).any(axis=(1, 2))
+    centers, half, rotations = (part[which] for part in ctx.hand_parts(h))
+    back = h.position[which] - h.standoff[which] if back is None else back
+    return _collides(*swept_parts(h, centers, half, rotations, back), ctx.obstacles,
+                     ctx.settings.collision.clearance,
+                     np.zeros((len(which), len(ctx.obstacles)), dtype=bool))
 
 
 def support(h: Hypotheses, ctx: Context) -> Verdict:
@@ -1071,10 +1069,7 @@ def collision(h: Hypotheses, ctx: Context, which: np.ndarray | None = None) -> V
             "the hand would start in the object itself: its points are in the palm or a "
             "finger at the stand-off, or on the way back to it"))
     if ctx.obstacles:
-        centers, half, rotations = swept_parts(h, *ctx.hand_parts(h))
-        none = np.zeros((len(rows), len(ctx.obstacles)), dtype=bool)
-        hit = _collides(centers[rows], half[rows], rotations[rows], ctx.obstacles,
-                        ctx.settings.collision.clearance, none)
+        hit = obstacle_hits(h, rows, ctx)
         names = ("palm", "a finger", "a finger")
         least = ctx.settings.collision.min_grip
         met = np.flatnonzero(hit.any(axis=(1, 2)) & ~removed[rows])

@@ -342,8 +342,6 @@ def column_boxes(points: np.ndarray, plane, level: float, threshold) -> list[Sce
     (by the plane ``threshold``) in columns of :data:`WALL_CELL` seen along the normal, each
     column a box filling its cell, as high as its points (its bottom left to the support
     filter)."""
-    from boxgrasp.box import plane_basis
-
     normal = plane.normal
     limit = float(np.median(threshold))
     height = points @ normal

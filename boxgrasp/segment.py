@@ -450,7 +450,8 @@ def merge_stacked(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
     flat = np.floor(points @ plane_basis(normal) / cell)
     flat = (flat - column_min(flat)).astype(np.int64)
     cells = flat[:, 0] * (int(flat[:, 1].max()) + 1) + flat[:, 1]
-    pairs = np.unique(cells * count + labels)  # (cell, cluster), sorted by cell
+    key = cells * count + labels
+    pairs = np.unique(key)  # (cell, cluster), sorted by cell
     cell_of, label_of = np.divmod(pairs, count)
     footprint = np.bincount(label_of, minlength=count)
     # Clusters sharing a cell: consecutive pairs of the same cell, all combinations (``first``,
@@ -477,7 +478,7 @@ def merge_stacked(points: np.ndarray, labels: np.ndarray, normal: np.ndarray,
     if (keep & (floats[a] | floats[b])).any():
         # Each shared cell's gap between the two (negative where they overlap in height),
         # the least over the cells each pair shares.
-        _, inverse = np.unique(cells * count + labels, return_inverse=True)
+        inverse = np.searchsorted(pairs, key)  # each point's pair
         low, high = least_at(inverse, height, len(pairs)), greatest_at(inverse, height,
                                                                       len(pairs))
         gap = np.maximum(low[second] - high[first], low[first] - high[second])

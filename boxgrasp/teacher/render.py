@@ -433,13 +433,17 @@ class Scene:
 CLUTTER = ("random/003", "random/007", "random/014", "random/025", "random/036", "random/048")
 
 
-def drop(name: str, seed: int, clutter: int = 0) -> tuple[Scene, int]:
+def drop(name: str, seed: int, clutter: int = 0, under=None) -> tuple[Scene, int]:
     """A settled scene with object ``name`` dropped at a seeded random pose (within 3 cm of the
     table centre, any yaw) and ``clutter`` distractors (:data:`CLUTTER`) around it, 11–14 cm
-    away; returns the scene and the object's body id."""
+    away; ``under(scene, (x, y))``, when given, first puts something where the object will
+    be dropped (a tray: ``bench/paired.py --tray``). Returns the scene and the object's body
+    id."""
     scene = Scene(seed=seed)
     rng = np.random.default_rng(seed)
     position, yaw = tuple(rng.uniform(-0.03, 0.03, 2)), float(rng.uniform(0, np.pi))
+    if under is not None:
+        under(scene, position)
     body = scene.add_object(name, position, yaw)
     start = rng.uniform(0, 2 * np.pi)
     for k in range(clutter):
