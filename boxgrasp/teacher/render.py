@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import functools
 import os
-import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -256,7 +255,6 @@ class Scene:
         self.p = p
         self.client = p.connect(p.DIRECT)
         p.setGravity(0, 0, -9.81, physicsClientId=self.client)
-        self.textures = tempfile.mkdtemp(prefix="boxgrasp-textures-")
         self.rng = np.random.default_rng(self.seed)
         table = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.6, 0.6, 0.02],
                                        physicsClientId=self.client)
@@ -267,9 +265,12 @@ class Scene:
         self._texture(self.table)
 
     def _texture(self, body: int) -> None:
-        path = random_dots(os.path.join(self.textures, f"dots{body}.png"),
-                           seed=int(self.rng.integers(1 << 30)))
-        texture = self.p.loadTexture(path, physicsClientId=self.client)
+        # pybullet reads the image when it loads it: the file lives only that long, so that a
+        # scene never closed (a test's, a process killed) leaves nothing behind.
+        with tempfile.TemporaryDirectory(prefix="boxgrasp-texture-") as folder:
+            path = random_dots(os.path.join(folder, "dots.png"),
+                               seed=int(self.rng.integers(1 << 30)))
+            texture = self.p.loadTexture(path, physicsClientId=self.client)
         self.p.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1],
                                  physicsClientId=self.client)
 
@@ -426,7 +427,6 @@ class Scene:
 
     def close(self) -> None:
         self.p.disconnect(physicsClientId=self.client)
-        shutil.rmtree(self.textures, ignore_errors=True)
 
 
 #: Distractors of cluttered scenes: training-split random_urdfs objects.
