@@ -323,6 +323,37 @@ def test_object_sim_objects_are_its_household_objects_in_one_body_each(tmp_path)
         assert f'<include file="{included}"/>' in text
 
 
+def test_ycb_files_become_objects_by_the_rules_written_before_their_confirmation(tmp_path):
+    """YCB's STL files become objects by :data:`~boxgrasp.teacher.imported.YCB_RULES`: a new
+    object is kept at its size; one the corpus holds is left out by its name (the corpus's
+    ``plastic_`` fruit) or, turned and moved, by its shape, naming the corpus's object; of a
+    kit, only its one piece is kept; the chain is not one rigid object."""
+    import trimesh
+
+    from boxgrasp.teacher.imported import mesh_file, ycb_objects
+    from boxgrasp.teacher.objects import household_dir
+
+    box = trimesh.creation.box([0.05, 0.07, 0.09])
+    cup = trimesh.creation.annulus(0.025, 0.03, 0.06)
+    twin = trimesh.load(household_dir() / "small_clamp" / "collision.obj", force="mesh")
+    twin.apply_transform(trimesh.transformations.euler_matrix(0.4, 1.1, -0.7))
+    twin.apply_translation([0.3, -0.2, 0.1])
+    for name, mesh in [("098_box", box), ("013_apple", trimesh.creation.icosphere(3, 0.037)),
+                       ("097_clamp", twin), ("065-a_cups", cup), ("065-b_cups", cup),
+                       ("059_chain", box)]:
+        mesh.export(tmp_path / f"{name}.stl")
+    objects, why = ycb_objects(tmp_path)
+    assert [(name, scale, path) for name, path, scale, _ in objects] == [
+        ("065-a_cups", 1.0, tmp_path / "065-a_cups.stl"),
+        ("098_box", 1.0, tmp_path / "098_box.stl")]
+    assert set(why) == {"013_apple", "097_clamp", "065-b_cups", "059_chain"}
+    assert why["013_apple"] == "in the corpus, by its name"
+    assert why["097_clamp"].startswith("in the corpus, by its shape: small_clamp")
+    assert "065-a_cups is its one" in why["065-b_cups"] and "rigid" in why["059_chain"]
+    vertices, faces = mesh_file(tmp_path / "098_box.stl", 1.0)
+    assert np.allclose(np.ptp(vertices, axis=0), [0.05, 0.07, 0.09]) and len(faces) == 12
+
+
 def test_an_import_whose_process_dies_is_reported_not_waited_for():
     """A conversion runs in a process of its own: one that dies (as CoACD aborts on some
     meshes) comes back as None, and one that returns comes back with its result."""
