@@ -3,7 +3,7 @@ by scene in one process, for a change that alters plans.
 
     python bench/paired.py REF --objects sim-validation --seeds 0 10 [--jobs 2] [--out F.jsonl]
         [--jitter K [--jitter-mm 3] [--jitter-deg 3]] [--clutter N] [--shelf | --wall | --tray]
-        [--timeout S]
+        [--defaults] [--timeout S]
 
 Each scene is the simulated-hand client's (``drop(name, seed, 0)``, the table camera's depth
 image); both trees plan the same image as the client asks (``up``, the task ``pick``, three
@@ -30,7 +30,9 @@ board, and the board is taken away before the grasps are executed (the lift and 
 measure the grip, not the shelf): a first try counts for a robot where it lifted and did not
 cross (the summary's "lifted, not crossing"). ``--wall`` does the same with a wall standing
 behind each target (:func:`add_board`); ``--tray`` puts each target in a tray
-(:func:`drop_in_tray`), which stays for the grasp.
+(:func:`drop_in_tray`), which stays for the grasp. ``--defaults`` leaves out the
+``segmentation`` fields those scenes send: the service chooses the object by its default, as
+for a controller that sends the camera's cloud and nothing else.
 A rule for adopting the change is
 written down before the run (e.g. ``views.md``, "A compiled hull, PCA frame and scene").
 """
@@ -223,6 +225,8 @@ def _scene(job: tuple) -> dict:
         board = None
         if settings.get("board") and not tray:
             board, more = add_board(scene, body, f"{name}:{seed}", settings["board"])
+        if settings.get("defaults"):  # the service's own choice of object
+            more = {k: v for k, v in more.items() if k != "segmentation"}
         depth = scene.depth_image(TABLE_CAMERA)
         firsts: dict = {}
         for label, plan in trees.items():
@@ -267,7 +271,8 @@ def _scene(job: tuple) -> dict:
             record[label] = done[key][0]
             if settings["count"]:
                 record[f"{label}_held"] = done[key][1]
-        record["same_grasp"] = len(done) <= 1
+        # The same first grasp: one grasp for both trees, or both plans empty (not one).
+        record["same_grasp"] = len(done) == 1 and len(firsts) == 2 or not firsts
     finally:
         scene.close()
     return record
@@ -358,6 +363,9 @@ def main() -> None:
     parser.add_argument("--tray", action="store_true",
                         help="each target in a tray (drop_in_tray), seen by the camera; the "
                              "way in tested against it, the grasp executed in it")
+    parser.add_argument("--defaults", action="store_true",
+                        help="with --shelf, --wall or --tray: send no segmentation fields (the "
+                             "object nearest the target), the service's default choice")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--timeout", type=float, default=SCENE_TIMEOUT,
                         help="seconds one scene may take before its worker is stopped (it is "
@@ -375,7 +383,7 @@ def main() -> None:
     jobs = [(n, s) for n in resolve(args.objects) for s in range(*args.seeds)
             if (n, s) not in done]
     settings = {"count": args.jitter, "mm": args.jitter_mm, "deg": args.jitter_deg,
-                "clutter": args.clutter,
+                "clutter": args.clutter, "defaults": args.defaults,
                 "board": ("shelf" if args.shelf else "wall" if args.wall
                           else "tray" if args.tray else None)}
     unfinished = []

@@ -49,7 +49,7 @@ from boxgrasp.points import (
     row_norm,
 )
 from boxgrasp.schema import Calibration, PlanRequest, SceneBox, StereoOptions
-from boxgrasp.segment import choose, segment
+from boxgrasp.segment import choose, furniture, segment
 
 #: An unorganized cloud is one camera's view when at most this share of its points lie
 #: behind another point as seen from the viewpoint (see :func:`hidden_share`).
@@ -258,7 +258,11 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
                            remove_plane=options.remove_plane, workspace=options.workspace,
                            tolerance=options.tolerance, min_cluster=options.min_cluster)
     near = None if options.object_point is None else np.asarray(options.object_point, float)
-    chosen = choose(segmentation, view.points, options.object, near)
+    # A tray, the robot's furniture (a shelf it sends as a scene box): not what `largest` picks.
+    passed = furniture(segmentation, view.points,
+                       [(b.center, b.rotation, b.extents) for b in request.scene_boxes],
+                       options.tolerance)
+    chosen = choose(segmentation, view.points, options.object, near, passed)
     objects = [pick(view.points, o).astype(np.float64, copy=False) for o in segmentation.objects]
     # Other objects are obstacles for the collision filter: their boxes (only those that are
     # another chosen object's obstacle are fitted).
@@ -270,6 +274,8 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
                              threshold)
              for c in chosen if (i := segmentation.carrier_of(c)) is not None}
     report = segmentation.report()
+    if passed:
+        report["furniture"] = passed
     if view.shape is not None:
         report["pixels"] = int(np.prod(view.shape))
     report["valid_points"] = len(view.points)

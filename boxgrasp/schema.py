@@ -366,8 +366,10 @@ class SegmentationOptions(Model):
         "smaller clusters are noise (a cloud of fewer than 20 times this many points keeps "
         "clusters of 5 % of its points)"))
     object: Literal["largest", "nearest", "all"] = Field("largest", description=(
-        "which object to plan for (`all`: one plan each); `nearest` to `object_point`, which "
-        "is the default when that point is given"))
+        "which object to plan for: `largest` that is not furniture (a tray that carries "
+        "another, one at least half within `scene_boxes`, as a shelf the robot knows: the "
+        "plan's scene.furniture); `nearest` to "
+        "`object_point`, which is the default when that point is given; `all`: one plan each"))
     object_point: Vector | None = Field(None, description=(
         "a point (m) near the object wanted: picks the nearest object"))
 
@@ -634,7 +636,10 @@ class Plan(Model):
     scene: dict | None = Field(None, description=(
         "what the scene step found: the support plane's points and height, what was removed "
         "(below the plane, outside the workspace, small clusters), the objects' sizes, the one "
-        "planned for (its index, pixels), the other objects' boxes (obstacles), whether the "
+        "planned for (its index, pixels), the other objects' boxes (obstacles), the objects "
+        "that are furniture (`furniture`: a tray carrying another, one at least half within "
+        "the request's scene_boxes; `segmentation.object` `largest` passes over them), "
+        "whether the "
         "points were one camera's view (hidden_share) and filled behind; "
         "plane_was_object_top when the largest plane had nothing on it, points under it and an "
         "object's width (a book lying flat, its own points): it is kept as the object"))

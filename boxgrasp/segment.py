@@ -711,12 +711,41 @@ def _objects(points: np.ndarray, keep: np.ndarray, tolerance: float, normal, lea
     return [index[labels == b] for b in big], np.flatnonzero(small), sizes
 
 
+def furniture(segmentation: Segmentation, points: np.ndarray, boxes=(),
+              margin: float = 0.01) -> list[int]:
+    """The objects (indices, ascending) that are furniture rather than what a robot picks:
+    one that carries another (a tray another stands in: :func:`split_carried`), or one whose
+    points lie at least half within ``margin`` (m) of one of ``boxes`` (``(center (3,),
+    rotation (3, 3), extents (3,))``: the furniture the robot knows, a shelf it sends as a
+    scene box). From the points alone a shelf on its legs and a toy on its wheels look the
+    same; what the robot knows tells them apart."""
+    objects = segmentation.objects
+    if len(objects) < 2:
+        return []
+    out = []
+    for i, members in enumerate(objects):
+        if any(segmentation.carrier_of(k) == i for k in range(len(objects))):
+            out.append(i)
+            continue
+        mine = points[members]
+        within = np.zeros(len(mine), dtype=bool)
+        for center, rotation, extents in boxes:
+            local = (mine - np.asarray(center, float)) @ np.asarray(rotation, float)
+            within |= (np.abs(local) <= np.asarray(extents, float) / 2 + margin).all(axis=1)
+        if 2 * within.sum() >= len(mine):
+            out.append(i)
+    return out
+
+
 def choose(segmentation: Segmentation, points: np.ndarray, how: str = "largest",
-           near: np.ndarray | None = None) -> list[int]:
-    """Which objects to plan for: ``largest`` (default), ``nearest`` (to the point ``near``),
-    or ``all`` — indices into ``segmentation.objects``."""
+           near: np.ndarray | None = None, passed: list[int] | None = None) -> list[int]:
+    """Which objects to plan for: ``largest`` (default: the largest that is not furniture,
+    ``passed``, by default :func:`furniture`; the largest of all where every one is),
+    ``nearest`` (to the point ``near``), or ``all`` — indices into
+    ``segmentation.objects``."""
     if how == "largest":
-        return [0]
+        skip = set(furniture(segmentation, points) if passed is None else passed)
+        return [next((i for i in range(len(segmentation.objects)) if i not in skip), 0)]
     if how == "all":
         return list(range(len(segmentation.objects)))
     if how == "nearest":

@@ -157,7 +157,8 @@ def test_the_pad_profile_summary_counts_the_flagged_and_what_ordering_them_last_
 def test_an_object_under_a_shelf_is_grasped_from_a_stand_off_that_clears_it():
     """``bench/paired.py --shelf``: a tea box with a board 12.6 cm over its top (seen by the
     camera and sent as a scene box). The plan is made for the box alone (the shelf is an
-    object of its own, not joined to it), its first grasp comes from above with the stand-off
+    object of its own, not joined to it; the default choice of object passes over the shelf,
+    furniture, for it), its first grasp comes from above with the stand-off
     brought in under the board, the hand meets the board nowhere on its way in, and with the
     board taken away the grasp lifts the box in pybullet."""
     import numpy as np
@@ -174,8 +175,14 @@ def test_an_object_under_a_shelf_is_grasped_from_a_stand_off_that_clears_it():
         state = scene.p.saveState(physicsClientId=scene.client)
         shelf, more = paired.add_shelf(scene, body, f"{name}:{seed}")
         assert more["scene_boxes"][0]["extents"] == list(paired.SHELF["extents"])
-        plan = paired.plan_view(prepare, scene.depth_image(TABLE_CAMERA), **more)
+        depth = scene.depth_image(TABLE_CAMERA)  # each image has its own noise
+        plan = paired.plan_view(prepare, depth, **more)
         assert plan.scene["objects"] == 2
+        # Without the object's point the default choice passes over the shelf for the box.
+        default = paired.plan_view(prepare, depth, scene_boxes=more["scene_boxes"])
+        assert default.scene["furniture"] == [1 - plan.scene["object"]]
+        assert default.scene["object"] == plan.scene["object"]
+        assert default.pregrasps[0] == plan.pregrasps[0]
         first = plan.pregrasps[0]
         assert np.allclose(first.approach, [0, 0, -1], atol=0.05)
         assert np.linalg.norm(np.subtract(first.standoff, first.position)) < 0.1 - 1e-6
@@ -213,8 +220,9 @@ def test_an_empty_plan_under_a_shelf_says_the_shelf_is_in_the_way():
 def test_an_object_in_a_tray_is_planned_for_alone_and_lifted_out_of_it():
     """``bench/paired.py --tray``: a tea box in a 34 cm tray, the camera seeing both. The
     plan is made for the box alone (the tray carries it: an object of its own, its walls the
-    obstacles), the box's support is the tray's bottom, the first grasp's way in meets no
-    wall, and it lifts the box out of the tray in pybullet."""
+    obstacles; the default choice of object passes over the tray, furniture, for it), the
+    box's support is the tray's bottom, the first grasp's way in meets no wall, and it lifts
+    the box out of the tray in pybullet."""
     from boxgrasp.plan import prepare
     from boxgrasp.teacher.hands import HANDS, execute
     from boxgrasp.teacher.render import TABLE_CAMERA
@@ -224,8 +232,14 @@ def test_an_object_in_a_tray_is_planned_for_alone_and_lifted_out_of_it():
     try:
         hand = HANDS["panda"](scene.client)
         state = scene.p.saveState(physicsClientId=scene.client)
-        plan = paired.plan_view(prepare, scene.depth_image(TABLE_CAMERA), **more)
+        depth = scene.depth_image(TABLE_CAMERA)  # each image has its own noise
+        plan = paired.plan_view(prepare, depth, **more)
         assert plan.scene["objects"] == 2
+        # Without the object's point the default choice passes over the tray for the box.
+        default = paired.plan_view(prepare, depth)
+        assert default.scene["furniture"] == [1 - plan.scene["object"]]
+        assert default.scene["object"] == plan.scene["object"]
+        assert default.pregrasps[0] == plan.pregrasps[0]
         assert abs(plan.scene["support_height"] - paired.TRAY["thick"]) < 0.003
         first = plan.pregrasps[0]
         assert not paired.crosses(scene, hand, body, first)

@@ -6,7 +6,7 @@ import pytest
 
 from boxgrasp import InputError
 from boxgrasp.plan import plan_images
-from boxgrasp.segment import cluster, fit_plane, segment
+from boxgrasp.segment import choose, cluster, fit_plane, furniture, segment
 from boxgrasp.stereo import disparity, matcher_parameters, points_from_disparity, trim_edges
 from boxgrasp.teacher.render import Scene, StereoCamera
 
@@ -251,8 +251,17 @@ def test_a_shelf_over_an_object_is_not_part_of_it():
     box = np.c_[rng.uniform(-0.03, 0.03, (3000, 2)), rng.uniform(0.005, 0.08, 3000)]
     shelf = np.c_[rng.uniform(-0.2, 0.2, 8000), rng.uniform(-0.15, 0.15, 8000),
                   rng.uniform(0.18, 0.20, 8000)]
-    result = segment(np.concatenate([table, box, shelf]), up=[0, 0, 1], min_cluster=100)
+    points = np.concatenate([table, box, shelf])
+    result = segment(points, up=[0, 0, 1], min_cluster=100)
     assert sorted(len(o) for o in result.objects) == [3000, 8000]
+    # Sent as a scene box (the robot knows its furniture), the shelf is furniture: the
+    # default choice, `largest`, passes over it for the box. Unsent, it is an object as any.
+    board = int(np.argmax([len(o) for o in result.objects]))
+    known = [((0, 0, 0.19), np.eye(3), (0.4, 0.3, 0.02))]
+    passed = furniture(result, points, known)
+    assert passed == [board] and furniture(result, points) == []
+    assert [len(result.objects[i]) for i in choose(result, points, passed=passed)] == [3000]
+    assert [len(result.objects[i]) for i in choose(result, points)] == [8000]
     head = np.c_[rng.uniform(-0.02, 0.02, (600, 2)), rng.uniform(0.095, 0.12, 600)]
     result = segment(np.concatenate([table, box, head]), up=[0, 0, 1], min_cluster=100)
     assert [len(o) for o in result.objects] == [3600]
@@ -285,6 +294,9 @@ def test_an_object_in_a_tray_is_an_object_of_its_own_standing_on_the_trays_botto
     carrier = result.carrier_of(inner)
     assert carrier == 1 - inner and result.carrier_of(carrier) is None
     points = np.concatenate([table, bottom, ring, box])
+    # The tray is furniture: the default choice, `largest`, passes over it for the box.
+    assert furniture(result, points) == [carrier] and choose(result, points) == [inner]
+    assert choose(result, points, "all") == [0, 1]
     walls = column_boxes(points[result.objects[carrier]], result.plane,
                          result.support_of(inner), 0.004)
     assert len(walls) > 20
