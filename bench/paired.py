@@ -184,16 +184,28 @@ def jittered(g, scene: str, k: int, mm: float, deg: float) -> dict:
             "preshape": g.preshape, "opening": g.opening}
 
 
+#: A body the object touches whose top is at most this (m) over the object's lowest point is
+#: what it stands on (:func:`crosses`).
+STANDS_ON = 0.005
+
+
 def crosses(scene, hand, body: int, g, steps: int = 20) -> bool:
     """Whether the hand, teleported along pre-grasp ``g``'s way in (from its stand-off to its
-    grasp, ``steps`` poses), meets any body but the hand, the object ``body`` and the table
-    (no physics step: the geometry only)."""
+    grasp, ``steps`` poses), meets any body but the hand, the object ``body`` and what the
+    object stands on: the table, or a body it touches whose top is within
+    :data:`STANDS_ON` of its lowest point (a tray's bottom: fingertips that close just over
+    it touch it as they touch the table). No physics step: the geometry only."""
     import numpy as np
 
     p, client = scene.p, scene.client
+    p.performCollisionDetection(physicsClientId=client)  # the contacts where things stand
+    lowest = p.getAABB(body, physicsClientId=client)[0][2]
+    touching = {c[2] for c in p.getContactPoints(body, physicsClientId=client)}
+    under = {o for o in touching
+             if p.getAABB(o, physicsClientId=client)[1][2] <= lowest + STANDS_ON}
     others = [p.getBodyUniqueId(i, physicsClientId=client)
               for i in range(p.getNumBodies(physicsClientId=client))]
-    others = [o for o in others if o not in (hand.body, body, scene.table)]
+    others = [o for o in others if o not in (hand.body, body, scene.table) and o not in under]
     start, end = np.asarray(g.standoff), np.asarray(g.position)
     for t in np.linspace(0, 1, steps):
         hand.reset(start + t * (end - start), list(g.quaternion), g.preshape, g.opening)
