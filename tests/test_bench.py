@@ -222,7 +222,8 @@ def test_an_object_in_a_tray_is_planned_for_alone_and_lifted_out_of_it():
     plan is made for the box alone (the tray carries it: an object of its own, its walls the
     obstacles; the default choice of object passes over the tray, furniture, for it), the
     box's support is the tray's bottom, the first grasp's way in meets no wall, and it lifts
-    the box out of the tray in pybullet."""
+    the box out of the tray in pybullet. The bench's crossing test finds the grasp moved onto
+    a wall, and not the fingertips 1 mm into the bottom the box stands on."""
     from boxgrasp.plan import prepare
     from boxgrasp.teacher.hands import HANDS, execute
     from boxgrasp.teacher.render import TABLE_CAMERA
@@ -243,6 +244,29 @@ def test_an_object_in_a_tray_is_planned_for_alone_and_lifted_out_of_it():
         assert abs(plan.scene["support_height"] - paired.TRAY["thick"]) < 0.003
         first = plan.pregrasps[0]
         assert not paired.crosses(scene, hand, body, first)
+        # The same grasp moved onto the tray's wall does cross it (the bottom, which the
+        # box stands on, is no more crossed than the table).
+        low, high = scene.p.getAABB(body, physicsClientId=scene.client)
+        wall = (low[0] + high[0]) / 2 + paired.TRAY["inner"] / 2 - first.position[0]
+        moved = first.model_copy(update={
+            "position": [first.position[0] + wall, *first.position[1:]],
+            "standoff": [first.standoff[0] + wall, *first.standoff[1:]]})
+        assert paired.crosses(scene, hand, body, moved)
+        # Lowered until the fingertips are 1 mm into the bottom, as into a table under an
+        # object lying on it: not a crossing.
+        p, client = scene.p, scene.client
+        bottom = next(o for o in range(p.getNumBodies(physicsClientId=client))
+                      if o not in (hand.body, body, scene.table) and abs(
+                          p.getAABB(o, physicsClientId=client)[1][2] - paired.TRAY["thick"])
+                      < 1e-6)
+        hand.reset(first.position, list(first.quaternion), first.preshape, first.opening)
+        p.performCollisionDetection(physicsClientId=client)
+        down = min(c[8] for c in p.getClosestPoints(hand.body, bottom, 0.3,
+                                                    physicsClientId=client)) + 0.001
+        lowered = first.model_copy(update={
+            "position": [*first.position[:2], first.position[2] - down],
+            "standoff": [*first.standoff[:2], first.standoff[2] - down]})
+        assert not paired.crosses(scene, hand, body, lowered)
         scene.p.restoreState(state, physicsClientId=scene.client)
         outcome = execute(hand, body, first)
     finally:
