@@ -563,7 +563,7 @@ CARRIER_WIDTH = 0.12
 CARRIER_SHARE = 0.1
 #: What it carries is an object of its own where its footprint's larger extent is at most this
 #: share of the layer's smaller one (a tray's walls, as wide as the layer, stay the tray's).
-CARRIED_SIZE = 0.6
+CARRIED_SIZE = 0.9
 
 
 def split_carried(points: np.ndarray, objects: list[np.ndarray], normal: np.ndarray,

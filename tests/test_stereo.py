@@ -272,8 +272,8 @@ def test_an_object_in_a_tray_is_an_object_of_its_own_standing_on_the_trays_botto
     clustering joins them (the box rests on the bottom); the bottom carries it, so the box is
     an object of its own, its support the bottom's height, the tray the object that carries
     it, and the tray's obstacle boxes for it are columns of its walls, none holding the box.
-    A book lying on the table (its top face is as wide, but nothing stands on it) is not
-    split."""
+    A tool lying across most of the bottom is split off as well. A book lying on the table
+    (its top face is as wide, but nothing stands on it) is not split."""
     from boxgrasp.scene import column_boxes
 
     rng = np.random.default_rng(3)
@@ -303,6 +303,14 @@ def test_an_object_in_a_tray_is_an_object_of_its_own_standing_on_the_trays_botto
     for wall in walls:  # none holds the box's centre
         local = (np.array([0.0, 0.0, 0.05]) - wall.center) @ np.array(wall.rotation)
         assert (np.abs(local) > np.array(wall.extents) / 2).any()
+    # A tool lying turned in the tray, 23 cm across of its 30 cm bottom, is an object too.
+    along = rng.uniform(-0.115, 0.115, 3000)
+    tool = np.c_[along * 0.8 + rng.uniform(-0.01, 0.01, 3000),
+                 along * 0.6 + rng.uniform(-0.01, 0.01, 3000), rng.uniform(0.012, 0.04, 3000)]
+    long = np.concatenate([table, bottom, ring, tool])
+    carried = segment(long, up=[0, 0, 1], min_cluster=100)
+    assert len(carried.objects) == 2 and choose(carried, long) == [
+        next(i for i, o in enumerate(carried.objects) if len(o) < 3000)]
     book = np.c_[rng.uniform(-0.1, 0.1, (8000, 2)) * [1, 0.75], rng.normal(0.03, 0.001, 8000)]
     sides = np.c_[rng.uniform(-0.1, 0.1, 1500), np.full(1500, -0.075),
                   rng.uniform(0.0, 0.03, 1500)]
