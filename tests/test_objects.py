@@ -340,13 +340,14 @@ def test_ycb_files_become_objects_by_the_rules_written_before_their_confirmation
     twin.apply_translation([0.3, -0.2, 0.1])
     for name, mesh in [("098_box", box), ("013_apple", trimesh.creation.icosphere(3, 0.037)),
                        ("097_clamp", twin), ("065-a_cups", cup), ("065-b_cups", cup),
-                       ("059_chain", box)]:
+                       ("059_chain", box), ("099-a_kit", box)]:
         mesh.export(tmp_path / f"{name}.stl")
     objects, why = ycb_objects(tmp_path)
     assert [(name, scale, path) for name, path, scale, _ in objects] == [
         ("065-a_cups", 1.0, tmp_path / "065-a_cups.stl"),
         ("098_box", 1.0, tmp_path / "098_box.stl")]
-    assert set(why) == {"013_apple", "097_clamp", "065-b_cups", "059_chain"}
+    assert set(why) == {"013_apple", "097_clamp", "065-b_cups", "059_chain", "099-a_kit"}
+    assert "do not name" in why["099-a_kit"]
     assert why["013_apple"] == "in the corpus, by its name"
     assert why["097_clamp"].startswith("in the corpus, by its shape: small_clamp")
     assert "065-a_cups is its one" in why["065-b_cups"] and "rigid" in why["059_chain"]

@@ -425,10 +425,13 @@ def ycb_objects(assets: Path) -> tuple[list[tuple[str, Path, float, Path]], dict
     for path in sorted(assets.glob("*.stl")):
         name, series = path.stem, path.stem.split("_")[0]
         bare = name.split("_", 1)[1] if "_" in name else name
+        kit = series.split("-")[0] if "-" in series else None
+        one = YCB_RULES["one_of"].get(kit)
         if name in YCB_RULES["not_rigid"]:
             why[name] = YCB_RULES["not_rigid"][name]
-        elif "-" in series and YCB_RULES["one_of"].get(series.split("-")[0]) != name:
-            why[name] = f"a piece of a kit: {YCB_RULES['one_of'][series.split('-')[0]]} is its one"
+        elif kit is not None and one != name:
+            why[name] = (f"a piece of a kit: {one} is its one" if one
+                         else "a piece of a kit whose one piece the rules do not name")
         elif bare in names or name in names:
             why[name] = "in the corpus, by its name"
         elif twin := corpus_twin(trimesh.load(path, force="mesh"), corpus):
