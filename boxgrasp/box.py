@@ -14,7 +14,7 @@ from functools import cached_property
 import numpy as np
 
 from boxgrasp.errors import InputError
-from boxgrasp.points import minus, plus
+from boxgrasp.points import minus, plus, row_all
 
 #: The smallest side length (m) a fitted box gets. Coplanar or collinear points would give a zero
 #: extent; the box is padded symmetrically to this thickness instead, so volumes, normals and
@@ -231,3 +231,19 @@ class Box:
         c = np.array2string(self.center, precision=4)
         e = np.array2string(self.extents, precision=4)
         return f"Box(center={c}, extents={e}, volume={self.volume:.3g})"
+
+
+def inside_boxes(points: np.ndarray, boxes: list[Box], grow: float) -> np.ndarray:
+    """Boolean ``(P, K)``: which points lie inside which box grown by ``grow`` (m). One matrix
+    product for all boxes."""
+    rotations = np.concatenate([b.rotation for b in boxes], axis=1)  # (3, 3K)
+    offsets = np.concatenate([b.center @ b.rotation for b in boxes])  # (3K,)
+    local = (points @ rotations - offsets).reshape(len(points), len(boxes), 3)
+    limits = np.array([b.half_extents for b in boxes]) + grow
+    return row_all(np.abs(local) <= limits)
+
+
+def scene_boxes(items) -> list[Box]:
+    """The :class:`Box` of each of a request's ``scene_boxes`` (anything with ``center``,
+    ``rotation`` and ``extents``)."""
+    return [Box(b.center, np.asarray(b.rotation, float), b.extents) for b in items]

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from boxgrasp.box import FACE_NAMES, Box, face_arrays
+from boxgrasp.box import FACE_NAMES, Box, face_arrays, inside_boxes, scene_boxes
 from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.hypotheses import Hypotheses
@@ -30,7 +30,6 @@ from boxgrasp.points import (
     column_min,
     floor_cells,
     least_at,
-    row_all,
     row_any,
     row_max,
     row_min,
@@ -147,8 +146,7 @@ class Context:
         settings and other objects' boxes; the object's ``points`` are kept at most
         :data:`OBJECT_POINTS` of them (a grid of :data:`POINT_SPACING`)."""
         up = request.unit_up()
-        obstacles = [Box(b.center, np.asarray(b.rotation, float), b.extents)
-                     for b in request.scene_boxes]
+        obstacles = scene_boxes(request.scene_boxes)
         return cls(boxes, request.hand, request.filters, np.asarray(request.viewpoint, float),
                    up, request.filters.support.height, obstacles, whole,
                    None if points is None else thin_out(points), parents)
@@ -291,16 +289,6 @@ def size(h: Hypotheses, ctx: Context) -> Verdict:
     return verdict
 
 
-def _inside_boxes(points: np.ndarray, boxes: list[Box], grow: float) -> np.ndarray:
-    """Boolean ``(P, K)``: which points lie inside which box grown by ``grow`` (m). One matrix
-    product for all boxes."""
-    rotations = np.concatenate([b.rotation for b in boxes], axis=1)  # (3, 3K)
-    offsets = np.concatenate([b.center @ b.rotation for b in boxes])  # (3K,)
-    local = (points @ rotations - offsets).reshape(len(points), len(boxes), 3)
-    limits = np.array([b.half_extents for b in boxes]) + grow
-    return row_all(np.abs(local) <= limits)
-
-
 def _face_cover(ctx: Context) -> np.ndarray:
     """Fraction ``(B, 6)`` of each face covered by another box (or an obstacle): the share of a
     grid of sample points on the face that lie inside another box grown by the tolerance."""
@@ -337,7 +325,7 @@ def _face_cover(ctx: Context) -> np.ndarray:
     for start in range(0, len(which), chunk):
         rows = which[start:start + chunk]
         columns = np.flatnonzero(near[rows].any(axis=0))
-        inside = _inside_boxes(samples[start:start + chunk].reshape(-1, 3),
+        inside = inside_boxes(samples[start:start + chunk].reshape(-1, 3),
                                [others[k] for k in columns], tolerance)
         inside = (inside.reshape(len(rows), per_box, -1) & near[rows][:, None, columns])
         cover[rows] = row_any(inside).reshape(len(rows), 6, n * n).mean(axis=2)

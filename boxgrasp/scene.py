@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import ValidationError
 
-from boxgrasp.box import Box, plane_basis
+from boxgrasp.box import Box, plane_basis, scene_boxes
 from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.limits import MAX_COORDINATE
@@ -259,8 +259,7 @@ def targets(view: View, request: PlanRequest) -> list[Target]:
                            tolerance=options.tolerance, min_cluster=options.min_cluster)
     near = None if options.object_point is None else np.asarray(options.object_point, float)
     # A tray, the robot's furniture (a shelf it sends as a scene box): not what `largest` picks.
-    passed = furniture(segmentation, view.points,
-                       [(b.center, b.rotation, b.extents) for b in request.scene_boxes],
+    passed = furniture(segmentation, view.points, scene_boxes(request.scene_boxes),
                        options.tolerance)
     chosen = choose(segmentation, view.points, options.object, near, passed)
     objects = [pick(view.points, o).astype(np.float64, copy=False) for o in segmentation.objects]

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from boxgrasp.box import plane_basis
+from boxgrasp.box import Box, inside_boxes, plane_basis
 from boxgrasp.compiled import compiled
 from boxgrasp.errors import InputError
 from boxgrasp.mvbb import cross
@@ -711,28 +711,39 @@ def _objects(points: np.ndarray, keep: np.ndarray, tolerance: float, normal, lea
     return [index[labels == b] for b in big], np.flatnonzero(small), sizes
 
 
-def furniture(segmentation: Segmentation, points: np.ndarray, boxes=(),
+#: The most (point, box) pairs :func:`furniture` tests at once.
+WITHIN_PAIRS = 1 << 20
+
+
+def furniture(segmentation: Segmentation, points: np.ndarray, boxes: list[Box] = (),
               margin: float = 0.01) -> list[int]:
     """The objects (indices, ascending) that are furniture rather than what a robot picks:
     one that carries another (a tray another stands in: :func:`split_carried`), or one whose
-    points lie at least half within ``margin`` (m) of one of ``boxes`` (``(center (3,),
-    rotation (3, 3), extents (3,))``: the furniture the robot knows, a shelf it sends as a
-    scene box). From the points alone a shelf on its legs and a toy on its wheels look the
-    same; what the robot knows tells them apart."""
+    points lie at least half within ``margin`` (m) of one of ``boxes`` (the furniture the
+    robot knows, a shelf it sends as a scene box; only those whose bounding sphere reaches
+    the object's bounds are tested). From the points alone a shelf on its legs and a toy on
+    its wheels look the same; what the robot knows tells them apart."""
     objects = segmentation.objects
     if len(objects) < 2:
         return []
+    carriers = {c for k in range(len(objects)) if (c := segmentation.carrier_of(k)) is not None}
     out = []
     for i, members in enumerate(objects):
-        if any(segmentation.carrier_of(k) == i for k in range(len(objects))):
+        if i in carriers:
             out.append(i)
             continue
+        if not boxes:
+            continue
         mine = points[members]
-        within = np.zeros(len(mine), dtype=bool)
-        for center, rotation, extents in boxes:
-            local = (mine - np.asarray(center, float)) @ np.asarray(rotation, float)
-            within |= (np.abs(local) <= np.asarray(extents, float) / 2 + margin).all(axis=1)
-        if 2 * within.sum() >= len(mine):
+        low, high = column_min(mine), column_max(mine)
+        near = [b for b in boxes if np.linalg.norm(np.clip(b.center, low, high) - b.center)
+                <= np.linalg.norm(b.half_extents) + margin]
+        if not near:
+            continue
+        step = max(1, WITHIN_PAIRS // len(near))
+        within = sum(int(inside_boxes(mine[k:k + step], near, margin).any(axis=1).sum())
+                     for k in range(0, len(mine), step))
+        if 2 * within >= len(mine):
             out.append(i)
     return out
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from boxgrasp import InputError
+from boxgrasp.box import Box
 from boxgrasp.plan import plan_images
 from boxgrasp.segment import choose, cluster, fit_plane, furniture, segment
 from boxgrasp.stereo import disparity, matcher_parameters, points_from_disparity, trim_edges
@@ -257,7 +258,7 @@ def test_a_shelf_over_an_object_is_not_part_of_it():
     # Sent as a scene box (the robot knows its furniture), the shelf is furniture: the
     # default choice, `largest`, passes over it for the box. Unsent, it is an object as any.
     board = int(np.argmax([len(o) for o in result.objects]))
-    known = [((0, 0, 0.19), np.eye(3), (0.4, 0.3, 0.02))]
+    known = [Box(np.array([0, 0, 0.19]), np.eye(3), np.array([0.4, 0.3, 0.02]))]
     passed = furniture(result, points, known)
     assert passed == [board] and furniture(result, points) == []
     assert [len(result.objects[i]) for i in choose(result, points, passed=passed)] == [3000]
